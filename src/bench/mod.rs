@@ -1,0 +1,1 @@
+//! `bench`: see the architecture table in README.md. (Being written.)

@@ -1,0 +1,10 @@
+//! `rovctl model`. (Being written.)
+
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> ExitCode {
+    super::failure("rovctl model: not implemented yet")
+}

@@ -1,0 +1,1 @@
+//! `control`: see the architecture table in README.md. (Being written.)

@@ -1,0 +1,1 @@
+//! `daemon`: see the architecture table in README.md. (Being written.)

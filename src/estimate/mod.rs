@@ -1,0 +1,1 @@
+//! `estimate`: see the architecture table in README.md. (Being written.)

@@ -1,0 +1,1 @@
+//! `link`: see the architecture table in README.md. (Being written.)

@@ -1,0 +1,1 @@
+//! `sim`: see the architecture table in README.md. (Being written.)
