@@ -22,3 +22,4 @@ pub mod estimate;
 pub mod link;
 pub mod model;
 pub mod sim;
+pub mod telemetry;

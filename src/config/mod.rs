@@ -13,6 +13,7 @@
 pub mod actuation;
 pub mod control;
 pub mod daemon;
+pub mod mpc;
 pub mod sim;
 pub mod vehicle;
 
@@ -66,6 +67,7 @@ pub mod builtin {
         super::control::BUILTIN,
         super::sim::BUILTIN,
         super::daemon::BUILTIN,
+        super::mpc::BUILTIN,
     ];
 
     /// Every embedded document as (path under `config/`, contents).

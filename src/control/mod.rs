@@ -1,1 +1,36 @@
-//! `control`: see the architecture table in README.md. (Being written.)
+//! Controllers: a reference generator, a PID bank and a real-time-iteration MPC. Both controllers
+//! take the state estimate and a reference and return a desired body wrench τ_des (the MPC also its
+//! feasible thruster forces); both then go through the one actuation chain.
+//! (API contract: shared types here; `reference`, `pid`, `mpc` being written.)
+
+use nalgebra::Vector6;
+
+use crate::actuation::Vector8;
+
+/// A pose setpoint in NED: position and yaw; roll and pitch are held level.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setpoint {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub z_m: f64,
+    pub yaw_rad: f64,
+}
+
+/// One sample of the reference trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RefPoint {
+    /// Desired pose η_ref = [x y z φ θ ψ] (NED, rad); ψ unwrapped along a trajectory is allowed,
+    /// every consumer compares yaw on the circle.
+    pub eta: Vector6<f64>,
+    /// Desired body velocity ν_ref (feed-forward; zero when holding).
+    pub nu: Vector6<f64>,
+}
+
+/// What a controller hands to the actuation chain.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    /// Desired body wrench τ_des (N, N m).
+    pub tau: Vector6<f64>,
+    /// Thruster forces (N) when the controller already chose feasible ones (the MPC); `None` → allocate τ.
+    pub forces_n: Option<Vector8>,
+}

@@ -1,0 +1,1 @@
+//! MAVLink telemetry recording (.tlog) and controller CSV logs. (Being written.)
