@@ -1,0 +1,386 @@
+//! Control allocation: the thruster forces f (8) for a desired body wrench τ (6), within the limits
+//! l ≤ f ≤ u the T200s have at the present battery voltage.
+//!
+//! Two strategies (config `allocation.strategy`):
+//!
+//! * `pseudo_inverse`: f = B⁺τ = Bᵀ(BBᵀ)⁻¹τ (B⁺ computed once), then clip to [l, u]. This is the design
+//!   note's chain. Clipping one thruster changes the wrench of all the others, so a saturated request
+//!   comes out in a distorted direction, and B's two-dimensional null space is never used to stay
+//!   inside the limits.
+//! * `constrained` (default): the box-constrained weighted least-squares problem
+//!
+//!   ```text
+//!   minimise  J(f) = ½ (B f − τ)ᵀ Q (B f − τ) + ½ λ fᵀ f    subject to  l ≤ f ≤ u,
+//!   ```
+//!
+//!   with Q = diag(q) the per-DOF weights on the wrench error and λ a small regularisation. J is
+//!   strictly convex (Hessian H = BᵀQB + λI ≻ 0), so the minimiser is unique. When τ can be produced
+//!   within the limits the wrench term is zero at the optimum and λ selects the smallest forces (least
+//!   power) among all exact solutions, i.e. it resolves B's null space; when τ cannot, the solver returns
+//!   the achievable wrench closest to τ in the Q-norm.
+//!
+//! # The constrained solver: primal active set on eight variables
+//!
+//! Box constraints make the classical primal active-set method (Nocedal & Wright, *Numerical
+//! Optimization*, 2nd ed., Alg. 16.3) exact and simple: the working set is a list of variables held at
+//! one of their bounds. Every iterate is feasible.
+//!
+//! 1. If B⁺τ is inside the limits it is the answer (the λ → 0 limit of J's minimiser: exact, least
+//!    norm), and nothing else runs. Otherwise start from clip(B⁺τ) with the clipped forces held.
+//! 2. Solve the equality-constrained sub-problem: minimise J over the free forces with the held ones
+//!    fixed. With static 8×8 matrices this is one Cholesky factorisation of H with the held rows and
+//!    columns replaced by the identity (a principal sub-matrix of an SPD matrix is SPD).
+//! 3. Ratio test along the step to that minimiser: if a free force would leave its box, stop at the
+//!    first bound it meets and hold it there (go to 2).
+//! 4. Otherwise take the full step and check the Lagrange multipliers, which for a bound are the
+//!    gradient ∇J = H f + g (g = −BᵀQτ): a force held at its lower limit needs ∇J_i ≥ 0, at its upper
+//!    limit ∇J_i ≤ 0. If all hold, f satisfies the KKT conditions and is the unique optimum. Otherwise
+//!    release the most violated one (go to 2).
+//!
+//! Termination: step 3 can repeat at most eight times before a full step (each adds a held variable);
+//! after step 4 releases a variable with a strictly wrong-signed multiplier the next step strictly
+//! lowers J, so a working set is never revisited and the method ends after finitely many of the
+//! 3⁸ possible working sets, typically in 1..6 iterations here. `max_iterations` guards degenerate
+//! ties; if it is reached the last iterate (feasible, and no worse than the start) is returned.
+//!
+//! Polishing: at the optimum's working set, if the free columns of B still span R⁶ and their exact
+//! least-norm solution stays within the limits, that solution replaces the regularised one, so a
+//! wrench that is feasible only through the null space is reproduced exactly, not to O(λ).
+//!
+//! No heap allocation: all matrices are static nalgebra types.
+
+use super::{Matrix6x8, Matrix8x6, ThrustLimits, ThrusterGeometry, Vector8};
+use crate::actuation::{geometry, ActuationError};
+use nalgebra::{Cholesky, Matrix6, SMatrix, Vector6};
+
+type Matrix8 = SMatrix<f64, 8, 8>;
+
+/// Relative tolerance on the wrench error below which an allocation counts as exact (not saturated).
+pub const WRENCH_TOLERANCE: f64 = 1e-6;
+
+/// Allocation strategy (config `allocation.strategy`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Strategy {
+    /// f = Bᵀ(BBᵀ)⁻¹τ, then clip to the limits (the design note's chain).
+    PseudoInverse,
+    /// The f within the limits that best achieves τ (box-constrained weighted least squares).
+    Constrained,
+}
+
+impl Strategy {
+    /// The config spelling (`pseudo_inverse`, `constrained`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Strategy::PseudoInverse => "pseudo_inverse",
+            Strategy::Constrained => "constrained",
+        }
+    }
+
+    /// Parses the config spelling (a `-` is accepted for `_`).
+    pub fn parse(text: &str) -> Option<Self> {
+        match text.replace('-', "_").as_str() {
+            "pseudo_inverse" => Some(Strategy::PseudoInverse),
+            "constrained" => Some(Strategy::Constrained),
+            _ => None,
+        }
+    }
+}
+
+/// Settings of the `constrained` solver (config `[allocation]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConstrainedSettings {
+    /// q: weights on the squared wrench error [X Y Z K M N] (1/N² for forces, 1/(N m)² for moments).
+    pub wrench_weights: Vector6<f64>,
+    /// λ: weight on ½‖f‖² (1/N²). Small: it only chooses among wrenches the limits allow equally well.
+    pub force_regularisation: f64,
+    /// Guard on active-set iterations (each one Cholesky solve of an 8×8 system).
+    pub max_iterations: usize,
+}
+
+impl Default for ConstrainedSettings {
+    fn default() -> Self {
+        Self {
+            wrench_weights: Vector6::repeat(1.0),
+            force_regularisation: 1e-8,
+            max_iterations: 64,
+        }
+    }
+}
+
+/// Result of one allocation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Allocation {
+    /// Thruster forces within the limits (N), channel order.
+    pub forces_n: Vector8,
+    /// B f: the wrench these forces actually produce (N, N m).
+    pub achieved_wrench: Vector6<f64>,
+    /// True when the limits kept τ from being produced: |B f − τ|∞ > [`WRENCH_TOLERANCE`] (1 + |τ|∞).
+    /// Also true for a non-finite τ (forces are then zero). Controllers use it for anti-windup.
+    pub saturated: bool,
+}
+
+/// Allocates body wrenches to thruster forces. Holds B and its pseudo-inverse; no allocation per call.
+#[derive(Debug, Clone)]
+pub struct Allocator {
+    pub b: Matrix6x8,
+    pub b_pinv: Matrix8x6,
+    pub strategy: Strategy,
+    pub settings: ConstrainedSettings,
+    /// H = BᵀQB + λI.
+    hessian: Matrix8,
+    /// BᵀQ, so that g = −BᵀQτ.
+    bt_q: Matrix8x6,
+}
+
+/// Which bound, if any, a force is held at in the active-set working set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Held {
+    Free,
+    Lower,
+    Upper,
+}
+
+impl Allocator {
+    /// Fails when B has rank < 6. Uses the default [`ConstrainedSettings`].
+    pub fn new(geometry: &ThrusterGeometry, strategy: Strategy) -> Result<Self, ActuationError> {
+        Self::with_settings(geometry, strategy, ConstrainedSettings::default())
+    }
+
+    /// Fails when B has rank < 6 or a setting is out of range (weights > 0, λ > 0, ≥ 1 iteration).
+    pub fn with_settings(
+        geometry: &ThrusterGeometry,
+        strategy: Strategy,
+        settings: ConstrainedSettings,
+    ) -> Result<Self, ActuationError> {
+        let b = geometry::thruster_matrix(geometry);
+        let rank = geometry::rank(&b);
+        if rank < 6 {
+            return Err(ActuationError::RankDeficient { rank });
+        }
+        let weights_ok = settings
+            .wrench_weights
+            .iter()
+            .all(|q| q.is_finite() && *q > 0.0);
+        let lambda = settings.force_regularisation;
+        if !weights_ok || !(lambda.is_finite() && lambda > 0.0) || settings.max_iterations == 0 {
+            return Err(ActuationError::BadSettings);
+        }
+        let bbt_inv = (b * b.transpose())
+            .try_inverse()
+            .ok_or(ActuationError::RankDeficient { rank })?;
+        let b_pinv = b.transpose() * bbt_inv;
+        let bt_q = b.transpose() * Matrix6::from_diagonal(&settings.wrench_weights);
+        let hessian = bt_q * b + Matrix8::identity() * lambda;
+        Ok(Self {
+            b,
+            b_pinv,
+            strategy,
+            settings,
+            hessian,
+            bt_q,
+        })
+    }
+
+    /// Thruster forces for the wrench `tau` within `limits`.
+    pub fn allocate(&self, tau: &Vector6<f64>, limits: &ThrustLimits) -> Allocation {
+        if !tau.iter().all(|x| x.is_finite()) || !limits_valid(limits) {
+            return Allocation {
+                forces_n: Vector8::zeros(),
+                achieved_wrench: Vector6::zeros(),
+                saturated: true,
+            };
+        }
+        let (lower, upper) = (limits.lower(), limits.upper());
+        let f_pinv = self.b_pinv * tau;
+        let forces_n = if within(&f_pinv, &lower, &upper) {
+            f_pinv
+        } else {
+            let start = clip(&f_pinv, &lower, &upper);
+            match self.strategy {
+                Strategy::PseudoInverse => start,
+                Strategy::Constrained => self.constrained(tau, &lower, &upper, start),
+            }
+        };
+        let achieved_wrench = self.b * forces_n;
+        Allocation {
+            forces_n,
+            achieved_wrench,
+            saturated: !wrench_matches(&achieved_wrench, tau),
+        }
+    }
+
+    /// J(f) of the constrained problem (for diagnostics and tests).
+    pub fn objective(&self, forces_n: &Vector8, tau: &Vector6<f64>) -> f64 {
+        let e = self.b * forces_n - tau;
+        let q = &self.settings.wrench_weights;
+        0.5 * e.component_mul(&e).dot(q)
+            + 0.5 * self.settings.force_regularisation * forces_n.norm_squared()
+    }
+
+    /// ∇J(f) = H f − BᵀQτ: the KKT multipliers of the bounds (for diagnostics and tests).
+    pub fn gradient(&self, forces_n: &Vector8, tau: &Vector6<f64>) -> Vector8 {
+        self.hessian * forces_n - self.bt_q * tau
+    }
+
+    /// The primal active-set method of the module doc, from the feasible point `start`.
+    fn constrained(
+        &self,
+        tau: &Vector6<f64>,
+        lower: &Vector8,
+        upper: &Vector8,
+        start: Vector8,
+    ) -> Vector8 {
+        let g = -(self.bt_q * tau);
+        let mut f = start;
+        let mut held = [Held::Free; 8];
+        for i in 0..8 {
+            if f[i] <= lower[i] {
+                held[i] = Held::Lower;
+            } else if f[i] >= upper[i] {
+                held[i] = Held::Upper;
+            }
+        }
+        let multiplier_tol = 1e-10 * (1.0 + g.amax() + upper.amax().max(lower.amax()));
+        for _ in 0..self.settings.max_iterations {
+            let Some(target) = self.subproblem_minimiser(&g, &f, &held) else {
+                break; // H is SPD, so this cannot happen; keep the feasible iterate if it does.
+            };
+            let step = target - f;
+            match blocking_bound(&f, &step, &held, lower, upper) {
+                Some((alpha, i, side)) => {
+                    f += step * alpha;
+                    f[i] = if side == Held::Lower {
+                        lower[i]
+                    } else {
+                        upper[i]
+                    };
+                    held[i] = side;
+                }
+                None => {
+                    f = target;
+                    let grad = self.hessian * f + g;
+                    match most_violated_multiplier(&grad, &held, multiplier_tol) {
+                        Some(i) => held[i] = Held::Free,
+                        None => return self.polish(tau, f, &held, lower, upper),
+                    }
+                }
+            }
+        }
+        clip(&f, lower, upper)
+    }
+
+    /// Minimiser of J over the free forces, the held ones fixed at their present values.
+    fn subproblem_minimiser(&self, g: &Vector8, f: &Vector8, held: &[Held; 8]) -> Option<Vector8> {
+        let mut h = self.hessian;
+        let mut rhs = -g;
+        for j in (0..8).filter(|&j| held[j] != Held::Free) {
+            rhs -= self.hessian.column(j) * f[j];
+        }
+        for j in (0..8).filter(|&j| held[j] != Held::Free) {
+            h.row_mut(j).fill(0.0);
+            h.column_mut(j).fill(0.0);
+            h[(j, j)] = 1.0;
+            rhs[j] = f[j];
+        }
+        Cholesky::new(h).map(|c| c.solve(&rhs))
+    }
+
+    /// At the optimum's working set: the exact least-norm solution over the free forces, if the free
+    /// columns of B span R⁶ and it respects the limits; else the regularised optimum unchanged.
+    fn polish(
+        &self,
+        tau: &Vector6<f64>,
+        f: Vector8,
+        held: &[Held; 8],
+        lower: &Vector8,
+        upper: &Vector8,
+    ) -> Vector8 {
+        let mut b_free = self.b;
+        let mut f_held = Vector8::zeros();
+        for j in (0..8).filter(|&j| held[j] != Held::Free) {
+            b_free.column_mut(j).fill(0.0);
+            f_held[j] = f[j];
+        }
+        let gram = b_free * b_free.transpose();
+        let eig = gram.symmetric_eigenvalues();
+        if !(eig.min() > geometry::RANK_TOLERANCE * eig.max()) {
+            return f;
+        }
+        let Some(chol) = Cholesky::new(gram) else {
+            return f;
+        };
+        let residual = tau - self.b * f_held;
+        let candidate = f_held + b_free.transpose() * chol.solve(&residual);
+        let slack = 1e-9 * (1.0 + upper.amax().max(lower.amax()));
+        let feasible =
+            (0..8).all(|i| candidate[i] >= lower[i] - slack && candidate[i] <= upper[i] + slack);
+        if feasible {
+            clip(&candidate, lower, upper)
+        } else {
+            f
+        }
+    }
+}
+
+/// Limits that make sense: finite, reverse < 0 < forward.
+fn limits_valid(limits: &ThrustLimits) -> bool {
+    limits.max_forward_n.is_finite()
+        && limits.max_reverse_n.is_finite()
+        && limits.max_forward_n > 0.0
+        && limits.max_reverse_n < 0.0
+}
+
+fn within(f: &Vector8, lower: &Vector8, upper: &Vector8) -> bool {
+    (0..8).all(|i| f[i] >= lower[i] && f[i] <= upper[i])
+}
+
+fn clip(f: &Vector8, lower: &Vector8, upper: &Vector8) -> Vector8 {
+    Vector8::from_fn(|i, _| f[i].clamp(lower[i], upper[i]))
+}
+
+/// |B f − τ|∞ ≤ [`WRENCH_TOLERANCE`] (1 + |τ|∞).
+fn wrench_matches(achieved: &Vector6<f64>, tau: &Vector6<f64>) -> bool {
+    (achieved - tau).amax() <= WRENCH_TOLERANCE * (1.0 + tau.amax())
+}
+
+/// Ratio test: the first bound a free force meets along `step`, as (step length < 1, index, side).
+fn blocking_bound(
+    f: &Vector8,
+    step: &Vector8,
+    held: &[Held; 8],
+    lower: &Vector8,
+    upper: &Vector8,
+) -> Option<(f64, usize, Held)> {
+    let mut best: Option<(f64, usize, Held)> = None;
+    for i in (0..8).filter(|&i| held[i] == Held::Free) {
+        let (alpha, side) = if step[i] < 0.0 {
+            ((lower[i] - f[i]) / step[i], Held::Lower)
+        } else if step[i] > 0.0 {
+            ((upper[i] - f[i]) / step[i], Held::Upper)
+        } else {
+            continue;
+        };
+        let alpha = alpha.max(0.0);
+        if alpha < 1.0 && best.map_or(true, |(a, _, _)| alpha < a) {
+            best = Some((alpha, i, side));
+        }
+    }
+    best
+}
+
+/// The held force whose multiplier has the wrong sign by the most (beyond `tol`), if any.
+fn most_violated_multiplier(grad: &Vector8, held: &[Held; 8], tol: f64) -> Option<usize> {
+    let mut worst: Option<(f64, usize)> = None;
+    for i in 0..8 {
+        let violation = match held[i] {
+            Held::Free => continue,
+            Held::Lower => -grad[i],
+            Held::Upper => grad[i],
+        };
+        if violation > tol && worst.map_or(true, |(v, _)| violation > v) {
+            worst = Some((violation, i));
+        }
+    }
+    worst.map(|(_, i)| i)
+}
