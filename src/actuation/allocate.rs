@@ -15,9 +15,11 @@
 //!
 //!   with Q = diag(q) the per-DOF weights on the wrench error and λ a small regularisation. J is
 //!   strictly convex (Hessian H = BᵀQB + λI ≻ 0), so the minimiser is unique. When τ can be produced
-//!   within the limits the wrench term is zero at the optimum and λ selects the smallest forces (least
-//!   power) among all exact solutions, i.e. it resolves B's null space; when τ cannot, the solver returns
-//!   the achievable wrench closest to τ in the Q-norm.
+//!   within the limits the optimum reproduces it up to a relative O(λ/σ²) (σ² ≈ 0.06, the smallest
+//!   eigenvalue of BQBᵀ: 2e-8 at the default λ = 1e-9) and λ selects the smallest forces (least power)
+//!   among all the ways to produce it, i.e. it resolves B's null space, where the limits allow it, to
+//!   stay within them; when τ cannot be produced, the solver returns the achievable wrench closest to
+//!   τ in the Q-norm.
 //!
 //! # The constrained solver: primal active set on eight variables
 //!
@@ -25,8 +27,9 @@
 //! Optimization*, 2nd ed., Alg. 16.3) exact and simple: the working set is a list of variables held at
 //! one of their bounds. Every iterate is feasible.
 //!
-//! 1. If B⁺τ is inside the limits it is the answer (the λ → 0 limit of J's minimiser: exact, least
-//!    norm), and nothing else runs. Otherwise start from clip(B⁺τ) with the clipped forces held.
+//! 1. The unconstrained minimiser f* = H⁻¹BᵀQ τ (the 8×6 matrix H⁻¹BᵀQ is computed once): if it is
+//!    inside the limits it is the answer and nothing else runs. Otherwise start from clip(f*) with the
+//!    clipped forces held.
 //! 2. Solve the equality-constrained sub-problem: minimise J over the free forces with the held ones
 //!    fixed. With static 8×8 matrices this is one Cholesky factorisation of H with the held rows and
 //!    columns replaced by the identity (a principal sub-matrix of an SPD matrix is SPD).
@@ -42,10 +45,6 @@
 //! lowers J, so a working set is never revisited and the method ends after finitely many of the
 //! 3⁸ possible working sets, typically in 1..6 iterations here. `max_iterations` guards degenerate
 //! ties; if it is reached the last iterate (feasible, and no worse than the start) is returned.
-//!
-//! Polishing: at the optimum's working set, if the free columns of B still span R⁶ and their exact
-//! least-norm solution stays within the limits, that solution replaces the regularised one, so a
-//! wrench that is feasible only through the null space is reproduced exactly, not to O(λ).
 //!
 //! No heap allocation: all matrices are static nalgebra types.
 
@@ -102,7 +101,7 @@ impl Default for ConstrainedSettings {
     fn default() -> Self {
         Self {
             wrench_weights: Vector6::repeat(1.0),
-            force_regularisation: 1e-8,
+            force_regularisation: 1e-9,
             max_iterations: 64,
         }
     }
@@ -131,6 +130,8 @@ pub struct Allocator {
     hessian: Matrix8,
     /// BᵀQ, so that g = −BᵀQτ.
     bt_q: Matrix8x6,
+    /// H⁻¹BᵀQ: the unconstrained minimiser of J is `k_free τ`.
+    k_free: Matrix8x6,
 }
 
 /// Which bound, if any, a force is held at in the active-set working set.
@@ -163,7 +164,8 @@ impl Allocator {
             .iter()
             .all(|q| q.is_finite() && *q > 0.0);
         let lambda = settings.force_regularisation;
-        if !weights_ok || !(lambda.is_finite() && lambda > 0.0) || settings.max_iterations == 0 {
+        let lambda_ok = lambda.is_finite() && lambda > 0.0;
+        if !(weights_ok && lambda_ok) || settings.max_iterations == 0 {
             return Err(ActuationError::BadSettings);
         }
         let bbt_inv = (b * b.transpose())
@@ -172,6 +174,9 @@ impl Allocator {
         let b_pinv = b.transpose() * bbt_inv;
         let bt_q = b.transpose() * Matrix6::from_diagonal(&settings.wrench_weights);
         let hessian = bt_q * b + Matrix8::identity() * lambda;
+        let k_free = Cholesky::new(hessian)
+            .ok_or(ActuationError::BadSettings)?
+            .solve(&bt_q);
         Ok(Self {
             b,
             b_pinv,
@@ -179,6 +184,7 @@ impl Allocator {
             settings,
             hessian,
             bt_q,
+            k_free,
         })
     }
 
@@ -192,14 +198,15 @@ impl Allocator {
             };
         }
         let (lower, upper) = (limits.lower(), limits.upper());
-        let f_pinv = self.b_pinv * tau;
-        let forces_n = if within(&f_pinv, &lower, &upper) {
-            f_pinv
-        } else {
-            let start = clip(&f_pinv, &lower, &upper);
-            match self.strategy {
-                Strategy::PseudoInverse => start,
-                Strategy::Constrained => self.constrained(tau, &lower, &upper, start),
+        let forces_n = match self.strategy {
+            Strategy::PseudoInverse => clip(&(self.b_pinv * tau), &lower, &upper),
+            Strategy::Constrained => {
+                let f_free = self.k_free * tau;
+                if within(&f_free, &lower, &upper) {
+                    f_free
+                } else {
+                    self.constrained(tau, &lower, &upper, clip(&f_free, &lower, &upper))
+                }
             }
         };
         let achieved_wrench = self.b * forces_n;
@@ -262,7 +269,7 @@ impl Allocator {
                     let grad = self.hessian * f + g;
                     match most_violated_multiplier(&grad, &held, multiplier_tol) {
                         Some(i) => held[i] = Held::Free,
-                        None => return self.polish(tau, f, &held, lower, upper),
+                        None => return f,
                     }
                 }
             }
@@ -284,42 +291,6 @@ impl Allocator {
             rhs[j] = f[j];
         }
         Cholesky::new(h).map(|c| c.solve(&rhs))
-    }
-
-    /// At the optimum's working set: the exact least-norm solution over the free forces, if the free
-    /// columns of B span R⁶ and it respects the limits; else the regularised optimum unchanged.
-    fn polish(
-        &self,
-        tau: &Vector6<f64>,
-        f: Vector8,
-        held: &[Held; 8],
-        lower: &Vector8,
-        upper: &Vector8,
-    ) -> Vector8 {
-        let mut b_free = self.b;
-        let mut f_held = Vector8::zeros();
-        for j in (0..8).filter(|&j| held[j] != Held::Free) {
-            b_free.column_mut(j).fill(0.0);
-            f_held[j] = f[j];
-        }
-        let gram = b_free * b_free.transpose();
-        let eig = gram.symmetric_eigenvalues();
-        if !(eig.min() > geometry::RANK_TOLERANCE * eig.max()) {
-            return f;
-        }
-        let Some(chol) = Cholesky::new(gram) else {
-            return f;
-        };
-        let residual = tau - self.b * f_held;
-        let candidate = f_held + b_free.transpose() * chol.solve(&residual);
-        let slack = 1e-9 * (1.0 + upper.amax().max(lower.amax()));
-        let feasible =
-            (0..8).all(|i| candidate[i] >= lower[i] - slack && candidate[i] <= upper[i] + slack);
-        if feasible {
-            clip(&candidate, lower, upper)
-        } else {
-            f
-        }
     }
 }
 

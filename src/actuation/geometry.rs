@@ -102,7 +102,7 @@ pub fn thruster_matrix(geometry: &ThrusterGeometry) -> Matrix6x8 {
 pub fn rank(b: &Matrix6x8) -> usize {
     let sigma = b.singular_values();
     let sigma_max = sigma.max();
-    if !(sigma_max > 0.0) {
+    if sigma_max.is_nan() || sigma_max <= 0.0 {
         return 0;
     }
     sigma
