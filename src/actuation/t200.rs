@@ -15,7 +15,10 @@
 //! * **Force → PWM** inverts it with a binary search over the grid (the blend is computed on the fly
 //!   at each probe, so nothing is allocated) and linear interpolation inside the bracket. Ties on a
 //!   flat stretch go to the PWM nearest neutral (least current for the same thrust). Zero force gives
-//!   exactly 1500 µs. Forces beyond the curve's extremes give 1100 or 1900 µs.
+//!   exactly 1500 µs. Forces at or beyond a limit give the extreme PWM, 1100 or 1900 µs, even where
+//!   the row next to it published a hair more thrust (12 V reverse, 14 V forward): the extreme rows
+//!   are the mean of five runs, their neighbours single runs, so the dip there is noise in the
+//!   neighbour and full throttle is the honest way to ask for full thrust.
 //! * **Dead band.** The tables read zero thrust over roughly ±30 µs around neutral (partly the ESC,
 //!   partly the source's "below 300 RPM set to zero"). A requested non-zero force is mapped just
 //!   outside the band (at least 1 µs beyond its last zero row, rounding away from neutral there)
