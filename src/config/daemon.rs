@@ -1,4 +1,637 @@
-//! Configuration for `daemon`: raw TOML structs and their validation. (Being written.)
+//! Configuration of the daemon (`config/rovctl.toml`, installed as `/etc/rovctl/rovctl.toml`).
+//!
+//! [`RawDaemonFile`] mirrors the file (every field optional, defaults as in the shipped file); [`resolve`]
+//! checks every value and returns the [`DaemonConfig`] the daemon trusts. Command-line addresses are applied
+//! by the caller before resolving, so they are validated the same way.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use super::{check_range, ConfigError, Document, Origin};
+use crate::daemon::supervisor::{FailsafeLimits, OperatorLostAction};
 
 /// Shipped `config/` documents of this area, embedded in the binary.
-pub const BUILTIN: &[(&str, &str)] = &[];
+pub const BUILTIN: &[(&str, &str)] = &[("rovctl.toml", include_str!("../../config/rovctl.toml"))];
+
+/// Where `rovctl run` looks for its config when `--config` is not given.
+pub const DEFAULT_PATH: &str = "/etc/rovctl/rovctl.toml";
+
+/// How the eight thruster outputs are driven (see `config/rovctl.toml`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputMode {
+    /// Script1..8 (94..101) with the ArduSub-side deadman script: neutral 250 ms after our last override.
+    Deadman,
+    /// RCIN1..8 (51..58): the output keeps its last PWM when we stop. Supervisor mandatory.
+    Passthrough,
+}
+
+impl OutputMode {
+    /// SERVOn_FUNCTION value for thruster `k` (0-based) in this mode.
+    pub fn servo_function(&self, k: usize) -> f32 {
+        let base = match self {
+            OutputMode::Deadman => 94,
+            OutputMode::Passthrough => 51,
+        };
+        (base + k) as f32
+    }
+}
+
+/// Which controller drives the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerKind {
+    Pid,
+    Mpc,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawDaemonFile {
+    pub vehicle: RawVehicle,
+    pub link: RawLink,
+    pub output: RawOutput,
+    pub control: RawControl,
+    pub failsafe: RawFailsafe,
+    pub envelope: RawEnvelope,
+    pub estimate: toml::Table,
+    pub state: RawState,
+    pub telemetry: RawTelemetry,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawVehicle {
+    pub params: String,
+    pub thrusters: String,
+    pub control: String,
+    pub mpc: String,
+}
+
+impl Default for RawVehicle {
+    fn default() -> Self {
+        Self {
+            params: "builtin:bluerov2-heavy.toml".into(),
+            thrusters: "builtin:thrusters.toml".into(),
+            control: "builtin:control.toml".into(),
+            mpc: "builtin:mpc.toml".into(),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawLink {
+    pub autopilot: String,
+    pub operator: String,
+    pub system_id: i64,
+    pub component_id: i64,
+    pub heartbeat_wait_s: f64,
+    pub stream_reassert_s: f64,
+    pub signing_key_file: String,
+}
+
+impl Default for RawLink {
+    fn default() -> Self {
+        Self {
+            autopilot: "udpin:127.0.0.1:14770".into(),
+            operator: String::new(),
+            system_id: 1,
+            component_id: 191,
+            heartbeat_wait_s: 30.0,
+            stream_reassert_s: 10.0,
+            signing_key_file: String::new(),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawOutput {
+    pub mode: OutputMode,
+    pub neutral_hold_s: f64,
+    pub servo_mismatch_limit: i64,
+    pub servo_tolerance_us: i64,
+}
+
+impl Default for RawOutput {
+    fn default() -> Self {
+        Self {
+            mode: OutputMode::Deadman,
+            neutral_hold_s: 0.5,
+            servo_mismatch_limit: 10,
+            servo_tolerance_us: 10,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawControl {
+    pub rate_hz: f64,
+    pub controller: ControllerKind,
+}
+
+impl Default for RawControl {
+    fn default() -> Self {
+        Self {
+            rate_hz: 20.0,
+            controller: ControllerKind::Mpc,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawFailsafe {
+    pub telemetry_max_age_s: f64,
+    pub autopilot_timeout_s: f64,
+    pub operator_timeout_s: f64,
+    pub operator_lost_action: OperatorLostAction,
+    pub operator_lost_hold_s: f64,
+}
+
+impl Default for RawFailsafe {
+    fn default() -> Self {
+        Self {
+            telemetry_max_age_s: 0.5,
+            autopilot_timeout_s: 3.0,
+            operator_timeout_s: 5.0,
+            operator_lost_action: OperatorLostAction::Hold,
+            operator_lost_hold_s: 30.0,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawEnvelope {
+    pub max_depth_m: f64,
+    pub min_depth_m: f64,
+    pub max_radius_m: f64,
+    pub max_speed_m_s: f64,
+    pub max_vertical_speed_m_s: f64,
+    pub max_yaw_rate_deg_s: f64,
+}
+
+impl Default for RawEnvelope {
+    fn default() -> Self {
+        Self {
+            max_depth_m: 100.0,
+            min_depth_m: 0.0,
+            max_radius_m: 50.0,
+            max_speed_m_s: 0.5,
+            max_vertical_speed_m_s: 0.3,
+            max_yaw_rate_deg_s: 30.0,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawState {
+    pub file: String,
+}
+
+impl Default for RawState {
+    fn default() -> Self {
+        Self {
+            file: "/var/lib/rovctl/state.json".into(),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawTelemetry {
+    pub dir: String,
+    pub max_file_mb: f64,
+    pub keep_files: i64,
+}
+
+impl Default for RawTelemetry {
+    fn default() -> Self {
+        Self {
+            dir: "/var/log/rovctl".into(),
+            max_file_mb: 64.0,
+            keep_files: 8,
+        }
+    }
+}
+
+/// A reference to another configuration document: an embedded default or a file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DocRef {
+    Builtin(String),
+    File(PathBuf),
+}
+
+impl DocRef {
+    /// `builtin:NAME` or a path, relative paths taken relative to `base_dir`.
+    pub fn parse(spec: &str, base_dir: &Path) -> Self {
+        match spec.strip_prefix("builtin:") {
+            Some(name) => DocRef::Builtin(name.to_owned()),
+            None => DocRef::File(base_dir.join(spec)),
+        }
+    }
+
+    /// Opens the document (an unknown builtin name is an error naming `field`).
+    pub fn open(&self, origin: &Origin, field: &str) -> Result<Document, ConfigError> {
+        match self {
+            DocRef::File(p) => Document::read(p),
+            DocRef::Builtin(name) => {
+                let (name, text) = super::builtin::files()
+                    .find(|(n, _)| n == name)
+                    .ok_or_else(|| {
+                        let known: Vec<&str> = super::builtin::files().map(|(n, _)| n).collect();
+                        ConfigError::new(
+                            origin,
+                            field,
+                            format!("no embedded document {name:?}; known: {}", known.join(", ")),
+                        )
+                    })?;
+                Ok(Document {
+                    origin: Origin::Builtin(name),
+                    text: text.to_owned(),
+                })
+            }
+        }
+    }
+}
+
+/// The four documents the controller stack is built from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct VehicleDocs {
+    pub params: DocRef,
+    pub thrusters: DocRef,
+    pub control: DocRef,
+    pub mpc: DocRef,
+}
+
+/// Links and identity.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkConfig {
+    pub autopilot: String,
+    pub operator: Option<String>,
+    pub system_id: u8,
+    pub component_id: u8,
+    pub heartbeat_wait_s: f64,
+    pub stream_reassert_s: f64,
+    pub signing_key_file: Option<PathBuf>,
+}
+
+/// Output mode and the checks on what the autopilot reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutputConfig {
+    pub mode: OutputMode,
+    pub neutral_hold_s: f64,
+    pub servo_mismatch_limit: u32,
+    pub servo_tolerance_us: u16,
+}
+
+/// Setpoint limits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Envelope {
+    pub max_depth_m: f64,
+    pub min_depth_m: f64,
+    pub max_radius_m: f64,
+    pub max_speed_m_s: f64,
+    pub max_vertical_speed_m_s: f64,
+    pub max_yaw_rate_rad_s: f64,
+}
+
+/// Telemetry recording; `None` dir disables it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TelemetryConfig {
+    pub dir: Option<PathBuf>,
+    pub max_file_bytes: u64,
+    pub keep_files: u32,
+}
+
+/// The validated daemon configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DaemonConfig {
+    pub origin: Origin,
+    pub vehicle: VehicleDocs,
+    pub link: LinkConfig,
+    pub output: OutputConfig,
+    pub rate_hz: f64,
+    pub controller: ControllerKind,
+    pub failsafe: FailsafeLimits,
+    pub envelope: Envelope,
+    /// The `[estimate]` table, resolved by the estimator's own settings type.
+    pub estimate: toml::Table,
+    pub state_file: PathBuf,
+    pub telemetry: TelemetryConfig,
+}
+
+/// Command-line overrides applied on top of the file before validation.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    pub autopilot: Option<String>,
+    pub operator: Option<String>,
+    pub state_file: Option<PathBuf>,
+    pub telemetry_dir: Option<String>,
+}
+
+/// Loads `path` (or the embedded default) and applies `overrides`.
+pub fn load(path: Option<&Path>, overrides: &Overrides) -> Result<DaemonConfig, ConfigError> {
+    let doc = Document::load(path, "rovctl.toml")?;
+    let raw: RawDaemonFile = doc.parse()?;
+    let base = path
+        .and_then(Path::parent)
+        .map(Path::to_owned)
+        .unwrap_or_default();
+    resolve(raw, &doc.origin, &base, overrides)
+}
+
+fn check_int(
+    origin: &Origin,
+    field: &str,
+    value: i64,
+    lo: i64,
+    hi: i64,
+) -> Result<i64, ConfigError> {
+    if (lo..=hi).contains(&value) {
+        Ok(value)
+    } else {
+        Err(ConfigError::new(
+            origin,
+            field,
+            format!("{value} is outside the allowed range [{lo}, {hi}]"),
+        ))
+    }
+}
+
+fn non_empty(s: &str) -> Option<String> {
+    let t = s.trim();
+    (!t.is_empty()).then(|| t.to_owned())
+}
+
+/// Validates every field of `raw`.
+pub fn resolve(
+    mut raw: RawDaemonFile,
+    o: &Origin,
+    base: &Path,
+    ov: &Overrides,
+) -> Result<DaemonConfig, ConfigError> {
+    if let Some(a) = &ov.autopilot {
+        raw.link.autopilot = a.clone();
+    }
+    if let Some(a) = &ov.operator {
+        raw.link.operator = a.clone();
+    }
+    if let Some(d) = &ov.telemetry_dir {
+        raw.telemetry.dir = d.clone();
+    }
+    let l = &raw.link;
+    let autopilot = non_empty(&l.autopilot).ok_or_else(|| {
+        ConfigError::new(
+            o,
+            "link.autopilot",
+            "empty; give an address such as tcpout:127.0.0.1:5760",
+        )
+    })?;
+    let link = LinkConfig {
+        autopilot,
+        operator: non_empty(&l.operator),
+        system_id: check_int(o, "link.system_id", l.system_id, 1, 255)? as u8,
+        component_id: check_int(o, "link.component_id", l.component_id, 1, 255)? as u8,
+        heartbeat_wait_s: check_range(
+            o,
+            "link.heartbeat_wait_s",
+            l.heartbeat_wait_s,
+            0.1,
+            600.0,
+            "s",
+        )?,
+        stream_reassert_s: check_range(
+            o,
+            "link.stream_reassert_s",
+            l.stream_reassert_s,
+            1.0,
+            600.0,
+            "s",
+        )?,
+        signing_key_file: non_empty(&l.signing_key_file).map(|p| base.join(p)),
+    };
+    let out = &raw.output;
+    let output = OutputConfig {
+        mode: out.mode,
+        neutral_hold_s: check_range(
+            o,
+            "output.neutral_hold_s",
+            out.neutral_hold_s,
+            0.5,
+            10.0,
+            "s",
+        )?,
+        servo_mismatch_limit: check_int(
+            o,
+            "output.servo_mismatch_limit",
+            out.servo_mismatch_limit,
+            1,
+            1000,
+        )? as u32,
+        servo_tolerance_us: check_int(
+            o,
+            "output.servo_tolerance_us",
+            out.servo_tolerance_us,
+            0,
+            100,
+        )? as u16,
+    };
+    let f = &raw.failsafe;
+    let failsafe = FailsafeLimits {
+        telemetry_max_age_s: check_range(
+            o,
+            "failsafe.telemetry_max_age_s",
+            f.telemetry_max_age_s,
+            0.05,
+            5.0,
+            "s",
+        )?,
+        autopilot_timeout_s: check_range(
+            o,
+            "failsafe.autopilot_timeout_s",
+            f.autopilot_timeout_s,
+            0.5,
+            30.0,
+            "s",
+        )?,
+        operator_timeout_s: check_range(
+            o,
+            "failsafe.operator_timeout_s",
+            f.operator_timeout_s,
+            0.5,
+            600.0,
+            "s",
+        )?,
+        operator_lost_action: f.operator_lost_action,
+        operator_lost_hold_s: check_range(
+            o,
+            "failsafe.operator_lost_hold_s",
+            f.operator_lost_hold_s,
+            0.0,
+            3600.0,
+            "s",
+        )?,
+        servo_mismatch_limit: output.servo_mismatch_limit,
+    };
+    let e = &raw.envelope;
+    let envelope = Envelope {
+        max_depth_m: check_range(o, "envelope.max_depth_m", e.max_depth_m, 0.0, 300.0, "m")?,
+        min_depth_m: check_range(o, "envelope.min_depth_m", e.min_depth_m, 0.0, 300.0, "m")?,
+        max_radius_m: check_range(
+            o,
+            "envelope.max_radius_m",
+            e.max_radius_m,
+            0.0,
+            10_000.0,
+            "m",
+        )?,
+        max_speed_m_s: check_range(
+            o,
+            "envelope.max_speed_m_s",
+            e.max_speed_m_s,
+            0.01,
+            2.0,
+            "m/s",
+        )?,
+        max_vertical_speed_m_s: check_range(
+            o,
+            "envelope.max_vertical_speed_m_s",
+            e.max_vertical_speed_m_s,
+            0.01,
+            2.0,
+            "m/s",
+        )?,
+        max_yaw_rate_rad_s: check_range(
+            o,
+            "envelope.max_yaw_rate_deg_s",
+            e.max_yaw_rate_deg_s,
+            1.0,
+            180.0,
+            "deg/s",
+        )?
+        .to_radians(),
+    };
+    if envelope.min_depth_m > envelope.max_depth_m {
+        return Err(ConfigError::new(
+            o,
+            "envelope.min_depth_m",
+            format!(
+                "{} is deeper than envelope.max_depth_m = {}",
+                envelope.min_depth_m, envelope.max_depth_m
+            ),
+        ));
+    }
+    let t = &raw.telemetry;
+    let telemetry = TelemetryConfig {
+        dir: non_empty(&t.dir).map(|d| base.join(d)),
+        max_file_bytes: (check_range(
+            o,
+            "telemetry.max_file_mb",
+            t.max_file_mb,
+            0.1,
+            10_000.0,
+            "MB",
+        )? * 1e6) as u64,
+        keep_files: check_int(o, "telemetry.keep_files", t.keep_files, 1, 1000)? as u32,
+    };
+    let state_file = match &ov.state_file {
+        Some(p) => p.clone(),
+        None => base.join(
+            non_empty(&raw.state.file)
+                .ok_or_else(|| ConfigError::new(o, "state.file", "empty; give a writable path"))?,
+        ),
+    };
+    let v = &raw.vehicle;
+    Ok(DaemonConfig {
+        origin: o.clone(),
+        vehicle: VehicleDocs {
+            params: DocRef::parse(&v.params, base),
+            thrusters: DocRef::parse(&v.thrusters, base),
+            control: DocRef::parse(&v.control, base),
+            mpc: DocRef::parse(&v.mpc, base),
+        },
+        link,
+        output,
+        rate_hz: check_range(o, "control.rate_hz", raw.control.rate_hz, 1.0, 100.0, "Hz")?,
+        controller: raw.control.controller,
+        failsafe,
+        envelope,
+        estimate: raw.estimate,
+        state_file,
+        telemetry,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<DaemonConfig, ConfigError> {
+        let doc = Document {
+            origin: Origin::Builtin("test.toml"),
+            text: text.to_owned(),
+        };
+        let raw: RawDaemonFile = doc.parse()?;
+        resolve(raw, &doc.origin, Path::new(""), &Overrides::default())
+    }
+
+    #[test]
+    fn shipped_file_equals_the_defaults() {
+        let shipped = load(None, &Overrides::default()).unwrap();
+        let empty = parse("").unwrap();
+        assert_eq!(
+            DaemonConfig {
+                origin: empty.origin.clone(),
+                ..shipped
+            },
+            empty
+        );
+    }
+
+    #[test]
+    fn out_of_range_names_field_and_range() {
+        let err = parse("[failsafe]\ntelemetry_max_age_s = 9.0\n").unwrap_err();
+        assert_eq!(err.field, "failsafe.telemetry_max_age_s");
+        assert!(err.message.contains("[0.05, 5]"), "{err}");
+    }
+
+    #[test]
+    fn unknown_field_is_an_error_naming_the_line() {
+        let err = parse("[link]\nautopilto = \"udpin:0.0.0.0:1\"\n").unwrap_err();
+        assert_eq!(err.field, "line 2");
+        assert!(err.message.contains("autopilto"), "{err}");
+    }
+
+    #[test]
+    fn bad_enum_is_an_error() {
+        let err = parse("[output]\nmode = \"yolo\"\n").unwrap_err();
+        assert!(err.message.contains("deadman"), "{err}");
+    }
+
+    #[test]
+    fn command_line_overrides_win() {
+        let doc = Document {
+            origin: Origin::Builtin("t"),
+            text: String::new(),
+        };
+        let ov = Overrides {
+            autopilot: Some("tcpout:127.0.0.1:5760".into()),
+            ..Default::default()
+        };
+        let cfg = resolve(doc.parse().unwrap(), &doc.origin, Path::new(""), &ov).unwrap();
+        assert_eq!(cfg.link.autopilot, "tcpout:127.0.0.1:5760");
+    }
+
+    #[test]
+    fn servo_functions_per_mode() {
+        assert_eq!(OutputMode::Deadman.servo_function(0), 94.0);
+        assert_eq!(OutputMode::Deadman.servo_function(7), 101.0);
+        assert_eq!(OutputMode::Passthrough.servo_function(7), 58.0);
+    }
+}

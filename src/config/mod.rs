@@ -119,7 +119,7 @@ impl Document {
         toml::from_str(&self.text).map_err(|e| {
             let line = e
                 .span()
-                .map(|s| format!("line {}", self.text[..s.start].lines().count().max(1)))
+                .map(|s| format!("line {}", self.text[..s.start].matches('\n').count() + 1))
                 .unwrap_or_else(|| "-".to_owned());
             ConfigError::new(&self.origin, line, e.message().to_owned())
         })

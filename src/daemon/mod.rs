@@ -1,1 +1,4 @@
-//! `daemon`: see the architecture table in README.md. (Being written.)
+//! The daemon: the 20 Hz loop, failsafes, start-up and shutdown. (Being written.)
+
+pub mod state_file;
+pub mod supervisor;
