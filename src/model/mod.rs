@@ -1,15 +1,36 @@
-//! Fossen 6-DOF equations of motion of the BlueROV2 Heavy (Handbook of Marine Craft Hydrodynamics and
-//! Motion Control, 2011, ch. 3, 6, 7).
+//! Fossen 6-DOF equations of motion of the BlueROV2 Heavy (T. I. Fossen, Handbook of Marine Craft
+//! Hydrodynamics and Motion Control, Wiley 2011, ch. 2–4, 6 and 8).
 //!
 //! State x = [ν; η] ∈ R¹²: ν = [u v w p q r] in the body frame (x forward, y starboard, z down),
 //! η = [x y z φ θ ψ] in NED with zyx Euler angles. The equations of motion are
 //!
 //! ```text
-//! M ν̇ + C_RB(ν) ν + C_A(ν_r) ν_r + D(ν_r) ν_r + g(η) = τ + τ_ext,    η̇ = J(η) ν,
-//! M = M_RB + M_A,  ν_r = ν − ν_c  (ν_c: current in the body frame, ν̇_c ≈ 0)
+//! M_RB ν̇ + C_RB(ν) ν + M_A ν̇_r + C_A(ν_r) ν_r + D(ν_r) ν_r + g(η) = τ + τ_ext,    η̇ = J(η) ν,
+//! M = M_RB + M_A,  ν_r = ν − ν_c,  ν̇_c = [ν_c1 × ω; 0]
 //! ```
 //!
-//! One short function per matrix, named after its symbol. (API contract: bodies being written.)
+//! ν_c is the current in the body frame of a current that is constant and irrotational in NED
+//! (ν_c = [Rᵀ v_c; 0], [`current_body`]); it is held fixed over one step, but its body-frame rate from
+//! the vehicle's own rotation is kept (Fossen 2011, §8.3), so a vehicle drifting with the water stays at
+//! rest relative to it while it turns. Solved for the acceleration:
+//! ν̇ = M⁻¹ (τ + τ_ext − C_RB(ν)ν − C_A(ν_r)ν_r − D(ν_r)ν_r − g(η) + M_A ν̇_c).
+//!
+//! Layout: [`kinematics`] (R_zyx, T_zyx, J, S), [`kinetics`] (M_RB, C_RB, C_A, D, g, one short function
+//! per symbol), `dynamics` (f(x, τ) and its analytic Jacobians), `integrate` (Euler and RK4 steps and
+//! the exact Jacobians of those discrete maps). Everything the control loop calls works on static
+//! nalgebra matrices and never allocates. Angles in η are not wrapped by a step (the map stays smooth
+//! for the MPC's linearisation); use [`wrap_pi`] where a bounded angle is needed.
+
+mod dynamics;
+mod integrate;
+pub mod kinematics;
+pub mod kinetics;
+
+pub use kinematics::{current_body, j, nu_c_dot, rotation_zyx, smtrx, t_zyx, COS_THETA_MIN};
+pub use kinetics::{
+    c_a, c_rb, coriolis_jacobian, coriolis_wrench, d, damping_jacobian, damping_wrench, g,
+    g_jacobian, m2c, m_rb, potential_energy_j,
+};
 
 use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3, Vector6};
 
@@ -44,10 +65,11 @@ pub struct VehicleParams {
     pub d_quad: Vector6<f64>,
 }
 
-/// Everything outside the vehicle that enters f(x, τ).
+/// Everything outside the vehicle that enters f(x, τ), held constant over one step.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Environment {
-    /// Current velocity ν_c in the body frame (m/s, rad/s); see [`current_body`].
+    /// Current velocity ν_c in the body frame (m/s; angular part unused), of a current constant in NED:
+    /// compute it with [`current_body`] from the present η at every step.
     pub nu_c: Vector6<f64>,
     /// External wrench τ_ext (tether, contact, modelling error) in the body frame (N, N m).
     pub tau_ext: Vector6<f64>,
@@ -71,78 +93,18 @@ pub struct Vehicle {
     pub m_inv: Matrix6<f64>,
 }
 
+/// Why a parameter set cannot make a [`Vehicle`].
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ModelError {
     #[error("mass matrix M = M_RB + M_A is not symmetric positive definite")]
     MassNotPositiveDefinite,
-}
-
-impl Vehicle {
-    /// Builds the constant matrices; fails when M is not symmetric positive definite.
-    pub fn new(params: VehicleParams) -> Result<Self, ModelError> {
-        let _ = params;
-        todo!()
-    }
-
-    /// ẋ = f(x, τ) = [M⁻¹(τ + τ_ext − C_RB(ν)ν − C_A(ν_r)ν_r − D(ν_r)ν_r − g(η)); J(η)ν].
-    pub fn xdot(&self, x: &State, tau: &Vector6<f64>, env: &Environment) -> State {
-        let _ = (x, tau, env);
-        todo!()
-    }
-
-    /// One step of length `dt_s` with τ held constant over the step.
-    pub fn step(
-        &self,
-        x: &State,
-        tau: &Vector6<f64>,
-        env: &Environment,
-        dt_s: f64,
-        method: Integrator,
-    ) -> State {
-        let _ = (x, tau, env, dt_s, method);
-        todo!()
-    }
-
-    /// Analytic Jacobians of the continuous dynamics at (x, τ): (∂f/∂x, ∂f/∂τ).
-    pub fn jacobians(
-        &self,
-        x: &State,
-        tau: &Vector6<f64>,
-        env: &Environment,
-    ) -> (Matrix12, Matrix12x6) {
-        let _ = (x, tau, env);
-        todo!()
-    }
-
-    /// Jacobians of the discrete map x⁺ = step(x, τ): (A = ∂x⁺/∂x, B = ∂x⁺/∂τ), exact for the chosen
-    /// integrator (chain rule through the RK4 stages).
-    pub fn discrete_jacobians(
-        &self,
-        x: &State,
-        tau: &Vector6<f64>,
-        env: &Environment,
-        dt_s: f64,
-        method: Integrator,
-    ) -> (Matrix12, Matrix12x6) {
-        let _ = (x, tau, env, dt_s, method);
-        todo!()
-    }
-
-    /// Restoring wrench g(η) of this vehicle.
-    pub fn g(&self, eta: &Vector6<f64>) -> Vector6<f64> {
-        g(
-            self.params.weight_n,
-            self.params.buoyancy_n,
-            &self.params.r_g_m,
-            &self.params.r_b_m,
-            eta,
-        )
-    }
-
-    /// Kinetic energy ½ νᵀ M ν (J).
-    pub fn kinetic_energy_j(&self, nu: &Vector6<f64>) -> f64 {
-        0.5 * nu.dot(&(self.m * nu))
-    }
+    #[error("{0} is not symmetric")]
+    NotSymmetric(&'static str),
+    #[error("{field}: {message}")]
+    InvalidParameter {
+        field: &'static str,
+        message: &'static str,
+    },
 }
 
 /// ν of a state.
@@ -161,42 +123,6 @@ pub fn state(nu: &Vector6<f64>, eta: &Vector6<f64>) -> State {
     x.fixed_rows_mut::<6>(0).copy_from(nu);
     x.fixed_rows_mut::<6>(6).copy_from(eta);
     x
-}
-
-/// Body-frame current ν_c = [Rᵀ v_c; 0] for a current `v_c_ned` (m/s) given in NED.
-pub fn current_body(eta: &Vector6<f64>, v_c_ned: &Vector3<f64>) -> Vector6<f64> {
-    let _ = (eta, v_c_ned);
-    todo!()
-}
-
-/// Restoring forces and moments g(η) (Fossen 2011, eq. 4.6), full nonlinear form.
-pub fn g(
-    weight_n: f64,
-    buoyancy_n: f64,
-    r_g: &Vector3<f64>,
-    r_b: &Vector3<f64>,
-    eta: &Vector6<f64>,
-) -> Vector6<f64> {
-    let _ = (weight_n, buoyancy_n, r_g, r_b, eta);
-    todo!()
-}
-
-/// Rotation matrix R_zyx(φ, θ, ψ): body → NED.
-pub fn rotation_zyx(phi: f64, theta: f64, psi: f64) -> Matrix3<f64> {
-    let _ = (phi, theta, psi);
-    todo!()
-}
-
-/// Euler-rate transform T_zyx(φ, θ): Θ̇ = T ω, guarded near θ = ±90°.
-pub fn t_zyx(phi: f64, theta: f64) -> Matrix3<f64> {
-    let _ = (phi, theta);
-    todo!()
-}
-
-/// J(η) = diag(R_zyx, T_zyx).
-pub fn j(eta: &Vector6<f64>) -> Matrix6<f64> {
-    let _ = eta;
-    todo!()
 }
 
 /// Wraps an angle to (−π, π].
