@@ -14,7 +14,7 @@
 
 use nalgebra::{SMatrix, Vector6};
 
-use super::kinematics::{self, eta_dot_jacobian_eta, nu_c_dot, rotation_zyx, smtrx, t_zyx};
+use super::kinematics::{eta_dot_jacobian_eta, nu_c_dot, smtrx, EulerTrig};
 use super::kinetics::{self, split};
 use super::{
     eta, nu, Environment, Matrix12, Matrix12x6, ModelError, State, Vehicle, VehicleParams,
@@ -55,7 +55,7 @@ impl Vehicle {
     fn net_wrench(
         &self,
         nu: &Vector6<f64>,
-        eta: &Vector6<f64>,
+        trig: &EulerTrig,
         tau: &Vector6<f64>,
         env: &Environment,
     ) -> Vector6<f64> {
@@ -65,7 +65,7 @@ impl Vehicle {
             - kinetics::coriolis_wrench(&self.m_rb, nu)
             - kinetics::coriolis_wrench(&self.m_a, &nu_r)
             - kinetics::damping_wrench(&p.d_lin, &p.d_quad, &nu_r)
-            - self.g(eta)
+            - kinetics::restoring(p.weight_n, p.buoyancy_n, &p.r_g_m, &p.r_b_m, trig)
             + self.m_a * nu_c_dot(&env.nu_c, nu)
     }
 
@@ -77,16 +77,17 @@ impl Vehicle {
         tau: &Vector6<f64>,
         env: &Environment,
     ) -> Vector6<f64> {
-        self.m_inv * self.net_wrench(nu, eta, tau, env)
+        self.m_inv * self.net_wrench(nu, &EulerTrig::of(eta), tau, env)
     }
 
     /// ẋ = f(x, τ) = [M⁻¹(τ + τ_ext − C_RB(ν)ν − C_A(ν_r)ν_r − D(ν_r)ν_r − g(η) + M_A ν̇_c); J(η)ν].
     pub fn xdot(&self, x: &State, tau: &Vector6<f64>, env: &Environment) -> State {
         let (nu, eta) = (nu(x), eta(x));
-        let nu_dot = self.nu_dot(&nu, &eta, tau, env);
+        let trig = EulerTrig::of(&eta);
+        let nu_dot = self.m_inv * self.net_wrench(&nu, &trig, tau, env);
         let (nu1, nu2) = split(&nu);
-        let p_dot = rotation_zyx(eta[3], eta[4], eta[5]) * nu1;
-        let theta_dot = t_zyx(eta[3], eta[4]) * nu2;
+        let p_dot = trig.rotation() * nu1;
+        let theta_dot = trig.euler_rate_transform() * nu2;
         let mut xd = State::zeros();
         xd.fixed_rows_mut::<6>(0).copy_from(&nu_dot);
         xd.fixed_rows_mut::<3>(6).copy_from(&p_dot);
@@ -126,10 +127,10 @@ impl Vehicle {
             .copy_from(&(self.m_inv * dw_dnu));
         jac.fixed_view_mut::<6, 6>(0, 6)
             .copy_from(&(self.m_inv * dw_deta));
-        jac.fixed_view_mut::<6, 6>(6, 0)
-            .copy_from(&kinematics::j(&eta));
+        let trig = EulerTrig::of(&eta);
+        jac.fixed_view_mut::<6, 6>(6, 0).copy_from(&trig.j());
         jac.fixed_view_mut::<6, 6>(6, 6)
-            .copy_from(&eta_dot_jacobian_eta(&eta, &nu));
+            .copy_from(&eta_dot_jacobian_eta(&trig, &nu));
         jac
     }
 
@@ -167,7 +168,7 @@ impl Vehicle {
         env: &Environment,
     ) -> Vector6<f64> {
         let (nu, eta) = (nu(x), eta(x));
-        self.m * nu_dot - self.net_wrench(&nu, &eta, &Vector6::zeros(), env)
+        self.m * nu_dot - self.net_wrench(&nu, &EulerTrig::of(&eta), &Vector6::zeros(), env)
     }
 
     /// Kinetic energy ½ νᵀ M ν (J).

@@ -18,29 +18,96 @@ pub fn smtrx(a: &Vector3<f64>) -> Matrix3<f64> {
 
 /// Rotation matrix R_zyx(φ, θ, ψ) = R_z(ψ) R_y(θ) R_x(φ): body → NED (Fossen 2011, eq. 2.18).
 pub fn rotation_zyx(phi: f64, theta: f64, psi: f64) -> Matrix3<f64> {
-    let (sphi, cphi) = phi.sin_cos();
-    let (sth, cth) = theta.sin_cos();
-    let (spsi, cpsi) = psi.sin_cos();
-    Matrix3::new(
-        cpsi * cth,
-        -spsi * cphi + cpsi * sth * sphi,
-        spsi * sphi + cpsi * cphi * sth,
-        spsi * cth,
-        cpsi * cphi + sphi * sth * spsi,
-        -cpsi * sphi + sth * spsi * cphi,
-        -sth,
-        cth * sphi,
-        cth * cphi,
-    )
+    EulerTrig::new(phi, theta, psi).rotation()
+}
+
+/// Sines and cosines of the Euler angles, taken once per evaluation of f(x, τ) and shared by R, T and g.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct EulerTrig {
+    pub sphi: f64,
+    pub cphi: f64,
+    pub sth: f64,
+    pub cth: f64,
+    pub spsi: f64,
+    pub cpsi: f64,
+}
+
+impl EulerTrig {
+    pub fn new(phi: f64, theta: f64, psi: f64) -> Self {
+        let (sphi, cphi) = phi.sin_cos();
+        let (sth, cth) = theta.sin_cos();
+        let (spsi, cpsi) = psi.sin_cos();
+        Self {
+            sphi,
+            cphi,
+            sth,
+            cth,
+            spsi,
+            cpsi,
+        }
+    }
+
+    pub fn of(eta: &Vector6<f64>) -> Self {
+        Self::new(eta[3], eta[4], eta[5])
+    }
+
+    /// R_zyx (Fossen 2011, eq. 2.18).
+    pub fn rotation(&self) -> Matrix3<f64> {
+        let Self {
+            sphi,
+            cphi,
+            sth,
+            cth,
+            spsi,
+            cpsi,
+        } = *self;
+        Matrix3::new(
+            cpsi * cth,
+            -spsi * cphi + cpsi * sth * sphi,
+            spsi * sphi + cpsi * cphi * sth,
+            spsi * cth,
+            cpsi * cphi + sphi * sth * spsi,
+            -cpsi * sphi + sth * spsi * cphi,
+            -sth,
+            cth * sphi,
+            cth * cphi,
+        )
+    }
+
+    /// J(η) = diag(R_zyx, T_zyx).
+    pub fn j(&self) -> Matrix6<f64> {
+        let mut jm = Matrix6::zeros();
+        jm.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation());
+        jm.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&self.euler_rate_transform());
+        jm
+    }
+
+    /// T_zyx with the guarded cos θ (see [`t_zyx`]).
+    pub fn euler_rate_transform(&self) -> Matrix3<f64> {
+        let (sphi, cphi) = (self.sphi, self.cphi);
+        let (cth, _) = guard_cos(self.cth, self.sth);
+        let tth = self.sth / cth;
+        Matrix3::new(
+            1.0,
+            sphi * tth,
+            cphi * tth,
+            0.0,
+            cphi,
+            -sphi,
+            0.0,
+            sphi / cth,
+            cphi / cth,
+        )
+    }
 }
 
 /// cos θ kept at least [`COS_THETA_MIN`] away from zero, sign kept (+ at exactly zero), and its
 /// derivative with respect to θ (zero inside the clamp, where the guarded value is constant).
-fn guarded_cos(theta: f64) -> (f64, f64) {
-    let c = theta.cos();
-    if c.abs() >= COS_THETA_MIN {
-        (c, -theta.sin())
-    } else if c.is_sign_negative() {
+fn guard_cos(cth: f64, sth: f64) -> (f64, f64) {
+    if cth.abs() >= COS_THETA_MIN {
+        (cth, -sth)
+    } else if cth.is_sign_negative() {
         (-COS_THETA_MIN, 0.0)
     } else {
         (COS_THETA_MIN, 0.0)
@@ -50,36 +117,18 @@ fn guarded_cos(theta: f64) -> (f64, f64) {
 /// Euler-rate transform T_zyx(φ, θ), Θ̇ = T ω (Fossen 2011, §2.2.1), with |cos θ| clamped to
 /// [`COS_THETA_MIN`] near θ = ±90° so it is finite everywhere.
 pub fn t_zyx(phi: f64, theta: f64) -> Matrix3<f64> {
-    let (sphi, cphi) = phi.sin_cos();
-    let (cth, _) = guarded_cos(theta);
-    let tth = theta.sin() / cth;
-    Matrix3::new(
-        1.0,
-        sphi * tth,
-        cphi * tth,
-        0.0,
-        cphi,
-        -sphi,
-        0.0,
-        sphi / cth,
-        cphi / cth,
-    )
+    EulerTrig::new(phi, theta, 0.0).euler_rate_transform()
 }
 
 /// J(η) = diag(R_zyx, T_zyx), η̇ = J(η) ν (Fossen 2011, §2.2.1, 6-DOF kinematic equations).
 pub fn j(eta: &Vector6<f64>) -> Matrix6<f64> {
-    let mut jm = Matrix6::zeros();
-    jm.fixed_view_mut::<3, 3>(0, 0)
-        .copy_from(&rotation_zyx(eta[3], eta[4], eta[5]));
-    jm.fixed_view_mut::<3, 3>(3, 3)
-        .copy_from(&t_zyx(eta[3], eta[4]));
-    jm
+    EulerTrig::of(eta).j()
 }
 
 /// Body-frame current ν_c = [Rᵀ v_c; 0] for a current `v_c_ned` (m/s) given in NED. The current is
 /// irrotational, so its angular part is zero (Fossen 2011, §8.3).
 pub fn current_body(eta: &Vector6<f64>, v_c_ned: &Vector3<f64>) -> Vector6<f64> {
-    let v_c_body = rotation_zyx(eta[3], eta[4], eta[5]).transpose() * v_c_ned;
+    let v_c_body = EulerTrig::of(eta).rotation().transpose() * v_c_ned;
     Vector6::new(v_c_body.x, v_c_body.y, v_c_body.z, 0.0, 0.0, 0.0)
 }
 
@@ -96,11 +145,15 @@ pub fn nu_c_dot(nu_c: &Vector6<f64>, nu: &Vector6<f64>) -> Vector6<f64> {
 /// Position rows: R = R_z R_y R_x, so ∂R/∂φ ν₁ = R (e₁ × ν₁), ∂R/∂θ ν₁ = R_z R_y (e₂ × R_x ν₁) and
 /// ∂R/∂ψ ν₁ = e₃ × (R ν₁). Euler-rate rows: derivatives of φ̇ = p + (q sφ + r cφ) tθ,
 /// θ̇ = q cφ − r sφ, ψ̇ = (q sφ + r cφ)/cθ, using the same guarded cos θ as [`t_zyx`].
-pub(crate) fn eta_dot_jacobian_eta(eta: &Vector6<f64>, nu: &Vector6<f64>) -> Matrix6<f64> {
-    let (phi, theta, psi) = (eta[3], eta[4], eta[5]);
-    let (sphi, cphi) = phi.sin_cos();
-    let (sth, cth_raw) = theta.sin_cos();
-    let (spsi, cpsi) = psi.sin_cos();
+pub(crate) fn eta_dot_jacobian_eta(trig: &EulerTrig, nu: &Vector6<f64>) -> Matrix6<f64> {
+    let EulerTrig {
+        sphi,
+        cphi,
+        sth,
+        cth: cth_raw,
+        spsi,
+        cpsi,
+    } = *trig;
     let nu1 = Vector3::new(nu[0], nu[1], nu[2]);
     let (q, r) = (nu[4], nu[5]);
 
@@ -117,7 +170,7 @@ pub(crate) fn eta_dot_jacobian_eta(eta: &Vector6<f64>, nu: &Vector6<f64>) -> Mat
     jac.fixed_view_mut::<3, 1>(0, 4).copy_from(&d_theta);
     jac.fixed_view_mut::<3, 1>(0, 5).copy_from(&d_psi);
 
-    let (cth, dcth) = guarded_cos(theta);
+    let (cth, dcth) = guard_cos(cth_raw, sth);
     let tth = sth / cth;
     let dtth = (cth_raw * cth - sth * dcth) / (cth * cth);
     let dsec = -dcth / (cth * cth);

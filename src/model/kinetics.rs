@@ -16,7 +16,7 @@
 
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
-use super::kinematics::smtrx;
+use super::kinematics::{smtrx, EulerTrig};
 
 /// Rigid-body mass matrix about the CO with the CG at r_G (Fossen 2011, eq. 3.44):
 /// M_RB = [[m I₃, −m S(r_G)], [m S(r_G), I_b]], I_b the inertia about the CO. With principal axes this is
@@ -128,9 +128,24 @@ pub fn g(
     r_b: &Vector3<f64>,
     eta: &Vector6<f64>,
 ) -> Vector6<f64> {
-    let (w, b) = (weight_n, buoyancy_n);
-    let (sphi, cphi) = eta[3].sin_cos();
-    let (sth, cth) = eta[4].sin_cos();
+    restoring(weight_n, buoyancy_n, r_g, r_b, &EulerTrig::of(eta))
+}
+
+/// g(η) of eq. 4.6 from the precomputed sines and cosines.
+pub(crate) fn restoring(
+    w: f64,
+    b: f64,
+    r_g: &Vector3<f64>,
+    r_b: &Vector3<f64>,
+    trig: &EulerTrig,
+) -> Vector6<f64> {
+    let EulerTrig {
+        sphi,
+        cphi,
+        sth,
+        cth,
+        ..
+    } = *trig;
     Vector6::new(
         (w - b) * sth,
         -(w - b) * cth * sphi,
