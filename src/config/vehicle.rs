@@ -103,6 +103,14 @@ pub fn load(path: Option<&Path>) -> Result<VehicleParams, ConfigError> {
     from_document(&Document::load(path, DEFAULT)?)
 }
 
+/// Loads a vehicle file (or the embedded default) and builds the [`Vehicle`] from it; the parameters
+/// were already checked to make one, so the only errors are configuration errors.
+pub fn load_vehicle(path: Option<&Path>) -> Result<Vehicle, ConfigError> {
+    let params = load(path)?;
+    let origin = path.map_or(Origin::Builtin(DEFAULT), |p| Origin::File(p.to_owned()));
+    Vehicle::new(params).map_err(|e| ConfigError::new(&origin, "-", e.to_string()))
+}
+
 /// Loads an embedded vehicle by name: `"bluerov2-heavy-wu2018.toml"` or `"bluerov2-heavy-wu2018"`.
 pub fn load_builtin(name: &str) -> Result<VehicleParams, ConfigError> {
     let wanted = name.strip_suffix(".toml").unwrap_or(name);

@@ -127,10 +127,25 @@ pub fn state(nu: &Vector6<f64>, eta: &Vector6<f64>) -> State {
 
 /// Wraps an angle to (−π, π].
 pub fn wrap_pi(angle_rad: f64) -> f64 {
-    let a = (angle_rad + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::TAU / 2.0);
+    let a = (angle_rad + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
     if a == 0.0 {
         std::f64::consts::PI
     } else {
         a - std::f64::consts::PI
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::wrap_pi;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn wrap_pi_maps_into_the_half_open_interval() {
+        assert_eq!(wrap_pi(PI), PI);
+        assert_eq!(wrap_pi(-PI), PI);
+        assert!((wrap_pi(1.5 * PI) + 0.5 * PI).abs() < 1e-15);
+        assert!((wrap_pi(-7.0 * PI + 0.25) - (PI + 0.25 - 2.0 * PI)).abs() < 1e-12);
+        assert!((wrap_pi(0.3) - 0.3).abs() < 1e-15);
     }
 }
