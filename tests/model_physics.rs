@@ -113,7 +113,7 @@ fn coriolis_matrices_are_skew_symmetric_and_do_no_work() {
 
 #[test]
 fn c_rb_matches_newton_euler_about_the_co() {
-    // Newton–Euler about the CO with the CG at r_g (Fossen 2011, §3.3): the velocity terms are
+    // Newton–Euler about the CO with the CG at r_g (Fossen 2011, ch. 3): the velocity terms are
     // m (ω × v + ω × (ω × r_g)) and ω × I_b ω + m r_g × (ω × v).
     let mut r = rng();
     let p = coupled(&mut r);
@@ -135,7 +135,7 @@ fn c_rb_matches_newton_euler_about_the_co() {
 
 #[test]
 fn c_a_of_a_diagonal_added_mass_is_fossens_explicit_form() {
-    // Fossen 2011, §6.3.1, diagonal M_A = −diag(X_u̇, Y_v̇, Z_ẇ, K_ṗ, M_q̇, N_ṙ), written out.
+    // Fossen 2011, ch. 6, diagonal M_A = −diag(X_u̇, Y_v̇, Z_ẇ, K_ṗ, M_q̇, N_ṙ), written out.
     let p = set_a();
     let a = p.added_mass.diagonal();
     let (xu, yv, zw, kp, mq, nr) = (-a[0], -a[1], -a[2], -a[3], -a[4], -a[5]);
@@ -188,8 +188,9 @@ fn free_tumbling_conserves_kinetic_energy_and_kirchhoff_integrals() {
     let env = Environment::default();
     let zero = Vector6::zeros();
 
-    // Kirchhoff's equations M ν̇ = −C(ν)ν with p = Mν conserve ½νᵀMν, |p₁| and p₁·p₂ (Fossen 2011,
-    // §6.3; Lamb, Hydrodynamics, §126).
+    // Kirchhoff's equations M ν̇ = −C(ν)ν with p = Mν conserve ½νᵀMν, |p₁| and p₁·p₂ (the classical
+    // integrals of a rigid body moving through ideal fluid): ṗ₁ = p₁ × ν₂ keeps |p₁|, and
+    // d(p₁·p₂)/dt = (p₁ × ν₂)·p₂ − p₁·(ν₂ × p₂) = 0.
     let p0 = v.m * nu0;
     let (e0, p1_0, p12_0) = (
         v.kinetic_energy_j(&nu0),

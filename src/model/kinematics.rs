@@ -11,7 +11,7 @@ use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 /// if the pitch were that far from vertical. Entries of T_zyx are then bounded by 1 / `COS_THETA_MIN`.
 pub const COS_THETA_MIN: f64 = 1e-3;
 
-/// Skew-symmetric cross-product matrix S(a), S(a) b = a × b (Fossen 2011, §2.1; `Smtrx` in gnc.py).
+/// Skew-symmetric cross-product matrix S(a), S(a) b = a × b (Fossen 2011, ch. 2; `Smtrx` in gnc.py).
 pub fn smtrx(a: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -a.z, a.y, a.z, 0.0, -a.x, -a.y, a.x, 0.0)
 }

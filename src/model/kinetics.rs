@@ -11,7 +11,7 @@
 //! ```
 //!
 //! It is skew-symmetric for every symmetric M, so it holds with a CG offset (M = M_RB from r_G) and
-//! with a full symmetric added-mass matrix (M = M_A, §6.3.1) alike. With p = [p₁; p₂] = M ν it gives
+//! with a full symmetric added-mass matrix (M = M_A, Fossen 2011 ch. 6) alike. With p = [p₁; p₂] = M ν it gives
 //! the Kirchhoff form C(ν) ν = [ν₂ × p₁; ν₁ × p₁ + ν₂ × p₂], which is what is evaluated.
 
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
@@ -51,7 +51,7 @@ pub fn c_rb(m_rb: &Matrix6<f64>, nu: &Vector6<f64>) -> Matrix6<f64> {
     m2c(m_rb, nu)
 }
 
-/// Hydrodynamic Coriolis–centripetal matrix C_A(ν_r) = m2c(M_A, ν_r) (Fossen 2011, §6.3.1): skew-symmetric
+/// Hydrodynamic Coriolis–centripetal matrix C_A(ν_r) = m2c(M_A, ν_r) (Fossen 2011, ch. 6): skew-symmetric
 /// for any symmetric M_A, diagonal or full. (The design note's eq. 6 is not.)
 pub fn c_a(m_a: &Matrix6<f64>, nu_r: &Vector6<f64>) -> Matrix6<f64> {
     m2c(m_a, nu_r)
@@ -93,7 +93,7 @@ pub fn coriolis_jacobian(m: &Matrix6<f64>, nu: &Vector6<f64>) -> Matrix6<f64> {
     jac
 }
 
-/// Damping matrix D(ν_r) = D_L + D_NL(ν_r) = diag(d_lin) + diag(d_quad ∘ |ν_r|) (Fossen 2011, §6.4;
+/// Damping matrix D(ν_r) = D_L + D_NL(ν_r) = diag(d_lin) + diag(d_quad ∘ |ν_r|) (Fossen 2011, ch. 6;
 /// the design note's eqs. 7–8), from the positive magnitudes −X_u, −X_u|u|, ….
 pub fn d(d_lin: &Vector6<f64>, d_quad: &Vector6<f64>, nu_r: &Vector6<f64>) -> Matrix6<f64> {
     Matrix6::from_diagonal(&(d_lin + d_quad.component_mul(&nu_r.abs())))
