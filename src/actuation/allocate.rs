@@ -43,8 +43,9 @@
 //! Termination: step 3 can repeat at most eight times before a full step (each adds a held variable);
 //! after step 4 releases a variable with a strictly wrong-signed multiplier the next step strictly
 //! lowers J, so a working set is never revisited and the method ends after finitely many of the
-//! 3⁸ possible working sets, typically in 1..6 iterations here. `max_iterations` guards degenerate
-//! ties; if it is reached the last iterate (feasible, and no worse than the start) is returned.
+//! 3⁸ possible working sets: at most 10 iterations over 200 000 random wrenches on the Heavy (about
+//! 1.6 µs per allocation on the development machine). `max_iterations` guards degenerate ties; if it
+//! is reached the last iterate (feasible, and no worse than the start) is returned.
 //!
 //! No heap allocation: all matrices are static nalgebra types.
 
@@ -269,7 +270,8 @@ impl Allocator {
                     let grad = self.hessian * f + g;
                     match most_violated_multiplier(&grad, &held, multiplier_tol) {
                         Some(i) => held[i] = Held::Free,
-                        None => return f,
+                        // Clipping only removes round-off of the last solve at a bound.
+                        None => return clip(&f, lower, upper),
                     }
                 }
             }

@@ -382,3 +382,96 @@ fn bad_table(voltage_v: f64, message: &str) -> ActuationError {
         message: message.to_owned(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A synthetic table: zero within ±`band_us` of neutral, then linear with `slope` N/µs (reverse at
+    /// 3/4 of it), so its inverse is known in closed form.
+    fn linear_table(voltage_v: f64, band_us: f64, slope: f64) -> T200Table {
+        let mut thrust_n = [0.0; GRID_LEN];
+        for (k, f) in thrust_n.iter_mut().enumerate() {
+            let d = grid_pwm_us(k) - 1500.0;
+            *f = if d > band_us {
+                slope * (d - band_us)
+            } else if d < -band_us {
+                0.75 * slope * (d + band_us)
+            } else {
+                0.0
+            };
+        }
+        T200Table {
+            voltage_v,
+            thrust_n,
+            current_a: [1.0; GRID_LEN],
+        }
+    }
+
+    #[test]
+    fn envelope_flattens_dips_outwards_from_neutral() {
+        let mut t = linear_table(16.0, 20.0, 0.1);
+        t.thrust_n[150] = t.thrust_n[149] - 0.05; // forward dip
+        t.thrust_n[20] = t.thrust_n[21] + 0.05; // reverse dip
+        let m = monotone_envelope(&t.thrust_n);
+        assert_eq!(m[150], t.thrust_n[149]);
+        assert_eq!(m[20], t.thrust_n[21]);
+        assert!(m.windows(2).all(|w| w[0] <= w[1]));
+        // Untouched elsewhere.
+        assert_eq!(m[151], t.thrust_n[151]);
+        assert_eq!(m[19], t.thrust_n[19]);
+    }
+
+    #[test]
+    fn inverse_of_a_linear_curve_is_exact() {
+        let curves = T200Curves::from_tables(vec![linear_table(16.0, 20.0, 0.1)]).unwrap();
+        let at = curves.at_voltage(16.0);
+        // Forward: F = 0.1 (p − 1520) ⇒ p = 1520 + 10 F.
+        for f in [0.5, 1.0, 12.34, 30.0] {
+            assert!((at.pwm_exact_us(f) - (1520.0 + 10.0 * f)).abs() < 1e-9);
+            assert!((at.force_n(at.pwm_exact_us(f)) - f).abs() < 1e-9);
+        }
+        // Reverse: F = 0.075 (p − 1480) ⇒ p = 1480 + F / 0.075.
+        for f in [-0.5, -7.5, -20.0] {
+            assert!((at.pwm_exact_us(f) - (1480.0 + f / 0.075)).abs() < 1e-9);
+        }
+        // Just outside the band, rounding goes away from neutral.
+        assert_eq!(at.pwm_us(0.001), 1521);
+        assert_eq!(at.pwm_us(-0.001), 1479);
+        assert_eq!(at.pwm_us(0.0), 1500);
+    }
+
+    #[test]
+    fn voltage_blend_weights_and_clamping() {
+        let curves = T200Curves::from_tables(vec![
+            linear_table(20.0, 20.0, 0.2),
+            linear_table(10.0, 20.0, 0.1),
+        ])
+        .unwrap();
+        assert_eq!(curves.voltages_v(), &[10.0, 20.0]);
+        // 12.5 V is a quarter of the way: slope 0.125.
+        assert!((curves.force_n(1600.0, 12.5) - 0.125 * 80.0).abs() < 1e-12);
+        assert_eq!(curves.force_n(1600.0, 5.0), curves.force_n(1600.0, 10.0));
+        assert_eq!(
+            curves.force_n(1600.0, f64::NAN),
+            curves.force_n(1600.0, 10.0)
+        );
+        assert_eq!(curves.force_n(1600.0, 99.0), curves.force_n(1600.0, 20.0));
+    }
+
+    #[test]
+    fn tables_that_break_the_rules_are_rejected() {
+        let mut t = linear_table(16.0, 20.0, 0.1);
+        t.thrust_n[100] = 0.01;
+        assert!(T200Curves::from_tables(vec![t]).is_err());
+        let mut t = linear_table(16.0, 20.0, 0.1);
+        t.thrust_n[180] = -1.0;
+        assert!(T200Curves::from_tables(vec![t]).is_err());
+        let mut t = linear_table(16.0, 20.0, 0.1);
+        t.current_a[3] = f64::NAN;
+        assert!(T200Curves::from_tables(vec![t]).is_err());
+        let twice = vec![linear_table(16.0, 20.0, 0.1), linear_table(16.0, 20.0, 0.2)];
+        assert!(T200Curves::from_tables(twice).is_err());
+        assert!(T200Curves::from_tables(vec![]).is_err());
+    }
+}
