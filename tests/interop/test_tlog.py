@@ -2,19 +2,26 @@
 """Read a .tlog written by rovctl with pymavlink, the reference MAVLink implementation.
 
     python tests/interop/test_tlog.py FILE [--sample]
+    python tests/interop/test_tlog.py [--rovctl target/release/rovctl]
+
 
 Always checked: pymavlink's tlog reader (mavutil.mavlink_connection on a .tlog file) parses every frame
 (no BAD_DATA, no bytes skipped), every timestamp lies between 2015 and 2100 and the timestamps never go
 backwards. With --sample, FILE must be the output of `cargo run --release --example write_tlog -- FILE`
 and the exact message sequence, types, senders, field values and timestamps of that pattern are checked
 (recomputed here from the pattern's description in examples/write_tlog.rs, not read from Rust).
+Without FILE (the form .ci/run uses) the sample is written first by the write_tlog example binary that
+`cargo test --release` builds next to rovctl (BIN_DIR/examples/write_tlog), or by `cargo run --release
+--example write_tlog` when that binary is missing, into a temporary file, and checked with --sample.
 
 Exit status 0 when everything holds, 1 otherwise (2 for bad usage or a missing pymavlink).
 """
 
 import argparse
 import os
+import subprocess
 import sys
+import tempfile
 
 os.environ.setdefault("MAVLINK20", "1")  # parse MAVLink 2 frames with the ardupilotmega dialect
 
@@ -101,20 +108,25 @@ def check_sample(msgs, errors):
                 errors.append(f"{where} ({mtype}): {name} = {got!r}, expected {value!r}")
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("file")
-    ap.add_argument("--sample", action="store_true",
-                    help="FILE is the output of examples/write_tlog.rs: check its exact content")
-    args = ap.parse_args()
-    if not os.path.isfile(args.file):
-        print(f"test_tlog.py: {args.file}: no such file", file=sys.stderr)
-        return 2
+def write_sample(rovctl, path):
+    """Run the write_tlog example into path; True on success."""
+    example = os.path.join(os.path.dirname(os.path.abspath(rovctl)), "examples", "write_tlog")
+    if os.access(example, os.X_OK):
+        cmd = [example, path]
+    else:
+        cmd = ["cargo", "run", "--quiet", "--release", "--example", "write_tlog", "--", path]
+    result = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        print(f"test_tlog.py: {' '.join(cmd)} failed:\n{result.stdout}{result.stderr}", file=sys.stderr)
+        return False
+    return True
 
-    msgs, bad = read(args.file)
+
+def check_file(path, sample):
+    msgs, bad = read(path)
     errors = []
     check_generic(msgs, bad, errors)
-    if args.sample:
+    if sample:
         check_sample(msgs, errors)
 
     counts = {}
@@ -126,11 +138,31 @@ def main():
             print("FAIL " + e)
         if len(errors) > 20:
             print(f"... and {len(errors) - 20} more")
-        print(f"test_tlog.py: {args.file}: {len(errors)} problems ({summary})")
+        print(f"test_tlog.py: {path}: {len(errors)} problems ({summary})")
         return 1
     span = msgs[-1]._timestamp - msgs[0]._timestamp
-    print(f"test_tlog.py: {args.file}: ok, {len(msgs)} messages over {span:.3f} s ({summary})")
+    print(f"test_tlog.py: {path}: ok, {len(msgs)} messages over {span:.3f} s ({summary})")
     return 0
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("file", nargs="?", help="a .tlog to check; without it the sample is written and checked")
+    ap.add_argument("--sample", action="store_true",
+                    help="FILE is the output of examples/write_tlog.rs: check its exact content")
+    ap.add_argument("--rovctl", default="target/release/rovctl",
+                    help="the rovctl binary; the write_tlog example is looked for next to it")
+    args = ap.parse_args()
+    if args.file is not None:
+        if not os.path.isfile(args.file):
+            print(f"test_tlog.py: {args.file}: no such file", file=sys.stderr)
+            return 2
+        return check_file(args.file, args.sample)
+    with tempfile.TemporaryDirectory(prefix="rovctl-tlog-") as tmp:
+        path = os.path.join(tmp, "sample.tlog")
+        if not write_sample(args.rovctl, path):
+            return 1
+        return check_file(path, True)
 
 
 if __name__ == "__main__":
