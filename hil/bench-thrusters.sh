@@ -52,7 +52,7 @@ cat <<EOF
 ================================================================================
  PROPS-OFF THRUSTER BENCH TEST
  This arms the vehicle and spins each thruster in turn (up to $max_delta us from neutral).
- - Every propeller is removed (a T200 at +-100 us still cuts fingers).
+ - Every propeller is removed: the sweep spins the motors, and a propeller left on cuts.
  - Hands, cables and tools are clear of every thruster.
  - The vehicle is on a stand; the battery or bench supply can be cut at once.
  Type the phrase exactly to go on:  $phrase
