@@ -71,17 +71,21 @@ pub struct RecorderSettings {
     pub queue_len: usize,
     /// Longest time a recorded byte waits in the writer's buffer before it is written to the file (s).
     pub flush_interval_s: f64,
+    /// Longest wait, when recording stops, for the writer to write out what is queued (s). A writer stuck in
+    /// a hung write (NFS, a dying SD card) is left behind after this, so it can never hold up a shutdown.
+    pub close_timeout_s: f64,
 }
 
 impl Default for RecorderSettings {
     /// 64 MiB files, 8 old ones kept (≈ 0.6 GB at most), 4096 records queued (≈ 1.2 MB of frames: seconds
-    /// of a stalled SD card at a few hundred frames per second), flushed every 0.25 s.
+    /// of a stalled SD card at a few hundred frames per second), flushed every 0.25 s, 2 s to close.
     fn default() -> Self {
         Self {
             max_file_bytes: 64 * 1024 * 1024,
             keep_files: 8,
             queue_len: 4096,
             flush_interval_s: 0.25,
+            close_timeout_s: 2.0,
         }
     }
 }
@@ -126,6 +130,12 @@ impl RecorderSettings {
             return Err(invalid(
                 "flush_interval_s",
                 format!("{} is outside 0.001..=60", self.flush_interval_s),
+            ));
+        }
+        if !(self.close_timeout_s.is_finite() && (0.0..=60.0).contains(&self.close_timeout_s)) {
+            return Err(invalid(
+                "close_timeout_s",
+                format!("{} is outside 0..=60", self.close_timeout_s),
             ));
         }
         Ok(())
@@ -459,6 +469,9 @@ struct Recorder<R: Record> {
     tx: Option<SyncSender<R>>,
     counters: Arc<Counters>,
     writer: Option<JoinHandle<()>>,
+    /// Disconnects when the writer thread ends (its sender is dropped with the thread's closure).
+    writer_done: Option<Receiver<()>>,
+    close_timeout: Duration,
 }
 
 impl<R: Record> Recorder<R> {
@@ -481,9 +494,13 @@ impl<R: Record> Recorder<R> {
         let counters = Arc::new(Counters::default());
         let flush = Duration::from_secs_f64(settings.flush_interval_s);
         let writer_counters = Arc::clone(&counters);
+        let (done_tx, done_rx) = mpsc::channel::<()>();
         let writer = std::thread::Builder::new()
             .name(thread_name.to_string())
-            .spawn(move || run_writer(rx, file, writer_counters, flush))
+            .spawn(move || {
+                let _done = done_tx;
+                run_writer(rx, file, writer_counters, flush);
+            })
             .map_err(|e| TelemetryError::Writer {
                 path: path.to_path_buf(),
                 message: e.to_string(),
@@ -493,6 +510,8 @@ impl<R: Record> Recorder<R> {
             tx: Some(tx),
             counters,
             writer: Some(writer),
+            writer_done: Some(done_rx),
+            close_timeout: Duration::from_secs_f64(settings.close_timeout_s),
         })
     }
 
@@ -514,9 +533,22 @@ impl<R: Record> Recorder<R> {
         }
     }
 
-    /// Close the queue, let the writer drain it and flush, and wait for it.
+    /// Close the queue, let the writer drain it and flush, and wait for it, at most `close_timeout`.
     fn close(&mut self) -> Result<RecorderStats, TelemetryError> {
         self.tx = None;
+        if let Some(done) = self.writer_done.take() {
+            if let Err(RecvTimeoutError::Timeout) = done.recv_timeout(self.close_timeout) {
+                // Detach: the thread ends with the process; what it still holds is lost, not waited for.
+                self.writer = None;
+                return Err(TelemetryError::Writer {
+                    path: self.path.clone(),
+                    message: format!(
+                        "still writing {:.1} s after recording stopped: left behind",
+                        self.close_timeout.as_secs_f64()
+                    ),
+                });
+            }
+        }
         if let Some(writer) = self.writer.take() {
             writer.join().map_err(|_| TelemetryError::Writer {
                 path: self.path.clone(),

@@ -394,3 +394,54 @@ fn full_queue_drops_instead_of_blocking() {
     );
     assert_eq!(read, accepted * HEARTBEAT_RECORD_BYTES);
 }
+
+/// A writer stuck in a write must not hold up the shutdown: `finish` gives up after `close_timeout_s`.
+#[cfg(unix)]
+#[test]
+fn stuck_writer_does_not_hold_up_finish() {
+    use std::sync::mpsc;
+    let dir = test_dir("stuckclose");
+    let fifo = dir.join("stuck.tlog");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+    if !made.map(|s| s.success()).unwrap_or(false) {
+        eprintln!("mkfifo not available: skipping");
+        return;
+    }
+    let (go_tx, go_rx) = mpsc::channel::<()>();
+    let reader_path = fifo.clone();
+    let reader = std::thread::spawn(move || {
+        let mut f = fs::File::open(&reader_path).unwrap();
+        go_rx.recv().unwrap();
+        let mut all = Vec::new();
+        f.read_to_end(&mut all).unwrap();
+    });
+    let settings = RecorderSettings {
+        queue_len: 16,
+        close_timeout_s: 0.2,
+        ..RecorderSettings::default()
+    };
+    let rec = TlogRecorder::create(&fifo, &settings).unwrap();
+    // Offer until the writer is stuck: the pipe (64 kB) and the BufWriter are full, and a long run of
+    // offers is refused without a single one getting through.
+    let mut refused_in_a_row = 0u32;
+    let mut k = 0u64;
+    while refused_in_a_row < 200_000 && k < 50_000_000 {
+        if rec.record_message(T0_US + k, DAEMON, &heartbeat()) {
+            refused_in_a_row = 0;
+        } else {
+            refused_in_a_row += 1;
+            std::thread::yield_now();
+        }
+        k += 1;
+    }
+    assert!(refused_in_a_row >= 200_000, "the writer never got stuck");
+    let err = rec
+        .finish()
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(err.contains("left behind"), "{err}");
+    // let the abandoned writer finish so the test leaves no blocked thread behind
+    go_tx.send(()).unwrap();
+    reader.join().unwrap();
+}
