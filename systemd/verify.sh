@@ -32,6 +32,10 @@ if [[ ! -x "$binary" ]]; then
     echo "systemd/verify.sh: $binary is not an executable" >&2
     exit 2
 fi
+# systemd wants an absolute path
+if [[ "$binary" != /* ]]; then
+    binary="$(cd "$(dirname "$binary")" && pwd)/$(basename "$binary")"
+fi
 
 grep -q "^ExecStart=$installed run " "$unit" || { echo "systemd/verify.sh: ExecStart does not run $installed" >&2; exit 1; }
 grep -q "^ExecStopPost=$installed neutral " "$unit" || { echo "systemd/verify.sh: ExecStopPost does not run '$installed neutral'" >&2; exit 1; }
