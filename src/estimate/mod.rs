@@ -1,1 +1,526 @@
-//! `estimate`: see the architecture table in README.md. (Being written.)
+//! State estimation: ArduSub's telemetry (and a DVL when fitted) fused into x = [ν; η] by an
+//! extended Kalman filter, with each source's age and which degrees of freedom can be trusted.
+//!
+//! # Process model: kinematic, not the vehicle model
+//! ν̇ = w (a body-velocity random walk driven by white acceleration) and η̇ = J(η)ν (the exact
+//! kinematics), see [`ekf`]. The Fossen model is deliberately not the predictor: its hydrodynamic
+//! coefficients are uncertain (the two published parameter sets for the Heavy disagree by factors),
+//! the tether, currents and the thrust actually delivered are unknown, and a wrong model biases the
+//! estimate exactly when the controller needs it. The measurements observe the velocities almost
+//! directly (body rates at the ATTITUDE rate, DVL or NED velocity, depth rate), so the dynamics add
+//! little; the random walk's spectral density says how fast velocity may change between samples and
+//! nothing else. The commanded wrench is not fed through M⁻¹ for the same reason: it would pull the
+//! velocity estimate toward what the thrusters were asked for, not what the vehicle did (tethered,
+//! resting on the bottom, or saturated).
+//!
+//! # One EKF over all twelve states
+//! Attitude and translation couple through R_zyx(Θ): dead reckoning integrates R v, and
+//! LOCAL_POSITION_NED measures R v. A single 12-state EKF carries the heading uncertainty into the
+//! dead-reckoned position covariance instead of pretending heading is exact; at this size a
+//! prediction step is a few 12×12 products on the stack. Angles are on the circle: ψ lives in
+//! (−π, π], angle innovations are wrapped, so crossing ±π is not a jump.
+//!
+//! # Measurement models
+//! | source | measures | h(x) |
+//! |---|---|---|
+//! | ATTITUDE | φ θ ψ p q r | the states (angle innovations wrapped) |
+//! | SCALED_PRESSURE2 | z = (p − p₀)/(ρ g) | z |
+//! | LOCAL_POSITION_NED | x y, NED velocity | x y, R_zyx(Θ) v |
+//! | VISION_POSITION_DELTA | body velocity Δ/Δt at the DVL | v + ω × r_dvl |
+//!
+//! LOCAL_POSITION_NED's z is not fused: ArduSub derives it from the same pressure sensor with its own
+//! origin, and fusing both would fight over the offset. The DVL's average velocity over its interval
+//! is applied at the sample's time.
+//!
+//! # Horizontal frame
+//! Without LOCAL_POSITION_NED the horizontal position is dead reckoned from the first DVL sample,
+//! taken as the origin ([`HorizontalFrame::DeadReckoning`]). The first LOCAL_POSITION_NED, and the
+//! first after it was silent beyond its timeout (ArduSub's EKF may have reset its origin), re-anchor
+//! x, y in ArduSub's frame ([`HorizontalFrame::LocalPosition`]); each re-anchoring increments
+//! [`Estimate::xy_resets`] so the controller can move its setpoint instead of lunging.
+//!
+//! # Validity
+//! A source is fresh while its newest sample is no older than its timeout. φ θ ψ p q r need ATTITUDE;
+//! z needs depth (with p₀ known); x, y need a horizontal frame and either LOCAL_POSITION_NED or the DVL
+//! with ATTITUDE; u, v need the DVL, or LOCAL_POSITION_NED with ATTITUDE; w also accepts depth with
+//! ATTITUDE (ż ≈ w near level). The controller holds only the valid DOFs (depth and heading with
+//! ATTITUDE and depth alone).
+//!
+//! Time is always the caller's value (monotonic seconds); nothing here reads a clock or allocates in
+//! [`Estimator::update`], [`Estimator::predict_to`] or [`Estimator::estimate`].
+
+pub mod depth;
+pub mod ekf;
+pub mod measurement;
+pub mod settings;
+
+use nalgebra::{SMatrix, SVector, Vector3, Vector6};
+
+use crate::model::{self, State};
+use depth::SurfacePressure;
+use ekf::{idx, Ekf};
+pub use measurement::{Measurement, Rejected, RejectionCounts, Sensor};
+pub use settings::EstimatorSettings;
+
+/// One value per measurement source.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PerSensor<T> {
+    pub attitude: T,
+    pub depth: T,
+    pub local_position: T,
+    pub dvl: T,
+    pub altitude: T,
+}
+
+impl<T: Copy> PerSensor<T> {
+    /// The value for `sensor`.
+    pub fn get(&self, sensor: Sensor) -> T {
+        match sensor {
+            Sensor::Attitude => self.attitude,
+            Sensor::Depth => self.depth,
+            Sensor::LocalPosition => self.local_position,
+            Sensor::Dvl => self.dvl,
+            Sensor::Altitude => self.altitude,
+        }
+    }
+
+    fn get_mut(&mut self, sensor: Sensor) -> &mut T {
+        match sensor {
+            Sensor::Attitude => &mut self.attitude,
+            Sensor::Depth => &mut self.depth,
+            Sensor::LocalPosition => &mut self.local_position,
+            Sensor::Dvl => &mut self.dvl,
+            Sensor::Altitude => &mut self.altitude,
+        }
+    }
+}
+
+/// Which degrees of freedom of η = [x y z φ θ ψ] and ν = [u v w p q r] may be used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ValidDofs {
+    pub eta: [bool; 6],
+    pub nu: [bool; 6],
+}
+
+impl ValidDofs {
+    /// Nothing valid.
+    pub const NONE: ValidDofs = ValidDofs {
+        eta: [false; 6],
+        nu: [false; 6],
+    };
+
+    /// x and y both valid.
+    pub fn horizontal_position(&self) -> bool {
+        self.eta[0] && self.eta[1]
+    }
+
+    /// z valid.
+    pub fn depth(&self) -> bool {
+        self.eta[2]
+    }
+
+    /// φ, θ, ψ valid.
+    pub fn attitude(&self) -> bool {
+        self.eta[3] && self.eta[4] && self.eta[5]
+    }
+}
+
+/// Frame of the horizontal position x, y.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HorizontalFrame {
+    /// No horizontal reference yet: x, y meaningless.
+    None,
+    /// Dead reckoned from the DVL, origin where the first DVL sample arrived.
+    DeadReckoning,
+    /// ArduSub's local NED frame (LOCAL_POSITION_NED), dead reckoned through its gaps.
+    LocalPosition,
+}
+
+/// The estimate at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// The instant (s, caller's clock).
+    pub t_s: f64,
+    /// x = [ν; η] (model::State layout); ψ in (−π, π].
+    pub x: State,
+    /// Diagonal of the covariance P (units of each state, squared).
+    pub variance: State,
+    /// Which DOFs are valid.
+    pub valid: ValidDofs,
+    /// Age of each source's newest accepted sample (s); `None`: never received since start or reset.
+    pub age_s: PerSensor<Option<f64>>,
+    /// Each source no older than its timeout.
+    pub fresh: PerSensor<bool>,
+    /// Altitude above the bottom (m) while fresh.
+    pub altitude_m: Option<f64>,
+    /// Surface pressure p₀ once configured or calibrated (Pa).
+    pub surface_pressure_pa: Option<f64>,
+    /// Frame of x, y.
+    pub horizontal_frame: HorizontalFrame,
+    /// Times x, y were re-anchored to a new frame (first DVL, first or returning LOCAL_POSITION_NED).
+    pub xy_resets: u32,
+}
+
+impl Estimate {
+    /// ν = [u v w p q r].
+    pub fn nu(&self) -> Vector6<f64> {
+        model::nu(&self.x)
+    }
+
+    /// η = [x y z φ θ ψ].
+    pub fn eta(&self) -> Vector6<f64> {
+        model::eta(&self.x)
+    }
+
+    /// Standard deviation of each state.
+    pub fn std_dev(&self) -> State {
+        self.variance.map(|v| v.max(0.0).sqrt())
+    }
+}
+
+/// The state estimator. Feed it every measurement with [`update`](Self::update); read it with
+/// [`estimate`](Self::estimate) at the control instant.
+#[derive(Debug, Clone)]
+pub struct Estimator {
+    settings: EstimatorSettings,
+    ekf: Ekf,
+    /// Filter time (s); `None` before the first measurement or prediction.
+    t_s: Option<f64>,
+    /// Time of each source's newest accepted sample (s).
+    last_s: PerSensor<Option<f64>>,
+    altitude_m: f64,
+    surface: SurfacePressure,
+    frame: HorizontalFrame,
+    xy_resets: u32,
+    rejections: RejectionCounts,
+    resets: u64,
+    /// Spectral densities of ν̇ (process noise).
+    q_nu: Vector6<f64>,
+}
+
+impl Estimator {
+    /// A new estimator knowing nothing. `settings` should have passed [`EstimatorSettings::validate`].
+    pub fn new(settings: EstimatorSettings) -> Self {
+        let q_lin = settings.linear_accel_noise_m_s2.powi(2);
+        let q_ang = settings.angular_accel_noise_rad_s2.powi(2);
+        Self {
+            surface: SurfacePressure::from_settings(&settings),
+            settings,
+            ekf: Ekf::unknown(),
+            t_s: None,
+            last_s: PerSensor::default(),
+            altitude_m: 0.0,
+            frame: HorizontalFrame::None,
+            xy_resets: 0,
+            rejections: RejectionCounts::default(),
+            resets: 0,
+            q_nu: Vector6::new(q_lin, q_lin, q_lin, q_ang, q_ang, q_ang),
+        }
+    }
+
+    /// The settings in use.
+    pub fn settings(&self) -> &EstimatorSettings {
+        &self.settings
+    }
+
+    /// Refused measurements since start, by reason.
+    pub fn rejections(&self) -> &RejectionCounts {
+        &self.rejections
+    }
+
+    /// Times the filter became non-finite and was reset (should stay 0).
+    pub fn resets(&self) -> u64 {
+        self.resets
+    }
+
+    /// Filter time (s).
+    pub fn time_s(&self) -> Option<f64> {
+        self.t_s
+    }
+
+    /// Fuses one measurement. A refused one is counted and leaves the estimate as it was (apart from
+    /// the prediction to its time, which any later call would make anyway).
+    pub fn update(&mut self, m: &Measurement) -> Result<(), Rejected> {
+        let result = self.try_update(m);
+        if let Err(r) = &result {
+            self.rejections.count(r);
+        }
+        if !self.ekf.is_finite() {
+            self.reset();
+        }
+        result
+    }
+
+    fn try_update(&mut self, m: &Measurement) -> Result<(), Rejected> {
+        measurement::check(m, &self.settings)?;
+        let sensor = m.sensor();
+        let t_s = m.t_s();
+        self.check_timing(sensor, t_s)?;
+        // Samples slightly behind the filter (another source advanced it) are fused at filter time.
+        self.predict_to(t_s);
+        let was_fresh = self.is_fresh(sensor, t_s);
+        match *m {
+            Measurement::Attitude {
+                rpy_rad, pqr_rad_s, ..
+            } => self.fuse_attitude(&rpy_rad, &pqr_rad_s)?,
+            Measurement::Depth { pressure_pa, .. } => self.fuse_pressure(pressure_pa)?,
+            Measurement::LocalPosition {
+                pos_ned_m,
+                vel_ned_m_s,
+                ..
+            } => self.fuse_local_position(&pos_ned_m, &vel_ned_m_s, was_fresh)?,
+            Measurement::DvlDelta {
+                dt_s, delta_body_m, ..
+            } => self.fuse_dvl(&(Vector3::from(delta_body_m) / dt_s))?,
+            Measurement::Altitude { altitude_m, .. } => self.altitude_m = altitude_m,
+        }
+        *self.last_s.get_mut(sensor) = Some(t_s);
+        Ok(())
+    }
+
+    /// Refuses a sample older than the source's previous one, or older than its timeout relative to
+    /// the filter time.
+    fn check_timing(&self, sensor: Sensor, t_s: f64) -> Result<(), Rejected> {
+        if let Some(last_s) = self.last_s.get(sensor) {
+            if t_s < last_s {
+                return Err(Rejected::OutOfOrder {
+                    sensor,
+                    t_s,
+                    last_s,
+                });
+            }
+        }
+        if let Some(now_s) = self.t_s {
+            let timeout_s = sensor.timeout_s(&self.settings);
+            let age_s = now_s - t_s;
+            if age_s > timeout_s {
+                return Err(Rejected::Stale {
+                    sensor,
+                    age_s,
+                    timeout_s,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The source's newest sample is no older than its timeout at `now_s`.
+    fn is_fresh(&self, sensor: Sensor, now_s: f64) -> bool {
+        self.last_s
+            .get(sensor)
+            .is_some_and(|last| now_s - last <= sensor.timeout_s(&self.settings))
+    }
+
+    /// Advances the filter to `t_s` under the process model. Earlier times and non-finite values
+    /// are ignored: the filter never runs backwards.
+    pub fn predict_to(&mut self, t_s: f64) {
+        if !t_s.is_finite() {
+            return;
+        }
+        match self.t_s {
+            None => self.t_s = Some(t_s),
+            Some(now_s) if t_s > now_s => {
+                self.ekf.predict(t_s - now_s, &self.q_nu);
+                self.t_s = Some(t_s);
+                if !self.ekf.is_finite() {
+                    self.reset();
+                }
+            }
+            Some(_) => {}
+        }
+    }
+
+    /// The estimate at `now_s`, predicted forward from the filter time without changing the filter.
+    pub fn estimate(&self, now_s: f64) -> Estimate {
+        let mut ekf = self.ekf;
+        let t_s = match self.t_s {
+            Some(filter_s) if now_s.is_finite() && now_s > filter_s => {
+                ekf.predict(now_s - filter_s, &self.q_nu);
+                now_s
+            }
+            Some(filter_s) if !now_s.is_finite() => filter_s,
+            _ => now_s,
+        };
+        let mut age_s = PerSensor::<Option<f64>>::default();
+        let mut fresh = PerSensor::<bool>::default();
+        for sensor in Sensor::ALL {
+            let age = self.last_s.get(sensor).map(|last| (t_s - last).max(0.0));
+            *age_s.get_mut(sensor) = age;
+            *fresh.get_mut(sensor) = age.is_some_and(|a| a <= sensor.timeout_s(&self.settings));
+        }
+        let finite = ekf.is_finite();
+        let valid = if finite {
+            self.valid_dofs(&fresh)
+        } else {
+            ValidDofs::NONE
+        };
+        Estimate {
+            t_s,
+            x: if finite { ekf.x } else { State::zeros() },
+            variance: if finite {
+                ekf.p.diagonal()
+            } else {
+                State::repeat(ekf::VARIANCE_MAX)
+            },
+            valid,
+            age_s,
+            fresh,
+            altitude_m: fresh.altitude.then_some(self.altitude_m),
+            surface_pressure_pa: self.surface.known_pa(),
+            horizontal_frame: self.frame,
+            xy_resets: self.xy_resets,
+        }
+    }
+
+    /// The validity rules of the module doc.
+    fn valid_dofs(&self, fresh: &PerSensor<bool>) -> ValidDofs {
+        let att = fresh.attitude;
+        let depth = fresh.depth && self.surface.known_pa().is_some();
+        let lpos = fresh.local_position;
+        let dvl = fresh.dvl;
+        let xy = self.frame != HorizontalFrame::None && (lpos || (dvl && att));
+        let uv = dvl || (lpos && att);
+        let w = uv || (depth && att);
+        ValidDofs {
+            eta: [xy, xy, depth, att, att, att],
+            nu: [uv, uv, w, att, att, att],
+        }
+    }
+
+    /// Forgets the filter and every source (not p₀) after the filter became non-finite.
+    fn reset(&mut self) {
+        self.ekf = Ekf::unknown();
+        self.last_s = PerSensor::default();
+        self.frame = HorizontalFrame::None;
+        self.resets = self.resets.saturating_add(1);
+        tracing::error!(
+            "estimate: filter became non-finite; reset, all DOFs invalid until sources return"
+        );
+    }
+
+    fn correct<const M: usize>(
+        &mut self,
+        sensor: Sensor,
+        y: &SVector<f64, M>,
+        h: &SMatrix<f64, M, 12>,
+        r_var: &SVector<f64, M>,
+    ) -> Result<(), Rejected> {
+        if self.ekf.correct(y, h, r_var) {
+            Ok(())
+        } else {
+            Err(Rejected::Numerical { sensor })
+        }
+    }
+
+    /// ATTITUDE: φ θ ψ and p q r measured directly; angle innovations on the circle.
+    fn fuse_attitude(&mut self, rpy_rad: &[f64; 3], pqr_rad_s: &[f64; 3]) -> Result<(), Rejected> {
+        let x = &self.ekf.x;
+        let mut y = SVector::<f64, 6>::zeros();
+        let mut h = SMatrix::<f64, 6, 12>::zeros();
+        for k in 0..3 {
+            y[k] = model::wrap_pi(rpy_rad[k] - x[idx::PHI + k]);
+            h[(k, idx::PHI + k)] = 1.0;
+            y[3 + k] = pqr_rad_s[k] - x[idx::P + k];
+            h[(3 + k, idx::P + k)] = 1.0;
+        }
+        let a = self.settings.attitude_std_rad.powi(2);
+        let w = self.settings.rate_std_rad_s.powi(2);
+        self.correct(
+            Sensor::Attitude,
+            &y,
+            &h,
+            &SVector::<f64, 6>::new(a, a, a, w, w, w),
+        )
+    }
+
+    /// Depth: z = (p − p₀)/(ρ g); while p₀ is being calibrated the sample only feeds the calibration.
+    fn fuse_pressure(&mut self, pressure_pa: f64) -> Result<(), Rejected> {
+        self.surface.calibrate(pressure_pa, &self.settings)?;
+        let Some(p0_pa) = self.surface.known_pa() else {
+            return Ok(());
+        };
+        let rho_g = self.settings.water_density_kg_m3 * self.settings.gravity_m_s2;
+        let z_m = depth::depth_from_pressure_m(
+            pressure_pa,
+            p0_pa,
+            self.settings.water_density_kg_m3,
+            self.settings.gravity_m_s2,
+        );
+        let mut h = SMatrix::<f64, 1, 12>::zeros();
+        h[idx::Z] = 1.0;
+        let r = (self.settings.pressure_std_pa / rho_g).powi(2);
+        let y = SVector::<f64, 1>::new(z_m - self.ekf.x[idx::Z]);
+        self.correct(Sensor::Depth, &y, &h, &SVector::<f64, 1>::new(r))
+    }
+
+    /// LOCAL_POSITION_NED: x, y directly (re-anchored when the source was not fresh), and the NED
+    /// velocity R_zyx(Θ) v with its Jacobian in v and Θ.
+    fn fuse_local_position(
+        &mut self,
+        pos_ned_m: &[f64; 3],
+        vel_ned_m_s: &[f64; 3],
+        was_fresh: bool,
+    ) -> Result<(), Rejected> {
+        let r_pos = self.settings.local_position_std_m.powi(2);
+        if !was_fresh || self.frame != HorizontalFrame::LocalPosition {
+            self.ekf.reinitialise(idx::X, &pos_ned_m[..2], r_pos);
+            self.frame = HorizontalFrame::LocalPosition;
+            self.xy_resets = self.xy_resets.saturating_add(1);
+        } else {
+            let x = &self.ekf.x;
+            let y = SVector::<f64, 2>::new(pos_ned_m[0] - x[idx::X], pos_ned_m[1] - x[idx::Y]);
+            let mut h = SMatrix::<f64, 2, 12>::zeros();
+            h[(0, idx::X)] = 1.0;
+            h[(1, idx::Y)] = 1.0;
+            self.correct(
+                Sensor::LocalPosition,
+                &y,
+                &h,
+                &SVector::<f64, 2>::repeat(r_pos),
+            )?;
+        }
+
+        let x = &self.ekf.x;
+        let (phi, theta, psi) = (x[idx::PHI], x[idx::PHI + 1], x[idx::PSI]);
+        let v = x.fixed_rows::<3>(idx::U).into_owned();
+        let r = model::rotation_zyx(phi, theta, psi);
+        let d_r = ekf::rotation_zyx_partials(phi, theta, psi);
+        let y = Vector3::from(*vel_ned_m_s) - r * v;
+        let mut h = SMatrix::<f64, 3, 12>::zeros();
+        h.fixed_view_mut::<3, 3>(0, idx::U).copy_from(&r);
+        for k in 0..3 {
+            h.fixed_view_mut::<3, 1>(0, idx::PHI + k)
+                .copy_from(&(d_r[k] * v));
+        }
+        let r_vel = self.settings.local_velocity_std_m_s.powi(2);
+        self.correct(
+            Sensor::LocalPosition,
+            &y,
+            &h,
+            &SVector::<f64, 3>::repeat(r_vel),
+        )
+    }
+
+    /// DVL: the velocity of the DVL, v + ω × r_dvl, in the body frame. The first sample without any
+    /// horizontal frame starts dead reckoning from x = y = 0.
+    fn fuse_dvl(&mut self, v_dvl_m_s: &Vector3<f64>) -> Result<(), Rejected> {
+        if self.frame == HorizontalFrame::None {
+            self.ekf.reinitialise(idx::X, &[0.0, 0.0], 0.0);
+            self.frame = HorizontalFrame::DeadReckoning;
+            self.xy_resets = self.xy_resets.saturating_add(1);
+        }
+        let x = &self.ekf.x;
+        let lever_m = Vector3::from(self.settings.dvl_lever_arm_m);
+        let v = x.fixed_rows::<3>(idx::U).into_owned();
+        let omega = x.fixed_rows::<3>(idx::P).into_owned();
+        let y = v_dvl_m_s - (v + omega.cross(&lever_m));
+        let mut h = SMatrix::<f64, 3, 12>::zeros();
+        h.fixed_view_mut::<3, 3>(0, idx::U)
+            .copy_from(&nalgebra::Matrix3::identity());
+        // ∂(ω × r)/∂ω = −[r]×.
+        h.fixed_view_mut::<3, 3>(0, idx::P)
+            .copy_from(&(-ekf::skew(&lever_m)));
+        let r_vel = self.settings.dvl_velocity_std_m_s.powi(2);
+        self.correct(Sensor::Dvl, &y, &h, &SVector::<f64, 3>::repeat(r_vel))
+    }
+}
