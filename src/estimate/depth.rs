@@ -76,7 +76,7 @@ mod tests {
     #[test]
     fn ten_metres_of_sea_water_is_about_one_atmosphere() {
         // ρ g z = 1025 · 9.80665 · 10 = 100 518 Pa.
-        let z = depth_from_pressure_m(101_325.0 + 100_518.1625, 101_325.0, 1025.0, 9.80665);
+        let z = depth_from_pressure_m(101_325.0 + 100_518.162_5, 101_325.0, 1025.0, 9.80665);
         assert!((z - 10.0).abs() < 1e-9, "{z}");
     }
 

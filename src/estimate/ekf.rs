@@ -27,9 +27,11 @@ pub mod idx {
     pub const PSI: usize = 11;
 }
 
-/// Largest variance kept in P. An unobserved state's variance stops growing here, so a later first
-/// measurement meets a large but well-conditioned P (gain ≈ 1 without cancellation to garbage).
-pub const VARIANCE_MAX: f64 = 1.0e6;
+/// Largest variance kept for a position (m²): an unobserved x, y or z stops growing here, so a later
+/// first measurement meets a large but well-conditioned P (gain ≈ 1 without cancellation to garbage).
+pub const POSITION_VARIANCE_MAX_M2: f64 = 1.0e6;
+/// Largest variance kept for an angle (rad²): beyond π² an angle is simply unknown.
+pub const ANGLE_VARIANCE_MAX_RAD2: f64 = std::f64::consts::PI * std::f64::consts::PI;
 
 /// Longest internal prediction step (s); longer intervals are split.
 const STEP_MAX_S: f64 = 0.05;
@@ -37,11 +39,27 @@ const STEP_MAX_S: f64 = 0.05;
 /// then stale and invalid anyway) rather than with unbounded work.
 const STEPS_MAX: usize = 40;
 
-/// Filter mean and covariance.
+/// Filter mean and covariance, and the variance bound of each state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ekf {
     pub x: State,
     pub p: Matrix12,
+    /// Bound on each variance: what "unknown" means for that state. For the velocities it is the
+    /// square of the sanity speed limit, so an unobserved u cannot leak an absurd variance into z
+    /// through a small pitch (ż = −sin θ u + …).
+    pub var_max: State,
+}
+
+/// Variance bounds for speeds up to `speed_max_m_s` and rates up to `rate_max_rad_s`.
+pub fn variance_bounds(speed_max_m_s: f64, rate_max_rad_s: f64) -> State {
+    let mut b = State::zeros();
+    for i in 0..3 {
+        b[idx::U + i] = speed_max_m_s * speed_max_m_s;
+        b[idx::P + i] = rate_max_rad_s * rate_max_rad_s;
+        b[idx::X + i] = POSITION_VARIANCE_MAX_M2;
+        b[idx::PHI + i] = ANGLE_VARIANCE_MAX_RAD2;
+    }
+    b
 }
 
 /// [a]× with [a]× b = a × b.
@@ -119,13 +137,11 @@ pub fn kinematics_jacobian_eta(eta: &Vector6<f64>, nu: &Vector6<f64>) -> SMatrix
     let d_r = rotation_zyx_partials(phi, theta, psi);
     let d_t = t_zyx_partials(phi, theta);
     let mut out = SMatrix::<f64, 6, 6>::zeros();
-    for k in 0..3 {
-        out.fixed_view_mut::<3, 1>(0, 3 + k)
-            .copy_from(&(d_r[k] * v));
+    for (k, d) in d_r.iter().enumerate() {
+        out.fixed_view_mut::<3, 1>(0, 3 + k).copy_from(&(d * v));
     }
-    for k in 0..2 {
-        out.fixed_view_mut::<3, 1>(3, 3 + k)
-            .copy_from(&(d_t[k] * w));
+    for (k, d) in d_t.iter().enumerate() {
+        out.fixed_view_mut::<3, 1>(3, 3 + k).copy_from(&(d * w));
     }
     out
 }
@@ -158,11 +174,12 @@ pub fn wrap_angles(x: &mut State) {
 }
 
 impl Ekf {
-    /// Mean zero, every variance [`VARIANCE_MAX`]: nothing known.
-    pub fn unknown() -> Self {
+    /// Mean zero, every variance at its bound: nothing known.
+    pub fn unknown(var_max: State) -> Self {
         Self {
             x: State::zeros(),
-            p: Matrix12::identity() * VARIANCE_MAX,
+            p: Matrix12::from_diagonal(&var_max),
+            var_max,
         }
     }
 
@@ -205,14 +222,15 @@ impl Ekf {
         self.condition_covariance();
     }
 
-    /// Symmetrises P and caps each variance at [`VARIANCE_MAX`] by the congruence D P D (D diagonal),
+    /// Symmetrises P and caps each variance at its bound by the congruence D P D (D diagonal),
     /// which keeps P positive semi-definite and its correlations unchanged.
     fn condition_covariance(&mut self) {
         self.p = (self.p + self.p.transpose()) * 0.5;
         for i in 0..12 {
             let var = self.p[(i, i)];
-            if var > VARIANCE_MAX {
-                let s = (VARIANCE_MAX / var).sqrt();
+            let var_max = self.var_max[i];
+            if var > var_max {
+                let s = (var_max / var).sqrt();
                 for k in 0..12 {
                     self.p[(i, k)] *= s;
                     self.p[(k, i)] *= s;
@@ -242,7 +260,7 @@ impl Ekf {
         wrap_angles(&mut x);
         let i_kh = Matrix12::identity() - k * h;
         let p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
-        let next = Ekf { x, p };
+        let next = Ekf { x, p, ..*self };
         if !next.is_finite() {
             return false;
         }
@@ -306,7 +324,7 @@ mod tests {
     #[test]
     fn correction_is_a_weighted_mean() {
         // Scalar case: prior N(0, 4), measurement 3 with variance 1 → posterior mean 2.4, variance 0.8.
-        let mut ekf = Ekf::unknown();
+        let mut ekf = Ekf::unknown(State::repeat(100.0));
         ekf.p = Matrix12::identity() * 4.0;
         let mut h = SMatrix::<f64, 1, 12>::zeros();
         h[idx::Z] = 1.0;
@@ -325,6 +343,7 @@ mod tests {
         let mut ekf = Ekf {
             x: State::zeros(),
             p: Matrix12::zeros(),
+            var_max: State::repeat(1e9),
         };
         let q = 0.2;
         let mut q_nu = Vector6::zeros();

@@ -203,10 +203,11 @@ impl Estimator {
     pub fn new(settings: EstimatorSettings) -> Self {
         let q_lin = settings.linear_accel_noise_m_s2.powi(2);
         let q_ang = settings.angular_accel_noise_rad_s2.powi(2);
+        let var_max = ekf::variance_bounds(settings.max_speed_m_s, settings.max_rate_rad_s);
         Self {
             surface: SurfacePressure::from_settings(&settings),
             settings,
-            ekf: Ekf::unknown(),
+            ekf: Ekf::unknown(var_max),
             t_s: None,
             last_s: PerSensor::default(),
             altitude_m: 0.0,
@@ -360,7 +361,7 @@ impl Estimator {
             variance: if finite {
                 ekf.p.diagonal()
             } else {
-                State::repeat(ekf::VARIANCE_MAX)
+                ekf.var_max
             },
             valid,
             age_s,
@@ -389,7 +390,10 @@ impl Estimator {
 
     /// Forgets the filter and every source (not p₀) after the filter became non-finite.
     fn reset(&mut self) {
-        self.ekf = Ekf::unknown();
+        self.ekf = Ekf::unknown(ekf::variance_bounds(
+            self.settings.max_speed_m_s,
+            self.settings.max_rate_rad_s,
+        ));
         self.last_s = PerSensor::default();
         self.frame = HorizontalFrame::None;
         self.resets = self.resets.saturating_add(1);
@@ -488,9 +492,9 @@ impl Estimator {
         let y = Vector3::from(*vel_ned_m_s) - r * v;
         let mut h = SMatrix::<f64, 3, 12>::zeros();
         h.fixed_view_mut::<3, 3>(0, idx::U).copy_from(&r);
-        for k in 0..3 {
+        for (k, d) in d_r.iter().enumerate() {
             h.fixed_view_mut::<3, 1>(0, idx::PHI + k)
-                .copy_from(&(d_r[k] * v));
+                .copy_from(&(d * v));
         }
         let r_vel = self.settings.local_velocity_std_m_s.powi(2);
         self.correct(
