@@ -289,10 +289,12 @@ fn surface_pressure_is_calibrated_at_start() {
         (p0 - p_surface).abs() < 4.0 * std_pa / 20f64.sqrt(),
         "p0 {p0}"
     );
-    // Dive to 3 m: depth follows p = p₀ + ρ g z.
-    for _ in 0..50 {
+    // Dive at 0.3 m/s to 3 m and hold: depth follows p = p₀ + ρ g z.
+    let t_dive = t;
+    for _ in 0..150 {
         t += 0.1;
-        feed(&mut est, p_surface + RHO_SEA * G * 3.0, t).unwrap();
+        let z = (0.3 * (t - t_dive)).min(3.0);
+        feed(&mut est, p_surface + RHO_SEA * G * z, t).unwrap();
     }
     let e = est.estimate(t);
     assert!(e.valid.depth());
@@ -329,7 +331,15 @@ fn dead_reckoning_reproduces_the_ned_track() {
         psi0: 2.0,
         z: 1.0,
     };
-    let mut run = Run::new(settings(), 11);
+    // The filter is told its sensors' noise.
+    let s = EstimatorSettings {
+        attitude_std_rad: 0.005,
+        rate_std_rad_s: 0.01,
+        pressure_std_pa: 30.0,
+        dvl_velocity_std_m_s: 0.01,
+        ..settings()
+    };
+    let mut run = Run::new(s, 11);
     run.dvl_dt = Some(0.2);
     run.attitude_std = 0.005;
     run.rate_std = 0.01;
@@ -357,17 +367,30 @@ fn dead_reckoning_reproduces_the_ned_track() {
     // Velocity noise 1 cm/s per 0.2 s sample integrates to ≈ 0.01·√(0.2·60) ≈ 3.5 cm; heading noise
     // averaged over many samples adds less. Stated bound: 0.25 m, under 1 % of the 30 m travelled.
     assert!(worst < 0.25, "worst dead-reckoning error {worst} m");
+    // Velocities and yaw within 4 reported σ, and σ no worse than one sample of each sensor.
+    let std = e.std_dev();
+    let nu_err = e.nu() - nalgebra::Vector6::new(0.5, 0.1, 0.0, 0.0, 0.0, 0.1);
+    for i in [0, 1, 5] {
+        assert!(
+            nu_err[i].abs() < 4.0 * std[i],
+            "ν[{i}] error {} σ {}",
+            nu_err[i],
+            std[i]
+        );
+    }
     assert!(
-        (e.nu()[0] - 0.5).abs() < 0.02 && (e.nu()[1] - 0.1).abs() < 0.02,
-        "nu {}",
-        e.nu()
+        std[0] <= 0.01 && std[1] <= 0.01 && std[5] <= 0.01,
+        "σ {std}"
     );
-    assert!((e.nu()[5] - 0.1).abs() < 0.01, "r {}", e.nu()[5]);
-    assert!(wrap_pi(e.eta()[5] - truth.psi(60.0)).abs() < 0.01);
+    let psi_err = wrap_pi(e.eta()[5] - truth.psi(60.0));
+    assert!(
+        psi_err.abs() < 4.0 * std[11] && std[11] <= 0.005,
+        "ψ error {psi_err} σ {}",
+        std[11]
+    );
     // The reported uncertainty covers the error (≤ 3σ) and is not absurdly loose (σ < 1 m).
     let p = truth.pos(60.0);
     let err_x = (e.eta()[0] - (p[0] - origin[0])).abs();
-    let std = e.std_dev();
     assert!(
         err_x < 3.0 * std[6] + 0.01 && std[6] < 1.0,
         "err {err_x} σ {}",
@@ -846,4 +869,115 @@ fn a_late_sample_is_fused_at_filter_time_but_a_stale_one_is_refused() {
         ),
         "{r:?}"
     );
+}
+
+/// Straight run at 0.4 m/s, heading 0.5 rad, DVL at 5 Hz, LOCAL_POSITION_NED at 2 Hz for 10 s.
+fn straight_run(s: EstimatorSettings) -> (Run, Turn) {
+    let truth = Turn {
+        u: 0.4,
+        v: 0.0,
+        r: 0.0,
+        psi0: 0.5,
+        z: 2.0,
+    };
+    let mut run = Run::new(s, 21);
+    run.dvl_dt = Some(0.2);
+    run.dvl_std = 0.01;
+    run.lpos_dt = Some(0.5);
+    run.lpos_std = 0.05;
+    run.lpos_vel_std = 0.02;
+    for k in 0..=200 {
+        run.step(&truth, k); // to t = 10 s
+    }
+    (run, truth)
+}
+
+#[test]
+fn outliers_are_refused_and_change_nothing() {
+    let (mut run, _) = straight_run(settings());
+    let t = 10.0;
+    let before = run.est.estimate(t);
+    // A DVL spike to 1.9 m/s (5 m/s² would be needed to get there in 0.2 s): refused.
+    let r = run.est.update(&Measurement::DvlDelta {
+        t_s: t,
+        dt_s: 0.2,
+        delta_body_m: [1.9 * 0.2, 0.0, 0.0],
+        confidence: 95,
+    });
+    assert!(
+        matches!(r, Err(Rejected::Outlier { sensor: Sensor::Dvl, distance, gate }) if distance > gate),
+        "{r:?}"
+    );
+    // A depth glitch of +10 m: refused.
+    let r = run.est.update(&Measurement::Depth {
+        t_s: t,
+        pressure_pa: P0_PA + RHO_SEA * G * 12.0,
+    });
+    assert!(
+        matches!(
+            r,
+            Err(Rejected::Outlier {
+                sensor: Sensor::Depth,
+                ..
+            })
+        ),
+        "{r:?}"
+    );
+    assert_eq!(
+        run.est.estimate(t),
+        before,
+        "an outlier changed the estimate"
+    );
+    assert_eq!(run.est.rejections().outlier, 2);
+}
+
+#[test]
+fn a_persistent_jump_of_local_position_reanchors_the_frame() {
+    // ArduSub's EKF moves its origin: from 10.5 s every fix is 20 m north of before. Fixes are refused
+    // as outliers until either `outlier_reinit_count` of them came in a row or the source has had
+    // no accepted fix for its timeout; then x, y re-anchor in the new frame.
+    for (timeout_s, expect_refused) in [(1.0, 2), (5.0, 4)] {
+        let s = EstimatorSettings {
+            local_position_timeout_s: timeout_s,
+            ..settings()
+        };
+        assert_eq!(s.outlier_reinit_count, 5);
+        let (mut run, truth) = straight_run(s);
+        let resets_before = run.est.estimate(10.0).xy_resets;
+        run.lpos_dt = None;
+        let shift = 20.0;
+        let mut refused = 0;
+        for k in 201..=300u64 {
+            run.step(&truth, k);
+            let t = k as f64 * 0.05;
+            if k % 10 == 0 {
+                let p = truth.pos(t);
+                let r = run.est.update(&Measurement::LocalPosition {
+                    t_s: t,
+                    pos_ned_m: [p[0] + shift, p[1], truth.z],
+                    vel_ned_m_s: truth.vel_ned(t),
+                });
+                if let Err(e) = r {
+                    assert!(matches!(e, Rejected::Outlier { .. }), "{e}");
+                    refused += 1;
+                }
+            }
+        }
+        // With a 1 s timeout the fixes at 10.5 and 11.0 s are refused and the one at 11.5 s finds
+        // the source stale; with 5 s the fifth outlier in a row (12.5 s) re-anchors.
+        assert_eq!(refused, expect_refused, "timeout {timeout_s}");
+        let e = run.est.estimate(15.0);
+        assert_eq!(e.xy_resets, resets_before + 1);
+        let p = truth.pos(15.0);
+        assert!(
+            (e.eta()[0] - (p[0] + shift)).abs() < 0.1,
+            "x {} vs {}",
+            e.eta()[0],
+            p[0] + shift
+        );
+        assert!((e.eta()[1] - p[1]).abs() < 0.1);
+        // The velocity never saw the jump.
+        assert!((e.nu()[0] - 0.4).abs() < 0.03, "u {}", e.nu()[0]);
+        assert!(e.valid.horizontal_position());
+    }
 }

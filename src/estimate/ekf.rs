@@ -62,32 +62,30 @@ pub fn variance_bounds(speed_max_m_s: f64, rate_max_rad_s: f64) -> State {
     b
 }
 
-/// [a]× with [a]× b = a × b.
-pub fn skew(a: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -a.z, a.y, a.z, 0.0, -a.x, -a.y, a.x, 0.0)
-}
-
 /// ∂R_zyx/∂φ, ∂R_zyx/∂θ, ∂R_zyx/∂ψ. With R = R_z(ψ) R_y(θ) R_x(φ) and d/dα R_k(α) = [e_k]× R_k(α):
 /// ∂R/∂φ = R [e₁]×, ∂R/∂θ = R_z [e₂]× R_zᵀ R, ∂R/∂ψ = [e₃]× R.
 pub fn rotation_zyx_partials(phi: f64, theta: f64, psi: f64) -> [Matrix3<f64>; 3] {
     let r = model::rotation_zyx(phi, theta, psi);
     let r_z = model::rotation_zyx(0.0, 0.0, psi);
     [
-        r * skew(&Vector3::x()),
-        r_z * skew(&Vector3::y()) * r_z.transpose() * r,
-        skew(&Vector3::z()) * r,
+        r * model::smtrx(&Vector3::x()),
+        r_z * model::smtrx(&Vector3::y()) * r_z.transpose() * r,
+        model::smtrx(&Vector3::z()) * r,
     ]
 }
 
-/// ∂T_zyx/∂φ and ∂T_zyx/∂θ of T = [[1, sφ tθ, cφ tθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]].
-/// cos θ is kept away from zero as in the model's guard; an ROV never flies pitched 90°.
+/// ∂T_zyx/∂φ and ∂T_zyx/∂θ of T = [[1, sφ tθ, cφ tθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]], with the
+/// model's guard: cθ is the clamped c_g (|c_g| ≥ [`model::COS_THETA_MIN`], constant inside the clamp),
+/// so d(sθ/c_g)/dθ = (cθ c_g − sθ c_g′)/c_g² and d(1/c_g)/dθ = −c_g′/c_g² (sec²θ and sec θ tan θ
+/// outside the clamp).
 pub fn t_zyx_partials(phi: f64, theta: f64) -> [Matrix3<f64>; 2] {
     let (s_phi, c_phi) = phi.sin_cos();
-    let s_theta = theta.sin();
-    let c_theta = guarded_cos(theta);
-    let t_theta = s_theta / c_theta;
-    let sec = 1.0 / c_theta;
-    let sec2 = sec * sec;
+    let (s_theta, c_theta) = theta.sin_cos();
+    let (c_g, dc_g) = guarded_cos(c_theta, s_theta);
+    let t_theta = s_theta / c_g;
+    let sec = 1.0 / c_g;
+    let d_tan = (c_theta * c_g - s_theta * dc_g) / (c_g * c_g);
+    let d_sec = -dc_g / (c_g * c_g);
     let d_phi = Matrix3::new(
         0.0,
         c_phi * t_theta,
@@ -101,26 +99,25 @@ pub fn t_zyx_partials(phi: f64, theta: f64) -> [Matrix3<f64>; 2] {
     );
     let d_theta = Matrix3::new(
         0.0,
-        s_phi * sec2,
-        c_phi * sec2,
+        s_phi * d_tan,
+        c_phi * d_tan,
         0.0,
         0.0,
         0.0,
         0.0,
-        s_phi * s_theta * sec2,
-        c_phi * s_theta * sec2,
+        s_phi * d_sec,
+        c_phi * d_sec,
     );
     [d_phi, d_theta]
 }
 
-/// cos θ with its magnitude at least 1e-6, sign kept.
-fn guarded_cos(theta: f64) -> f64 {
-    const COS_MIN: f64 = 1e-6;
-    let c = theta.cos();
-    if c.abs() < COS_MIN {
-        COS_MIN.copysign(c)
+/// The model's guarded cos θ and its derivative: (cθ, −sθ) when |cθ| ≥ COS_THETA_MIN, else the
+/// clamp value with the sign of cθ and derivative zero.
+fn guarded_cos(c_theta: f64, s_theta: f64) -> (f64, f64) {
+    if c_theta.abs() >= model::COS_THETA_MIN {
+        (c_theta, -s_theta)
     } else {
-        c
+        (model::COS_THETA_MIN.copysign(c_theta), 0.0)
     }
 }
 
@@ -269,6 +266,20 @@ impl Ekf {
         true
     }
 
+    /// Mahalanobis distance √(yᵀ S⁻¹ y) of an innovation, S = H P Hᵀ + R; `None` when S is not
+    /// positive definite.
+    pub fn mahalanobis<const M: usize>(
+        &self,
+        y: &SVector<f64, M>,
+        h: &SMatrix<f64, M, 12>,
+        r_var: &SVector<f64, M>,
+    ) -> Option<f64> {
+        let s = h * self.p * h.transpose() + SMatrix::<f64, M, M>::from_diagonal(r_var);
+        let chol = s.cholesky()?;
+        let d2 = y.dot(&chol.solve(y));
+        d2.is_finite().then(|| d2.max(0.0).sqrt())
+    }
+
     /// Sets states `i..i+n` to `values` with variance `var`, uncorrelated with everything else: a
     /// fresh start of those states (e.g. the horizontal position on a new reference frame).
     pub fn reinitialise(&mut self, i: usize, values: &[f64], var: f64) {
@@ -319,6 +330,20 @@ mod tests {
         for k in 0..2 {
             assert!((d[k] - n[k]).amax() < 1e-7, "k={k}: {} vs {}", d[k], n[k]);
         }
+    }
+
+    #[test]
+    fn t_partials_match_inside_the_gimbal_guard() {
+        // 0.02° from vertical: T is evaluated with the clamped cos θ; its derivative must match.
+        let (phi, theta) = (0.4, std::f64::consts::FRAC_PI_2 - 3.5e-4);
+        let d = t_zyx_partials(phi, theta);
+        let n = numeric(|a| model::t_zyx(phi, a), theta);
+        assert!(
+            (d[1] - n).amax() < 1e-3 * n.amax().max(1.0),
+            "{} vs {}",
+            d[1],
+            n
+        );
     }
 
     #[test]

@@ -149,6 +149,14 @@ pub enum Rejected {
         min_pa: f64,
         max_pa: f64,
     },
+    #[error(
+        "{sensor}: innovation {distance:.1} σ (Mahalanobis) beyond the {gate} σ gate; refused as an outlier"
+    )]
+    Outlier {
+        sensor: Sensor,
+        distance: f64,
+        gate: f64,
+    },
     #[error("{sensor}: innovation covariance not positive definite, update skipped")]
     Numerical { sensor: Sensor },
 }
@@ -161,6 +169,7 @@ impl Rejected {
             | Rejected::OutOfRange { sensor, .. }
             | Rejected::OutOfOrder { sensor, .. }
             | Rejected::Stale { sensor, .. }
+            | Rejected::Outlier { sensor, .. }
             | Rejected::Numerical { sensor } => sensor,
             Rejected::LowConfidence { .. } => Sensor::Dvl,
             Rejected::SurfacePressureImplausible { .. } => Sensor::Depth,
@@ -177,6 +186,7 @@ pub struct RejectionCounts {
     pub stale: u64,
     pub low_confidence: u64,
     pub surface_pressure_implausible: u64,
+    pub outlier: u64,
     pub numerical: u64,
 }
 
@@ -190,6 +200,7 @@ impl RejectionCounts {
             Rejected::Stale { .. } => &mut self.stale,
             Rejected::LowConfidence { .. } => &mut self.low_confidence,
             Rejected::SurfacePressureImplausible { .. } => &mut self.surface_pressure_implausible,
+            Rejected::Outlier { .. } => &mut self.outlier,
             Rejected::Numerical { .. } => &mut self.numerical,
         };
         *c = c.saturating_add(1);
@@ -203,6 +214,7 @@ impl RejectionCounts {
             + self.stale
             + self.low_confidence
             + self.surface_pressure_implausible
+            + self.outlier
             + self.numerical
     }
 }

@@ -194,6 +194,8 @@ pub struct Estimator {
     xy_resets: u32,
     rejections: RejectionCounts,
     resets: u64,
+    /// Consecutive gated-out samples per source.
+    outliers_in_a_row: PerSensor<u32>,
     /// Spectral densities of ν̇ (process noise).
     q_nu: Vector6<f64>,
 }
@@ -215,6 +217,7 @@ impl Estimator {
             xy_resets: 0,
             rejections: RejectionCounts::default(),
             resets: 0,
+            outliers_in_a_row: PerSensor::default(),
             q_nu: Vector6::new(q_lin, q_lin, q_lin, q_ang, q_ang, q_ang),
         }
     }
@@ -260,20 +263,28 @@ impl Estimator {
         // Samples slightly behind the filter (another source advanced it) are fused at filter time.
         self.predict_to(t_s);
         let was_fresh = self.is_fresh(sensor, t_s);
-        match *m {
+        let fused = match *m {
             Measurement::Attitude {
                 rpy_rad, pqr_rad_s, ..
-            } => self.fuse_attitude(&rpy_rad, &pqr_rad_s)?,
-            Measurement::Depth { pressure_pa, .. } => self.fuse_pressure(pressure_pa)?,
+            } => self.fuse_attitude(&rpy_rad, &pqr_rad_s),
+            Measurement::Depth { pressure_pa, .. } => self.fuse_pressure(pressure_pa),
             Measurement::LocalPosition {
                 pos_ned_m,
                 vel_ned_m_s,
                 ..
-            } => self.fuse_local_position(&pos_ned_m, &vel_ned_m_s, was_fresh)?,
+            } => self.fuse_local_position(&pos_ned_m, &vel_ned_m_s, was_fresh),
             Measurement::DvlDelta {
                 dt_s, delta_body_m, ..
-            } => self.fuse_dvl(&(Vector3::from(delta_body_m) / dt_s))?,
-            Measurement::Altitude { altitude_m, .. } => self.altitude_m = altitude_m,
+            } => self.fuse_dvl(&(Vector3::from(delta_body_m) / dt_s)),
+            Measurement::Altitude { altitude_m, .. } => {
+                self.altitude_m = altitude_m;
+                Ok(())
+            }
+        };
+        match fused {
+            Ok(()) => *self.outliers_in_a_row.get_mut(sensor) = 0,
+            Err(Rejected::Outlier { .. }) if self.note_outlier(sensor) => self.reinitialise_from(m),
+            Err(e) => return Err(e),
         }
         *self.last_s.get_mut(sensor) = Some(t_s);
         Ok(())
@@ -416,7 +427,82 @@ impl Estimator {
         }
     }
 
-    /// ATTITUDE: φ θ ψ and p q r measured directly; angle innovations on the circle.
+    /// Refuses an innovation whose Mahalanobis distance √(yᵀ S⁻¹ y) exceeds the gate.
+    fn gate<const M: usize>(
+        &self,
+        sensor: Sensor,
+        y: &SVector<f64, M>,
+        h: &SMatrix<f64, M, 12>,
+        r_var: &SVector<f64, M>,
+    ) -> Result<(), Rejected> {
+        let gate = self.settings.innovation_gate;
+        match self.ekf.mahalanobis(y, h, r_var) {
+            None => Err(Rejected::Numerical { sensor }),
+            Some(distance) if distance > gate => Err(Rejected::Outlier {
+                sensor,
+                distance,
+                gate,
+            }),
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// Counts a gated-out sample; `true` when the source has now been refused often enough in a row
+    /// to be believed over the filter.
+    fn note_outlier(&mut self, sensor: Sensor) -> bool {
+        let n = self.outliers_in_a_row.get_mut(sensor);
+        *n = n.saturating_add(1);
+        if *n >= self.settings.outlier_reinit_count {
+            *n = 0;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Restarts the states a persistently disagreeing source measures from its sample: the filter,
+    /// not the sensor, is taken to be wrong (e.g. after ArduSub's EKF reset its origin).
+    fn reinitialise_from(&mut self, m: &Measurement) {
+        tracing::warn!(
+            "estimate: {} disagreed with the filter {} times in a row; its states restart from it",
+            m.sensor(),
+            self.settings.outlier_reinit_count
+        );
+        match *m {
+            Measurement::Depth { pressure_pa, .. } => {
+                if let Some(p0_pa) = self.surface.known_pa() {
+                    let z_m = self.depth_m(pressure_pa, p0_pa);
+                    let var = self.depth_variance_m2();
+                    self.ekf.reinitialise(idx::Z, &[z_m], var);
+                }
+            }
+            Measurement::LocalPosition {
+                pos_ned_m,
+                vel_ned_m_s,
+                ..
+            } => {
+                self.anchor_local_position(&pos_ned_m);
+                let x = &self.ekf.x;
+                let r = model::rotation_zyx(x[idx::PHI], x[idx::PHI + 1], x[idx::PSI]);
+                let v_body = r.transpose() * Vector3::from(vel_ned_m_s);
+                let var = self.settings.local_velocity_std_m_s.powi(2);
+                self.ekf.reinitialise(idx::U, v_body.as_slice(), var);
+            }
+            Measurement::DvlDelta {
+                dt_s, delta_body_m, ..
+            } => {
+                let omega = self.ekf.x.fixed_rows::<3>(idx::P).into_owned();
+                let lever_m = Vector3::from(self.settings.dvl_lever_arm_m);
+                let v_body = Vector3::from(delta_body_m) / dt_s - omega.cross(&lever_m);
+                let var = self.settings.dvl_velocity_std_m_s.powi(2);
+                self.ekf.reinitialise(idx::U, v_body.as_slice(), var);
+            }
+            Measurement::Attitude { .. } | Measurement::Altitude { .. } => {}
+        }
+    }
+
+    /// ATTITUDE: φ θ ψ and p q r measured directly; angle innovations on the circle. Not gated:
+    /// it is ArduSub's own attitude solution and the one source nothing else can replace.
     fn fuse_attitude(&mut self, rpy_rad: &[f64; 3], pqr_rad_s: &[f64; 3]) -> Result<(), Rejected> {
         let x = &self.ekf.x;
         let mut y = SVector::<f64, 6>::zeros();
@@ -429,12 +515,24 @@ impl Estimator {
         }
         let a = self.settings.attitude_std_rad.powi(2);
         let w = self.settings.rate_std_rad_s.powi(2);
-        self.correct(
-            Sensor::Attitude,
-            &y,
-            &h,
-            &SVector::<f64, 6>::new(a, a, a, w, w, w),
+        let r_var = SVector::<f64, 6>::new(a, a, a, w, w, w);
+        self.correct(Sensor::Attitude, &y, &h, &r_var)
+    }
+
+    /// z = (p − p₀)/(ρ g) with this estimator's water.
+    fn depth_m(&self, pressure_pa: f64, p0_pa: f64) -> f64 {
+        depth::depth_from_pressure_m(
+            pressure_pa,
+            p0_pa,
+            self.settings.water_density_kg_m3,
+            self.settings.gravity_m_s2,
         )
+    }
+
+    /// Depth noise variance (σ_p / (ρ g))² (m²).
+    fn depth_variance_m2(&self) -> f64 {
+        let rho_g = self.settings.water_density_kg_m3 * self.settings.gravity_m_s2;
+        (self.settings.pressure_std_pa / rho_g).powi(2)
     }
 
     /// Depth: z = (p − p₀)/(ρ g); while p₀ is being calibrated the sample only feeds the calibration.
@@ -443,47 +541,41 @@ impl Estimator {
         let Some(p0_pa) = self.surface.known_pa() else {
             return Ok(());
         };
-        let rho_g = self.settings.water_density_kg_m3 * self.settings.gravity_m_s2;
-        let z_m = depth::depth_from_pressure_m(
-            pressure_pa,
-            p0_pa,
-            self.settings.water_density_kg_m3,
-            self.settings.gravity_m_s2,
-        );
         let mut h = SMatrix::<f64, 1, 12>::zeros();
         h[idx::Z] = 1.0;
-        let r = (self.settings.pressure_std_pa / rho_g).powi(2);
-        let y = SVector::<f64, 1>::new(z_m - self.ekf.x[idx::Z]);
-        self.correct(Sensor::Depth, &y, &h, &SVector::<f64, 1>::new(r))
+        let y = SVector::<f64, 1>::new(self.depth_m(pressure_pa, p0_pa) - self.ekf.x[idx::Z]);
+        let r_var = SVector::<f64, 1>::new(self.depth_variance_m2());
+        self.gate(Sensor::Depth, &y, &h, &r_var)?;
+        self.correct(Sensor::Depth, &y, &h, &r_var)
     }
 
-    /// LOCAL_POSITION_NED: x, y directly (re-anchored when the source was not fresh), and the NED
-    /// velocity R_zyx(Θ) v with its Jacobian in v and Θ.
-    fn fuse_local_position(
-        &mut self,
-        pos_ned_m: &[f64; 3],
-        vel_ned_m_s: &[f64; 3],
-        was_fresh: bool,
-    ) -> Result<(), Rejected> {
-        let r_pos = self.settings.local_position_std_m.powi(2);
-        if !was_fresh || self.frame != HorizontalFrame::LocalPosition {
-            self.ekf.reinitialise(idx::X, &pos_ned_m[..2], r_pos);
-            self.frame = HorizontalFrame::LocalPosition;
-            self.xy_resets = self.xy_resets.saturating_add(1);
-        } else {
-            let x = &self.ekf.x;
-            let y = SVector::<f64, 2>::new(pos_ned_m[0] - x[idx::X], pos_ned_m[1] - x[idx::Y]);
-            let mut h = SMatrix::<f64, 2, 12>::zeros();
-            h[(0, idx::X)] = 1.0;
-            h[(1, idx::Y)] = 1.0;
-            self.correct(
-                Sensor::LocalPosition,
-                &y,
-                &h,
-                &SVector::<f64, 2>::repeat(r_pos),
-            )?;
-        }
+    /// x, y := the fix, uncorrelated, in ArduSub's frame.
+    fn anchor_local_position(&mut self, pos_ned_m: &[f64; 3]) {
+        let var = self.settings.local_position_std_m.powi(2);
+        self.ekf.reinitialise(idx::X, &pos_ned_m[..2], var);
+        self.frame = HorizontalFrame::LocalPosition;
+        self.xy_resets = self.xy_resets.saturating_add(1);
+    }
 
+    /// Innovation, Jacobian and noise of a horizontal fix.
+    fn position_model(
+        &self,
+        pos_ned_m: &[f64; 3],
+    ) -> (SVector<f64, 2>, SMatrix<f64, 2, 12>, SVector<f64, 2>) {
+        let x = &self.ekf.x;
+        let y = SVector::<f64, 2>::new(pos_ned_m[0] - x[idx::X], pos_ned_m[1] - x[idx::Y]);
+        let mut h = SMatrix::<f64, 2, 12>::zeros();
+        h[(0, idx::X)] = 1.0;
+        h[(1, idx::Y)] = 1.0;
+        let r_var = SVector::<f64, 2>::repeat(self.settings.local_position_std_m.powi(2));
+        (y, h, r_var)
+    }
+
+    /// Innovation, Jacobian and noise of a NED velocity: h = R_zyx(Θ) v, ∂h/∂v = R, ∂h/∂Θ = (∂R/∂Θ) v.
+    fn ned_velocity_model(
+        &self,
+        vel_ned_m_s: &[f64; 3],
+    ) -> (SVector<f64, 3>, SMatrix<f64, 3, 12>, SVector<f64, 3>) {
         let x = &self.ekf.x;
         let (phi, theta, psi) = (x[idx::PHI], x[idx::PHI + 1], x[idx::PSI]);
         let v = x.fixed_rows::<3>(idx::U).into_owned();
@@ -496,23 +588,36 @@ impl Estimator {
             h.fixed_view_mut::<3, 1>(0, idx::PHI + k)
                 .copy_from(&(d * v));
         }
-        let r_vel = self.settings.local_velocity_std_m_s.powi(2);
-        self.correct(
-            Sensor::LocalPosition,
-            &y,
-            &h,
-            &SVector::<f64, 3>::repeat(r_vel),
-        )
+        let r_var = SVector::<f64, 3>::repeat(self.settings.local_velocity_std_m_s.powi(2));
+        (y, h, r_var)
     }
 
-    /// DVL: the velocity of the DVL, v + ω × r_dvl, in the body frame. The first sample without any
-    /// horizontal frame starts dead reckoning from x = y = 0.
-    fn fuse_dvl(&mut self, v_dvl_m_s: &Vector3<f64>) -> Result<(), Rejected> {
-        if self.frame == HorizontalFrame::None {
-            self.ekf.reinitialise(idx::X, &[0.0, 0.0], 0.0);
-            self.frame = HorizontalFrame::DeadReckoning;
-            self.xy_resets = self.xy_resets.saturating_add(1);
+    /// LOCAL_POSITION_NED: x, y directly (re-anchored when the source was not fresh or the frame is
+    /// not yet ArduSub's), then the NED velocity relinearised at the updated state. Both parts are
+    /// gated at the prior before anything changes.
+    fn fuse_local_position(
+        &mut self,
+        pos_ned_m: &[f64; 3],
+        vel_ned_m_s: &[f64; 3],
+        was_fresh: bool,
+    ) -> Result<(), Rejected> {
+        let anchor = !was_fresh || self.frame != HorizontalFrame::LocalPosition;
+        let (y_v, h_v, r_v) = self.ned_velocity_model(vel_ned_m_s);
+        self.gate(Sensor::LocalPosition, &y_v, &h_v, &r_v)?;
+        if anchor {
+            self.anchor_local_position(pos_ned_m);
+        } else {
+            let (y, h, r_var) = self.position_model(pos_ned_m);
+            self.gate(Sensor::LocalPosition, &y, &h, &r_var)?;
+            self.correct(Sensor::LocalPosition, &y, &h, &r_var)?;
         }
+        let (y_v, h_v, r_v) = self.ned_velocity_model(vel_ned_m_s);
+        self.correct(Sensor::LocalPosition, &y_v, &h_v, &r_v)
+    }
+
+    /// DVL: the velocity of the DVL, v + ω × r_dvl, in the body frame; ∂/∂v = I, ∂/∂ω = −[r_dvl]×.
+    /// The first accepted sample without any horizontal frame starts dead reckoning from x = y = 0.
+    fn fuse_dvl(&mut self, v_dvl_m_s: &Vector3<f64>) -> Result<(), Rejected> {
         let x = &self.ekf.x;
         let lever_m = Vector3::from(self.settings.dvl_lever_arm_m);
         let v = x.fixed_rows::<3>(idx::U).into_owned();
@@ -521,10 +626,15 @@ impl Estimator {
         let mut h = SMatrix::<f64, 3, 12>::zeros();
         h.fixed_view_mut::<3, 3>(0, idx::U)
             .copy_from(&nalgebra::Matrix3::identity());
-        // ∂(ω × r)/∂ω = −[r]×.
         h.fixed_view_mut::<3, 3>(0, idx::P)
-            .copy_from(&(-ekf::skew(&lever_m)));
-        let r_vel = self.settings.dvl_velocity_std_m_s.powi(2);
-        self.correct(Sensor::Dvl, &y, &h, &SVector::<f64, 3>::repeat(r_vel))
+            .copy_from(&(-model::smtrx(&lever_m)));
+        let r_var = SVector::<f64, 3>::repeat(self.settings.dvl_velocity_std_m_s.powi(2));
+        self.gate(Sensor::Dvl, &y, &h, &r_var)?;
+        if self.frame == HorizontalFrame::None {
+            self.ekf.reinitialise(idx::X, &[0.0, 0.0], 0.0);
+            self.frame = HorizontalFrame::DeadReckoning;
+            self.xy_resets = self.xy_resets.saturating_add(1);
+        }
+        self.correct(Sensor::Dvl, &y, &h, &r_var)
     }
 }

@@ -47,6 +47,13 @@ pub struct EstimatorSettings {
     /// Position of the DVL relative to the body origin, body frame (m); the DVL sees v + ω × r.
     pub dvl_lever_arm_m: [f64; 3],
 
+    /// Mahalanobis distance √(yᵀ S⁻¹ y) beyond which a depth, LOCAL_POSITION_NED or DVL sample is
+    /// refused as an outlier (σ). ATTITUDE is not gated.
+    pub innovation_gate: f64,
+    /// After this many outliers in a row from one source, the source is believed: the states it
+    /// measures restart from its sample (e.g. ArduSub's EKF moved its origin).
+    pub outlier_reinit_count: u32,
+
     /// Water density ρ (kg/m³): 997 fresh water at 25 °C, about 1025 sea water.
     pub water_density_kg_m3: f64,
     /// Gravitational acceleration g (m/s²).
@@ -91,6 +98,8 @@ impl Default for EstimatorSettings {
             dvl_velocity_std_m_s: 0.02,
             dvl_min_confidence: 50,
             dvl_lever_arm_m: [0.0; 3],
+            innovation_gate: 5.0,
+            outlier_reinit_count: 5,
             water_density_kg_m3: 997.0,
             gravity_m_s2: 9.80665,
             surface_pressure_pa: None,
