@@ -686,12 +686,19 @@ fn silent_sources_invalidate_their_dofs_and_ages_report_it() {
     run.lpos_dt = None;
     for k in 101..=140 {
         run.step(&truth, k); // to t = 7 s
+        let t = k as f64 * 0.05;
+        // x, y (dead reckoned through the gap) stay valid exactly as long as the DVL timeout.
+        let silent_s = t - 5.0;
+        if (silent_s - s.dvl_timeout_s).abs() > 1e-6 {
+            let e = run.est.estimate(t);
+            assert_eq!(
+                e.valid.horizontal_position(),
+                silent_s < s.dvl_timeout_s,
+                "t = {t}"
+            );
+            assert_eq!(e.valid.nu[0], silent_s < s.dvl_timeout_s, "t = {t}");
+        }
     }
-    let before = run.est.estimate(5.0 + s.dvl_timeout_s - 0.05);
-    assert!(
-        before.valid.horizontal_position(),
-        "x, y still valid within the DVL timeout"
-    );
     let e = run.est.estimate(7.0);
     assert_eq!(
         e.valid.eta,
@@ -711,9 +718,18 @@ fn silent_sources_invalidate_their_dofs_and_ages_report_it() {
     run.attitude_dt = None;
     for k in 141..=160 {
         run.step(&truth, k); // to t = 8 s
+        let t = k as f64 * 0.05;
+        let silent_s = t - 7.0;
+        if (silent_s - s.attitude_timeout_s).abs() > 1e-6 {
+            let e = run.est.estimate(t);
+            assert_eq!(
+                e.valid.attitude(),
+                silent_s < s.attitude_timeout_s,
+                "t = {t}"
+            );
+            assert!(e.valid.depth());
+        }
     }
-    let e = run.est.estimate(7.0 + s.attitude_timeout_s - 0.01);
-    assert!(e.valid.attitude());
     let e = run.est.estimate(8.0);
     assert_eq!(e.valid.eta, [false, false, true, false, false, false]);
     assert_eq!(e.valid.nu, [false; 6]);

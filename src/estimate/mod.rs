@@ -30,14 +30,26 @@
 //!
 //! LOCAL_POSITION_NED's z is not fused: ArduSub derives it from the same pressure sensor with its own
 //! origin, and fusing both would fight over the offset. The DVL's average velocity over its interval
-//! is applied at the sample's time.
+//! is applied at the sample's time. A sample stamped slightly before the filter time (another
+//! source advanced it) is fused at the filter time; one older than its source's timeout is refused.
+//!
+//! # Refusals and outliers
+//! Non-finite or out-of-range values, samples out of order or stale, and low DVL confidence are
+//! refused before they touch the filter ([`Rejected`], counted in [`RejectionCounts`]). Depth, DVL and
+//! LOCAL_POSITION_NED innovations are also gated on their Mahalanobis distance √(yᵀ S⁻¹ y)
+//! (`innovation_gate`, default 5 σ): a glitch is refused and changes nothing. A source that keeps
+//! disagreeing (`outlier_reinit_count` in a row) is believed over the filter and the states it
+//! measures restart from its sample. ATTITUDE is not gated: it is ArduSub's own attitude solution.
+//! Should the filter ever become non-finite it resets and every DOF is invalid until the sources
+//! return ([`Estimator::resets`]).
 //!
 //! # Horizontal frame
 //! Without LOCAL_POSITION_NED the horizontal position is dead reckoned from the first DVL sample,
 //! taken as the origin ([`HorizontalFrame::DeadReckoning`]). The first LOCAL_POSITION_NED, and the
 //! first after it was silent beyond its timeout (ArduSub's EKF may have reset its origin), re-anchor
 //! x, y in ArduSub's frame ([`HorizontalFrame::LocalPosition`]); each re-anchoring increments
-//! [`Estimate::xy_resets`] so the controller can move its setpoint instead of lunging.
+//! [`Estimate::xy_resets`] so the controller can move its setpoint instead of lunging. A persistent
+//! jump of LOCAL_POSITION_NED (outliers in a row) re-anchors the same way.
 //!
 //! # Validity
 //! A source is fresh while its newest sample is no older than its timeout. φ θ ψ p q r need ATTITUDE;
@@ -343,6 +355,8 @@ impl Estimator {
     }
 
     /// The estimate at `now_s`, predicted forward from the filter time without changing the filter.
+    /// A `now_s` at or before the filter time (or not finite) gives the filter's own instant, which
+    /// is then [`Estimate::t_s`] and the instant the ages refer to.
     pub fn estimate(&self, now_s: f64) -> Estimate {
         let mut ekf = self.ekf;
         let t_s = match self.t_s {
@@ -350,8 +364,9 @@ impl Estimator {
                 ekf.predict(now_s - filter_s, &self.q_nu);
                 now_s
             }
-            Some(filter_s) if !now_s.is_finite() => filter_s,
-            _ => now_s,
+            Some(filter_s) => filter_s,
+            None if now_s.is_finite() => now_s,
+            None => 0.0,
         };
         let mut age_s = PerSensor::<Option<f64>>::default();
         let mut fresh = PerSensor::<bool>::default();
