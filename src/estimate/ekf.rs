@@ -19,11 +19,16 @@ use crate::model::{self, Matrix12, State};
 /// Index of each state in x = [u v w p q r x y z φ θ ψ].
 pub mod idx {
     pub const U: usize = 0;
+    pub const V: usize = 1;
+    pub const W: usize = 2;
     pub const P: usize = 3;
+    pub const Q: usize = 4;
+    pub const R: usize = 5;
     pub const X: usize = 6;
     pub const Y: usize = 7;
     pub const Z: usize = 8;
     pub const PHI: usize = 9;
+    pub const THETA: usize = 10;
     pub const PSI: usize = 11;
 }
 

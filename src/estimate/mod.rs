@@ -141,7 +141,7 @@ impl ValidDofs {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HorizontalFrame {
     /// No horizontal reference yet: x, y meaningless.
-    None,
+    Unknown,
     /// Dead reckoned from the DVL, origin where the first DVL sample arrived.
     DeadReckoning,
     /// ArduSub's local NED frame (LOCAL_POSITION_NED), dead reckoned through its gaps.
@@ -225,13 +225,19 @@ impl Estimator {
             t_s: None,
             last_s: PerSensor::default(),
             altitude_m: 0.0,
-            frame: HorizontalFrame::None,
+            frame: HorizontalFrame::Unknown,
             xy_resets: 0,
             rejections: RejectionCounts::default(),
             resets: 0,
             outliers_in_a_row: PerSensor::default(),
             q_nu: Vector6::new(q_lin, q_lin, q_lin, q_ang, q_ang, q_ang),
         }
+    }
+
+    /// A new estimator after checking the settings; the error names the bad field and its range.
+    pub fn try_new(settings: EstimatorSettings) -> Result<Self, String> {
+        settings.validate()?;
+        Ok(Self::new(settings))
     }
 
     /// The settings in use.
@@ -405,7 +411,7 @@ impl Estimator {
         let depth = fresh.depth && self.surface.known_pa().is_some();
         let lpos = fresh.local_position;
         let dvl = fresh.dvl;
-        let xy = self.frame != HorizontalFrame::None && (lpos || (dvl && att));
+        let xy = self.frame != HorizontalFrame::Unknown && (lpos || (dvl && att));
         let uv = dvl || (lpos && att);
         let w = uv || (depth && att);
         ValidDofs {
@@ -421,7 +427,7 @@ impl Estimator {
             self.settings.max_rate_rad_s,
         ));
         self.last_s = PerSensor::default();
-        self.frame = HorizontalFrame::None;
+        self.frame = HorizontalFrame::Unknown;
         self.resets = self.resets.saturating_add(1);
         tracing::error!(
             "estimate: filter became non-finite; reset, all DOFs invalid until sources return"
@@ -498,7 +504,7 @@ impl Estimator {
             } => {
                 self.anchor_local_position(&pos_ned_m);
                 let x = &self.ekf.x;
-                let r = model::rotation_zyx(x[idx::PHI], x[idx::PHI + 1], x[idx::PSI]);
+                let r = model::rotation_zyx(x[idx::PHI], x[idx::THETA], x[idx::PSI]);
                 let v_body = r.transpose() * Vector3::from(vel_ned_m_s);
                 let var = self.settings.local_velocity_std_m_s.powi(2);
                 self.ekf.reinitialise(idx::U, v_body.as_slice(), var);
@@ -592,7 +598,7 @@ impl Estimator {
         vel_ned_m_s: &[f64; 3],
     ) -> (SVector<f64, 3>, SMatrix<f64, 3, 12>, SVector<f64, 3>) {
         let x = &self.ekf.x;
-        let (phi, theta, psi) = (x[idx::PHI], x[idx::PHI + 1], x[idx::PSI]);
+        let (phi, theta, psi) = (x[idx::PHI], x[idx::THETA], x[idx::PSI]);
         let v = x.fixed_rows::<3>(idx::U).into_owned();
         let r = model::rotation_zyx(phi, theta, psi);
         let d_r = ekf::rotation_zyx_partials(phi, theta, psi);
@@ -645,11 +651,71 @@ impl Estimator {
             .copy_from(&(-model::smtrx(&lever_m)));
         let r_var = SVector::<f64, 3>::repeat(self.settings.dvl_velocity_std_m_s.powi(2));
         self.gate(Sensor::Dvl, &y, &h, &r_var)?;
-        if self.frame == HorizontalFrame::None {
+        if self.frame == HorizontalFrame::Unknown {
             self.ekf.reinitialise(idx::X, &[0.0, 0.0], 0.0);
             self.frame = HorizontalFrame::DeadReckoning;
             self.xy_resets = self.xy_resets.saturating_add(1);
         }
         self.correct(Sensor::Dvl, &y, &h, &r_var)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_non_finite_filter_resets_and_invalidates_everything() {
+        let mut est = Estimator::new(EstimatorSettings {
+            surface_pressure_pa: Some(101_325.0),
+            ..Default::default()
+        });
+        est.update(&Measurement::Attitude {
+            t_s: 0.0,
+            rpy_rad: [0.0, 0.0, 1.0],
+            pqr_rad_s: [0.0; 3],
+        })
+        .unwrap();
+        est.update(&Measurement::Depth {
+            t_s: 0.0,
+            pressure_pa: 111_000.0,
+        })
+        .unwrap();
+        assert!(est.estimate(0.0).valid.depth());
+        // Corrupt the filter as only a bug could; the next step must catch it.
+        est.ekf.p[(3, 7)] = f64::NAN;
+        est.predict_to(0.05);
+        assert_eq!(est.resets(), 1);
+        let e = est.estimate(0.05);
+        assert_eq!(e.valid, ValidDofs::NONE);
+        assert!(e.x.iter().chain(e.variance.iter()).all(|v| v.is_finite()));
+        assert_eq!(e.age_s.attitude, None);
+        assert_eq!(e.horizontal_frame, HorizontalFrame::Unknown);
+        // The sources come back and so does validity (p₀ was kept).
+        est.update(&Measurement::Attitude {
+            t_s: 0.1,
+            rpy_rad: [0.0, 0.0, 1.0],
+            pqr_rad_s: [0.0; 3],
+        })
+        .unwrap();
+        est.update(&Measurement::Depth {
+            t_s: 0.1,
+            pressure_pa: 111_000.0,
+        })
+        .unwrap();
+        let e = est.estimate(0.1);
+        assert!(e.valid.depth() && e.valid.attitude());
+        assert!((e.eta()[5] - 1.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn try_new_refuses_bad_settings() {
+        let bad = EstimatorSettings {
+            gravity_m_s2: 0.0,
+            ..Default::default()
+        };
+        assert!(Estimator::try_new(bad)
+            .unwrap_err()
+            .contains("gravity_m_s2"));
     }
 }
