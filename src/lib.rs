@@ -18,6 +18,7 @@ pub mod bench;
 pub mod config;
 pub mod control;
 pub mod daemon;
+pub mod demo;
 pub mod estimate;
 pub mod link;
 pub mod model;

@@ -1,0 +1,1 @@
+//! `rovctl demo`: the main job on the built-in plant. (Being written.)
