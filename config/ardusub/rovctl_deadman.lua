@@ -39,8 +39,9 @@ small difference is turned into a number.
 Never use MAV_CMD_DO_MOTOR_TEST or MOTOR_DETECT with this set-up: they stop the hold countdown.
 
 Startup STATUSTEXT: exactly "rovctl deadman: running" (rovctl checks for this prefix). The same prefix is
-repeated when a new rovctl session starts sending (first accepted override after SESSION_GAP_MS of silence),
-so a daemon started long after the autopilot booted still sees that the script is alive.
+repeated when a new rovctl session starts sending (first fresh accepted override after SESSION_GAP_MS of
+silence, armed or not), so a daemon started long after the autopilot booted still sees that the script is
+alive: "rovctl deadman: running, session from <sysid>/191".
 ]]
 
 -- Sender filter: rovctl sends its overrides as (GCS system id, this component id).
@@ -247,10 +248,27 @@ local function step()
     end
 
     local msg, len, time_ms = newest_override()
-    local armed = arming:is_armed()
+    local hold_ms = nil
+    if msg ~= nil then
+        local age_ms = elapsed_ms(now, time_ms)
+        if age_ms < 0 then
+            age_ms = 0     -- receive stamp a tick ahead of our millis(): treat as fresh
+        end
+        if age_ms < HOLD_MS then
+            hold_ms = HOLD_MS - age_ms
+        end                -- else too old: its hold would already have run out
+    end
+    if hold_ms ~= nil then
+        -- Announced armed or not, so a daemon that starts (disarmed) long after boot sees the script alive.
+        if last_accept == nil or elapsed_ms(now, last_accept) >= SESSION_GAP_MS then
+            gcs:send_text(SEV_INFO, string.format("%srunning, session from %d/%d", TEXT_PREFIX, gcs_sysid,
+                ROVCTL_COMPID))
+        end
+        last_accept = now
+    end
 
-    if not armed then
-        -- Neutral now, not when the hold runs out; queued overrides are discarded.
+    if not arming:is_armed() then
+        -- Neutral now, not when the hold runs out; overrides are discarded.
         write_all(NEUTRAL_US, HOLD_MS)
         if was_armed then
             gcs:send_text(SEV_INFO, TEXT_PREFIX .. "disarmed, outputs neutral")
@@ -260,22 +278,9 @@ local function step()
     end
     was_armed = true
 
-    if msg == nil then
-        return
+    if hold_ms ~= nil then
+        apply_override(msg, len, hold_ms)
     end
-    local age_ms = elapsed_ms(now, time_ms)
-    if age_ms < 0 then
-        age_ms = 0   -- receive stamp a tick ahead of our millis(): treat as fresh
-    end
-    if age_ms >= HOLD_MS then
-        return       -- too old: its hold would already have run out
-    end
-    if last_accept == nil or elapsed_ms(now, last_accept) >= SESSION_GAP_MS then
-        gcs:send_text(SEV_INFO, string.format("%srunning, session from %d/%d", TEXT_PREFIX, gcs_sysid,
-            ROVCTL_COMPID))
-    end
-    last_accept = now
-    apply_override(msg, len, HOLD_MS - age_ms)
 end
 
 local function update()

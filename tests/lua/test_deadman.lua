@@ -424,6 +424,19 @@ test("a new session re-announces 'running'", function()
     eq(texts_with(sim, "rovctl deadman: running"), 1, "announcement after a 1.5 s gap")
 end)
 
+test("a session is announced while disarmed too (a daemon checking the script at its start-up)", function()
+    local sim = start({ armed = false })
+    sim.now_ms = sim.now_ms + 10
+    send_and_run(sim, override({ 1500, 1500, 1500, 1500, 1500, 1500, 1500, 1500 }))
+    eq(texts_with(sim, "rovctl deadman: running, session from 255/191"), 1, "announcement")
+    eq(writes_by_chan(sim)[0].pwm, 1500, "output 1 neutral")
+    send_and_run(sim, override({ 1500 }, { compid = 190 }))
+    sim.run_until(sim.now_ms + 1500)
+    sim.clear_records()
+    send_and_run(sim, override({ 1500 }, { compid = 190 }))
+    eq(texts_with(sim, "session"), 0, "announcement for another component")
+end)
+
 test("a Lua error in the loop is reported once and the loop keeps running", function()
     local sim = start()
     sim.now_ms = sim.now_ms + 10
