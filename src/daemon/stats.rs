@@ -26,7 +26,12 @@ pub struct Summary {
 
 impl Default for Window {
     fn default() -> Self {
-        Self { samples: [0.0; WINDOW], len: 0, next: 0, scratch: [0.0; WINDOW] }
+        Self {
+            samples: [0.0; WINDOW],
+            len: 0,
+            next: 0,
+            scratch: [0.0; WINDOW],
+        }
     }
 }
 
@@ -50,7 +55,12 @@ impl Window {
         s.copy_from_slice(&self.samples[..n]);
         s.sort_unstable_by(f64::total_cmp);
         let rank = |p: f64| s[((p * n as f64).ceil() as usize).clamp(1, n) - 1];
-        Summary { p50: rank(0.50), p99: rank(0.99), max: s[n - 1], count: n }
+        Summary {
+            p50: rank(0.50),
+            p99: rank(0.99),
+            max: s[n - 1],
+            count: n,
+        }
     }
 }
 
