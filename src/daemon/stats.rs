@@ -45,6 +45,11 @@ impl Window {
         self.len = (self.len + 1).min(WINDOW);
     }
 
+    /// The newest sample.
+    pub fn last(&self) -> Option<f64> {
+        (self.len > 0).then(|| self.samples[(self.next + WINDOW - 1) % WINDOW])
+    }
+
     /// Nearest-rank percentiles of the samples in the window.
     pub fn summary(&mut self) -> Summary {
         let n = self.len;
