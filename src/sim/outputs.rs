@@ -173,7 +173,7 @@ impl Script {
 }
 
 /// What the output stage reads besides the parameters and RC input.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy)]
 pub struct OutputInputs<'a> {
     pub params: &'a ParamTable,
     pub rc: &'a RcInput,

@@ -12,7 +12,7 @@
 //! (one value, two names), per `persona.gcs_sysid_param`.
 
 use crate::config::sim::{GcsSysidParam, SimConfig};
-use mavlink::ardupilotmega::{MavParamType, PARAM_VALUE_DATA};
+use mavlink::dialects::ardupilotmega::{MavParamType, PARAM_VALUE_DATA};
 use std::collections::HashMap;
 
 /// Number of servo outputs (SERVO1..16).

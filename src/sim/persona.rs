@@ -35,7 +35,7 @@ use super::sensors::Sensors;
 use super::streams::{id, IntervalError, Streams};
 use crate::config::sim::{PersonaConfig, SimConfig};
 use crate::config::ConfigError;
-use mavlink::ardupilotmega::*;
+use mavlink::dialects::ardupilotmega::*;
 use mavlink::MavHeader;
 
 /// ArduSub flight modes the persona accepts: (number, needs a position estimate).
@@ -374,6 +374,8 @@ impl Persona {
     // ---- incoming ----
 
     /// Handles one message from `header`'s sender at `w.now_us`.
+    // SET_MODE and REQUEST_DATA_STREAM are deprecated in MAVLink; ArduSub still answers them.
+    #[allow(deprecated)]
     pub fn handle(&mut self, header: &MavHeader, msg: &MavMessage, w: &mut World) {
         if self.rebooting() {
             return;
@@ -556,6 +558,8 @@ impl Persona {
         }
     }
 
+    // GET_MESSAGE_INTERVAL and REQUEST_AUTOPILOT_CAPABILITIES are deprecated; ArduSub still answers them.
+    #[allow(deprecated)]
     fn command_result(&mut self, command: MavCmd, p: &[f32; 7], w: &mut World) -> (MavResult, After) {
         use MavCmd::*;
         use MavResult::*;

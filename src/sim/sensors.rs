@@ -16,7 +16,7 @@
 use super::plant::Plant;
 use crate::config::sim::{DvlConfig, EnvironmentConfig, NoiseConfig, SimConfig};
 use crate::model;
-use mavlink::ardupilotmega::*;
+use mavlink::dialects::ardupilotmega::*;
 use nalgebra::Vector3;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};

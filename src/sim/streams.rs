@@ -5,8 +5,12 @@
 //! ArduPilot link, one table is shared by every client. Due times advance by whole intervals, so the mean
 //! rate is exact and the jitter is at most one physics step.
 
+// REQUEST_DATA_STREAM and its stream groups are deprecated in MAVLink but ArduSub (and QGroundControl,
+// MAVProxy, pymavlink's examples) still use them, so the plant implements them.
+#![allow(deprecated)]
+
 use crate::config::sim::StreamRates;
-use mavlink::ardupilotmega::MavDataStream;
+use mavlink::dialects::ardupilotmega::MavDataStream;
 
 /// Message ids the plant streams.
 pub mod id {
@@ -241,7 +245,8 @@ mod tests {
     fn set_interval_off_default_and_custom() {
         let mut s = streams();
         s.set_interval(id::ATTITUDE, 20_000.0, 0).unwrap();
-        assert_eq!(count(&mut s.clone(), id::ATTITUDE, 1_000_000, 2_500), 50);
+        // First one interval after the request, then every 20 ms: 20, 40, … 980 ms in [0, 1 s).
+        assert_eq!(count(&mut s.clone(), id::ATTITUDE, 1_000_000, 2_500), 49);
         s.set_interval(id::ATTITUDE, -1.0, 0).unwrap();
         assert_eq!(s.interval_us(id::ATTITUDE), Ok(None));
         s.set_interval(id::ATTITUDE, 0.0, 0).unwrap();
