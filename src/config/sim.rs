@@ -356,7 +356,13 @@ struct RawStreams {
 /// Highest stream rate accepted from the file (Hz); SET_MESSAGE_INTERVAL may go up to the step rate.
 const MAX_DEFAULT_RATE_HZ: f64 = 50.0;
 
-fn check_int(origin: &Origin, field: &str, value: i64, lo: i64, hi: i64) -> Result<i64, ConfigError> {
+fn check_int(
+    origin: &Origin,
+    field: &str,
+    value: i64,
+    lo: i64,
+    hi: i64,
+) -> Result<i64, ConfigError> {
     if (lo..=hi).contains(&value) {
         Ok(value)
     } else {
@@ -372,11 +378,9 @@ fn check_int(origin: &Origin, field: &str, value: i64, lo: i64, hi: i64) -> Resu
 fn relative_to(origin: &Origin, path: Option<PathBuf>) -> Option<PathBuf> {
     let path = path?;
     match origin {
-        Origin::File(file) if path.is_relative() => Some(
-            file.parent()
-                .map(|dir| dir.join(&path))
-                .unwrap_or(path),
-        ),
+        Origin::File(file) if path.is_relative() => {
+            Some(file.parent().map(|dir| dir.join(&path)).unwrap_or(path))
+        }
         _ => Some(path),
     }
 }
@@ -406,7 +410,14 @@ impl RawLink {
             listen,
             system_id: check_int(o, "link.system_id", self.system_id, 1, 255)? as u8,
             component_id: check_int(o, "link.component_id", self.component_id, 1, 255)? as u8,
-            peer_timeout_s: check_range(o, "link.peer_timeout_s", self.peer_timeout_s, 0.5, 3600.0, "s")?,
+            peer_timeout_s: check_range(
+                o,
+                "link.peer_timeout_s",
+                self.peer_timeout_s,
+                0.5,
+                3600.0,
+                "s",
+            )?,
         })
     }
 }
@@ -425,7 +436,14 @@ impl RawPhysics {
                 5.0,
                 "s",
             )?,
-            hull_below_co_m: check_range(o, "physics.hull_below_co_m", self.hull_below_co_m, 0.0, 2.0, "m")?,
+            hull_below_co_m: check_range(
+                o,
+                "physics.hull_below_co_m",
+                self.hull_below_co_m,
+                0.0,
+                2.0,
+                "m",
+            )?,
         })
     }
 }
@@ -458,7 +476,14 @@ impl RawBattery {
         }
         Ok(BatteryConfig {
             cells,
-            capacity_ah: check_range(o, "battery.capacity_ah", self.capacity_ah, 0.1, 1000.0, "Ah")?,
+            capacity_ah: check_range(
+                o,
+                "battery.capacity_ah",
+                self.capacity_ah,
+                0.1,
+                1000.0,
+                "Ah",
+            )?,
             internal_resistance_ohm: check_range(
                 o,
                 "battery.internal_resistance_ohm",
@@ -468,7 +493,14 @@ impl RawBattery {
                 "ohm",
             )?,
             initial_soc: check_range(o, "battery.initial_soc", self.initial_soc, 0.0, 1.0, "")?,
-            hotel_current_a: check_range(o, "battery.hotel_current_a", self.hotel_current_a, 0.0, 50.0, "A")?,
+            hotel_current_a: check_range(
+                o,
+                "battery.hotel_current_a",
+                self.hotel_current_a,
+                0.0,
+                50.0,
+                "A",
+            )?,
             ocv_soc: self.ocv_soc,
             ocv_cell_v: self.ocv_cell_v,
         })
@@ -480,10 +512,24 @@ impl RawEnvironment {
         let e = "environment";
         let mut tether = [0.0; 3];
         for (i, f) in self.tether_force_ned_n.iter().enumerate() {
-            tether[i] = check_range(o, &format!("{e}.tether_force_ned_n[{i}]"), *f, -500.0, 500.0, "N")?;
+            tether[i] = check_range(
+                o,
+                &format!("{e}.tether_force_ned_n[{i}]"),
+                *f,
+                -500.0,
+                500.0,
+                "N",
+            )?;
         }
         Ok(EnvironmentConfig {
-            gravity_m_s2: check_range(o, "environment.gravity_m_s2", self.gravity_m_s2, 9.7, 9.9, "m/s^2")?,
+            gravity_m_s2: check_range(
+                o,
+                "environment.gravity_m_s2",
+                self.gravity_m_s2,
+                9.7,
+                9.9,
+                "m/s^2",
+            )?,
             water_density_kg_m3: check_range(
                 o,
                 "environment.water_density_kg_m3",
@@ -508,7 +554,14 @@ impl RawEnvironment {
                 110_000.0,
                 "Pa",
             )?,
-            seabed_depth_m: check_range(o, "environment.seabed_depth_m", self.seabed_depth_m, 0.5, 1000.0, "m")?,
+            seabed_depth_m: check_range(
+                o,
+                "environment.seabed_depth_m",
+                self.seabed_depth_m,
+                0.5,
+                1000.0,
+                "m",
+            )?,
             current_speed_m_s: check_range(
                 o,
                 "environment.current_speed_m_s",
@@ -542,9 +595,30 @@ impl RawEnvironment {
                 "s",
             )?,
             tether_force_ned_n: tether,
-            origin_lat_deg: check_range(o, "environment.origin_lat_deg", self.origin_lat_deg, -89.0, 89.0, "deg")?,
-            origin_lon_deg: check_range(o, "environment.origin_lon_deg", self.origin_lon_deg, -180.0, 180.0, "deg")?,
-            origin_alt_m: check_range(o, "environment.origin_alt_m", self.origin_alt_m, -500.0, 5000.0, "m")?,
+            origin_lat_deg: check_range(
+                o,
+                "environment.origin_lat_deg",
+                self.origin_lat_deg,
+                -89.0,
+                89.0,
+                "deg",
+            )?,
+            origin_lon_deg: check_range(
+                o,
+                "environment.origin_lon_deg",
+                self.origin_lon_deg,
+                -180.0,
+                180.0,
+                "deg",
+            )?,
+            origin_alt_m: check_range(
+                o,
+                "environment.origin_alt_m",
+                self.origin_alt_m,
+                -500.0,
+                5000.0,
+                "m",
+            )?,
         })
     }
 }
@@ -581,14 +655,35 @@ impl RawNoise {
 
 impl RawDvl {
     fn resolve(self, o: &Origin) -> Result<DvlConfig, ConfigError> {
-        let min = check_range(o, "dvl.min_altitude_m", self.min_altitude_m, 0.0, 100.0, "m")?;
-        let max = check_range(o, "dvl.max_altitude_m", self.max_altitude_m, min, 1000.0, "m")?;
+        let min = check_range(
+            o,
+            "dvl.min_altitude_m",
+            self.min_altitude_m,
+            0.0,
+            100.0,
+            "m",
+        )?;
+        let max = check_range(
+            o,
+            "dvl.max_altitude_m",
+            self.max_altitude_m,
+            min,
+            1000.0,
+            "m",
+        )?;
         Ok(DvlConfig {
             enabled: self.enabled,
             rate_hz: check_range(o, "dvl.rate_hz", self.rate_hz, 0.5, 50.0, "Hz")?,
             min_altitude_m: min,
             max_altitude_m: max,
-            mount_below_co_m: check_range(o, "dvl.mount_below_co_m", self.mount_below_co_m, -1.0, 1.0, "m")?,
+            mount_below_co_m: check_range(
+                o,
+                "dvl.mount_below_co_m",
+                self.mount_below_co_m,
+                -1.0,
+                1.0,
+                "m",
+            )?,
             confidence: check_range(o, "dvl.confidence", self.confidence, 0.0, 100.0, "%")?,
             component_id: check_int(o, "dvl.component_id", self.component_id, 1, 255)? as u8,
         })
@@ -610,7 +705,14 @@ impl RawPersona {
                 ));
             }
         }
-        let hold = check_range(o, "persona.deadman_hold_s", self.deadman_hold_s, 0.02, 5.0, "s")?;
+        let hold = check_range(
+            o,
+            "persona.deadman_hold_s",
+            self.deadman_hold_s,
+            0.02,
+            5.0,
+            "s",
+        )?;
         Ok(PersonaConfig {
             firmware_version: version,
             gcs_sysid_param: self.gcs_sysid_param,
@@ -623,7 +725,14 @@ impl RawPersona {
                 255,
             )? as u8,
             deadman_hold_s: hold,
-            script_period_s: check_range(o, "persona.script_period_s", self.script_period_s, 0.0, hold, "s")?,
+            script_period_s: check_range(
+                o,
+                "persona.script_period_s",
+                self.script_period_s,
+                0.0,
+                hold,
+                "s",
+            )?,
             script_status_delay_s: check_range(
                 o,
                 "persona.script_status_delay_s",
@@ -635,7 +744,14 @@ impl RawPersona {
             reboot_s: check_range(o, "persona.reboot_s", self.reboot_s, 0.0, 120.0, "s")?,
             reboot_resets_params: self.reboot_resets_params,
             rc_receiver: self.rc_receiver,
-            joystick_gain: check_range(o, "persona.joystick_gain", self.joystick_gain, 0.1, 1.0, "")?,
+            joystick_gain: check_range(
+                o,
+                "persona.joystick_gain",
+                self.joystick_gain,
+                0.1,
+                1.0,
+                "",
+            )?,
             params: self.params,
         })
     }
@@ -644,7 +760,14 @@ impl RawPersona {
 impl RawStreams {
     fn resolve(self, o: &Origin) -> Result<StreamRates, ConfigError> {
         let c = |field: &str, v: f64| {
-            check_range(o, &format!("streams.{field}"), v, 0.0, MAX_DEFAULT_RATE_HZ, "Hz")
+            check_range(
+                o,
+                &format!("streams.{field}"),
+                v,
+                0.0,
+                MAX_DEFAULT_RATE_HZ,
+                "Hz",
+            )
         };
         Ok(StreamRates {
             heartbeat_hz: c("heartbeat_hz", self.heartbeat_hz)?,

@@ -146,8 +146,7 @@ impl Sim {
         self.persona.update(self.now_us, &mut self.outbox);
         let knobs = self.persona.knobs();
         let dt_s = self.dt_us as f64 * 1e-6;
-        self.plant
-            .step(self.persona.servo_pwm_us(), &knobs, dt_s);
+        self.plant.step(self.persona.servo_pwm_us(), &knobs, dt_s);
         self.now_us += self.dt_us;
         self.sensors.scale = self.persona.noise_scale();
         self.sensors.accumulate(&self.plant, dt_s);

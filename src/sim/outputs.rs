@@ -286,7 +286,10 @@ mod tests {
     fn pure_throttle_drives_only_the_verticals() {
         // Throttle +0.5: motors 5..8 have throttle factor -1 → thrust -0.5 → 1300 µs.
         let t = vectored_6dof(&[0.0, 0.0, 0.0, 0.5, 0.0, 0.0], &ONES);
-        assert_eq!(t.map(motor_pwm_us), [1500, 1500, 1500, 1500, 1300, 1300, 1300, 1300]);
+        assert_eq!(
+            t.map(motor_pwm_us),
+            [1500, 1500, 1500, 1500, 1300, 1300, 1300, 1300]
+        );
     }
 
     #[test]

@@ -448,7 +448,10 @@ mod tests {
         let mut t = table();
         assert_eq!(t.set("SCR_ENABLE", 2.0), SetOutcome::Refused(1.0));
         assert_eq!(t.set("MOT_3_DIRECTION", 0.0), SetOutcome::Refused(1.0));
-        assert_eq!(t.set("RC_OVERRIDE_TIME", f32::NAN), SetOutcome::Refused(3.0));
+        assert_eq!(
+            t.set("RC_OVERRIDE_TIME", f32::NAN),
+            SetOutcome::Refused(3.0)
+        );
         assert_eq!(t.set("NO_SUCH_PARAM", 1.0), SetOutcome::Unknown);
         assert_eq!(t.set("SERVO1_FUNCTION", 94.4), SetOutcome::Set(94.0));
     }
@@ -466,7 +469,10 @@ mod tests {
     fn start_values_from_config_are_checked() {
         let mut cfg = SimConfig::builtin().unwrap();
         cfg.persona.params.insert("SCR_ENABLE".into(), 0.0);
-        assert_eq!(ParamTable::ardusub(&cfg).unwrap().get("SCR_ENABLE"), Some(0.0));
+        assert_eq!(
+            ParamTable::ardusub(&cfg).unwrap().get("SCR_ENABLE"),
+            Some(0.0)
+        );
         cfg.persona.params.insert("SCR_ENABLEX".into(), 0.0);
         let e = ParamTable::ardusub(&cfg).unwrap_err();
         assert_eq!(e.field, "persona.params.SCR_ENABLEX");

@@ -256,7 +256,11 @@ impl Persona {
         self.script_status_at_us =
             scripting.then(|| now_us + seconds_us(self.cfg.script_status_delay_s));
         let [maj, min, patch] = self.cfg.firmware_version;
-        self.text(out, MavSeverity::MAV_SEVERITY_INFO, &format!("ArduSub V{maj}.{min}.{patch} (rovctl sim)"));
+        self.text(
+            out,
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!("ArduSub V{maj}.{min}.{patch} (rovctl sim)"),
+        );
         self.text(out, MavSeverity::MAV_SEVERITY_INFO, "Frame: VECTORED_6DOF");
     }
 
@@ -287,7 +291,9 @@ impl Persona {
             self.gcs_failsafe(now_us, out);
             let hold_us = seconds_us(self.cfg.deadman_hold_s);
             let period_us = seconds_us(self.cfg.script_period_s);
-            self.outputs.script.run(now_us, self.armed, hold_us, period_us);
+            self.outputs
+                .script
+                .run(now_us, self.armed, hold_us, period_us);
             if self.script_status_at_us.is_some_and(|t| now_us >= t) {
                 self.script_status_at_us = None;
                 let text = format!(
@@ -338,7 +344,11 @@ impl Persona {
             return;
         }
         self.pilot_failsafe = true;
-        self.text(out, MavSeverity::MAV_SEVERITY_CRITICAL, "Lost manual control");
+        self.text(
+            out,
+            MavSeverity::MAV_SEVERITY_CRITICAL,
+            "Lost manual control",
+        );
         for ch in 1..=PILOT_CHANNELS {
             self.rc.set_override(ch, BOOT_CENTRE_US, now_us);
         }
@@ -382,95 +392,81 @@ impl Persona {
         }
         let now = w.now_us;
         let from_gcs = header.system_id == self.gcs_sysid() as u32;
+        let me = |system: u8, component: u8| self.targeted(system, component);
         match msg {
-            MavMessage::HEARTBEAT(_) => {
-                if from_gcs {
-                    self.last_gcs_us = Some(now);
+            MavMessage::HEARTBEAT(_) if from_gcs => self.last_gcs_us = Some(now),
+            MavMessage::PARAM_REQUEST_LIST(m) if me(m.target_system, m.target_component) => {
+                for i in 0..self.params.len() {
+                    let pv = self.params.param_value(i);
+                    w.out.push(self.component_id, MavMessage::PARAM_VALUE(pv));
                 }
             }
-            MavMessage::PARAM_REQUEST_LIST(m) => {
-                if self.targeted(m.target_system, m.target_component) {
-                    for i in 0..self.params.len() {
-                        w.out
-                            .push(self.component_id, MavMessage::PARAM_VALUE(self.params.param_value(i)));
-                    }
+            MavMessage::PARAM_REQUEST_READ(m) if me(m.target_system, m.target_component) => {
+                let index = if m.param_index >= 0 {
+                    Some(m.param_index as usize).filter(|&i| i < self.params.len())
+                } else {
+                    m.param_id
+                        .to_str()
+                        .ok()
+                        .and_then(|n| self.params.index_of(n))
+                };
+                if let Some(i) = index {
+                    let pv = self.params.param_value(i);
+                    w.out.push(self.component_id, MavMessage::PARAM_VALUE(pv));
                 }
             }
-            MavMessage::PARAM_REQUEST_READ(m) => {
-                if self.targeted(m.target_system, m.target_component) {
-                    let index = if m.param_index >= 0 {
-                        Some(m.param_index as usize).filter(|&i| i < self.params.len())
-                    } else {
-                        m.param_id.to_str().ok().and_then(|n| self.params.index_of(n))
-                    };
-                    if let Some(i) = index {
-                        w.out
-                            .push(self.component_id, MavMessage::PARAM_VALUE(self.params.param_value(i)));
-                    }
+            MavMessage::PARAM_SET(m) if me(m.target_system, m.target_component) => {
+                self.param_set(m, w)
+            }
+            MavMessage::COMMAND_LONG(m) if me(m.target_system, m.target_component) => {
+                let p = [
+                    m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7,
+                ];
+                self.command(header, m.command, &p, w);
+            }
+            MavMessage::COMMAND_INT(m) if me(m.target_system, m.target_component) => {
+                let p = [
+                    m.param1, m.param2, m.param3, m.param4, m.x as f32, m.y as f32, m.z,
+                ];
+                self.command(header, m.command, &p, w);
+            }
+            MavMessage::SET_MODE(m) if m.target_system == self.system_id => {
+                let _ = self.set_mode(m.custom_mode);
+            }
+            MavMessage::REQUEST_DATA_STREAM(m) if me(m.target_system, m.target_component) => {
+                let start = m.start_stop != 0;
+                self.streams
+                    .request_data_stream(m.req_stream_id, m.req_message_rate, start, now);
+            }
+            MavMessage::RC_CHANNELS_OVERRIDE(m) if from_gcs => {
+                let fields = override_fields(m);
+                self.rc.apply_override_message(&fields, now);
+                self.last_pilot_input_us = now;
+                self.last_gcs_us = Some(now);
+                let dc = self.cfg.deadman_component_id;
+                if dc == 0 || header.component_id == dc {
+                    self.outputs.script.queue(&fields[..8]);
                 }
             }
-            MavMessage::PARAM_SET(m) => {
-                if self.targeted(m.target_system, m.target_component) {
-                    self.param_set(m, w);
-                }
+            MavMessage::MANUAL_CONTROL(m) if from_gcs && m.target == self.system_id => {
+                self.manual_control(m, now)
             }
-            MavMessage::COMMAND_LONG(m) => {
-                if self.targeted(m.target_system, m.target_component) {
-                    let params = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7];
-                    self.command(header, m.command, &params, w);
-                }
-            }
-            MavMessage::COMMAND_INT(m) => {
-                if self.targeted(m.target_system, m.target_component) {
-                    let params = [m.param1, m.param2, m.param3, m.param4, m.x as f32, m.y as f32, m.z];
-                    self.command(header, m.command, &params, w);
-                }
-            }
-            MavMessage::SET_MODE(m) => {
-                if m.target_system == self.system_id {
-                    let _ = self.set_mode(m.custom_mode);
-                }
-            }
-            MavMessage::REQUEST_DATA_STREAM(m) => {
-                if self.targeted(m.target_system, m.target_component) {
-                    self.streams
-                        .request_data_stream(m.req_stream_id, m.req_message_rate, m.start_stop != 0, now);
-                }
-            }
-            MavMessage::RC_CHANNELS_OVERRIDE(m) => {
-                if from_gcs {
-                    let fields = override_fields(m);
-                    self.rc.apply_override_message(&fields, now);
-                    self.last_pilot_input_us = now;
-                    self.last_gcs_us = Some(now);
-                    let dc = self.cfg.deadman_component_id;
-                    if dc == 0 || header.component_id == dc {
-                        self.outputs.script.queue(&fields[..8]);
-                    }
-                }
-            }
-            MavMessage::MANUAL_CONTROL(m) => {
-                if from_gcs && m.target == self.system_id {
-                    self.manual_control(m, now);
-                }
-            }
-            MavMessage::TIMESYNC(m) => {
-                if m.tc1 == 0 {
-                    let reply = TIMESYNC_DATA {
-                        tc1: (now as i64).saturating_mul(1000),
-                        ts1: m.ts1,
-                        target_system: header.system_id as u8,
-                        target_component: header.component_id,
-                    };
-                    w.out.push(self.component_id, MavMessage::TIMESYNC(reply));
-                }
+            MavMessage::TIMESYNC(m) if m.tc1 == 0 => {
+                let reply = TIMESYNC_DATA {
+                    tc1: (now as i64).saturating_mul(1000),
+                    ts1: m.ts1,
+                    target_system: header.system_id as u8,
+                    target_component: header.component_id,
+                };
+                w.out.push(self.component_id, MavMessage::TIMESYNC(reply));
             }
             _ => {}
         }
     }
 
     fn targeted(&self, system: u8, component: u8) -> bool {
-        (system == 0 || system == self.system_id) && (component == 0 || component == self.component_id)
+        (system == 0 || system == self.system_id)
+            && (component == 0 || component == self.component_id)
     }
 
     fn param_set(&mut self, m: &PARAM_SET_DATA, w: &mut World) {
@@ -485,8 +481,10 @@ impl Persona {
         match outcome {
             SetOutcome::Unknown => return,
             SetOutcome::Set(_) | SetOutcome::Refused(_) => {
-                w.out
-                    .push(self.component_id, MavMessage::PARAM_VALUE(self.params.param_value(index)));
+                w.out.push(
+                    self.component_id,
+                    MavMessage::PARAM_VALUE(self.params.param_value(index)),
+                );
             }
         }
         if let SetOutcome::Set(v) = outcome {
@@ -506,17 +504,17 @@ impl Persona {
         let pwm = |v: f64| v.round().clamp(1100.0, 1900.0) as u16;
         let centre = BOOT_CENTRE_US as f64;
         let fields: [(usize, u16); 11] = [
-            (1, BOOT_CENTRE_US),                                     // pitch (no trim)
-            (2, BOOT_CENTRE_US),                                     // roll
+            (1, BOOT_CENTRE_US),                                      // pitch (no trim)
+            (2, BOOT_CENTRE_US),                                      // roll
             (3, pwm(centre + (m.z as f64 - 500.0) * throttle_scale)), // throttle
             (4, pwm(centre + m.r as f64 * rpy_scale)),                // yaw
             (5, pwm(centre + m.x as f64 * rpy_scale)),                // forward
             (6, pwm(centre + m.y as f64 * rpy_scale)),                // lateral
-            (7, BOOT_CENTRE_US),                                     // camera pan
-            (8, BOOT_CENTRE_US),                                     // camera tilt
-            (9, BOOT_LOW_US),                                        // lights 1
-            (10, BOOT_LOW_US),                                       // lights 2
-            (11, BOOT_LOW_US),                                       // video switch
+            (7, BOOT_CENTRE_US),                                      // camera pan
+            (8, BOOT_CENTRE_US),                                      // camera tilt
+            (9, BOOT_LOW_US),                                         // lights 1
+            (10, BOOT_LOW_US),                                        // lights 2
+            (11, BOOT_LOW_US),                                        // video switch
         ];
         for (ch, v) in fields {
             self.rc.set_override(ch, v, now);
@@ -560,7 +558,12 @@ impl Persona {
 
     // GET_MESSAGE_INTERVAL and REQUEST_AUTOPILOT_CAPABILITIES are deprecated; ArduSub still answers them.
     #[allow(deprecated)]
-    fn command_result(&mut self, command: MavCmd, p: &[f32; 7], w: &mut World) -> (MavResult, After) {
+    fn command_result(
+        &mut self,
+        command: MavCmd,
+        p: &[f32; 7],
+        w: &mut World,
+    ) -> (MavResult, After) {
         use MavCmd::*;
         use MavResult::*;
         let now = w.now_us;
@@ -599,7 +602,8 @@ impl Persona {
                             interval_us: interval.map_or(-1, |i| i.min(i32::MAX as u64) as i32),
                             message_id: msg_id as u16,
                         };
-                        w.out.push(self.component_id, MavMessage::MESSAGE_INTERVAL(reply));
+                        w.out
+                            .push(self.component_id, MavMessage::MESSAGE_INTERVAL(reply));
                         done(MAV_RESULT_ACCEPTED)
                     }
                     Err(_) => done(MAV_RESULT_FAILED),
@@ -620,7 +624,12 @@ impl Persona {
                 if self.armed {
                     done(MAV_RESULT_FAILED)
                 } else if p[0] == 1.0 {
-                    (MAV_RESULT_ACCEPTED, After::Reboot { reset_params: false })
+                    (
+                        MAV_RESULT_ACCEPTED,
+                        After::Reboot {
+                            reset_params: false,
+                        },
+                    )
                 } else if p[0] == 0.0 {
                     done(MAV_RESULT_ACCEPTED)
                 } else {
@@ -632,7 +641,11 @@ impl Persona {
                     done(MAV_RESULT_FAILED)
                 } else if p[0] == 2.0 {
                     self.storage_erased = true;
-                    self.text(w.out, MavSeverity::MAV_SEVERITY_WARNING, "All parameters reset, reboot board");
+                    self.text(
+                        w.out,
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "All parameters reset, reboot board",
+                    );
                     done(MAV_RESULT_ACCEPTED)
                 } else {
                     // Parameters are stored on every set already.
@@ -640,7 +653,9 @@ impl Persona {
                 }
             }
             MAV_CMD_DO_SET_MODE => {
-                if (p[0] as u32) & (MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as u32) == 0 {
+                if (p[0] as u32) & (MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as u32)
+                    == 0
+                {
                     done(MAV_RESULT_UNSUPPORTED)
                 } else {
                     done(self.set_mode(p[1] as u32))
@@ -699,9 +714,11 @@ impl Persona {
                 }
                 MavMessage::LOCAL_POSITION_NED(s.local_position_ned(plant, t_ms))
             }
-            id::GLOBAL_POSITION_INT => {
-                MavMessage::GLOBAL_POSITION_INT(s.global_position_int(plant, t_ms, self.has_position()))
-            }
+            id::GLOBAL_POSITION_INT => MavMessage::GLOBAL_POSITION_INT(s.global_position_int(
+                plant,
+                t_ms,
+                self.has_position(),
+            )),
             id::SERVO_OUTPUT_RAW => MavMessage::SERVO_OUTPUT_RAW(self.servo_output_raw(w.now_us)),
             id::RC_CHANNELS => MavMessage::RC_CHANNELS(self.rc_channels(t_ms)),
             id::VFR_HUD => {

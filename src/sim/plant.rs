@@ -19,7 +19,9 @@
 //! 7. A non-finite state (it should not happen) is replaced by the last good one at rest, with a log line.
 
 use super::battery::Battery;
-use crate::actuation::{thruster_matrix, Matrix6x8, T200Curves, ThrusterGeometry, Vector8, N_THRUSTERS};
+use crate::actuation::{
+    thruster_matrix, Matrix6x8, T200Curves, ThrusterGeometry, Vector8, N_THRUSTERS,
+};
 use crate::actuation::{PWM_MAX_US, PWM_MIN_US};
 use crate::config::sim::SimConfig;
 use crate::model::{self, Environment, Integrator, State, Vehicle};
@@ -93,7 +95,13 @@ impl Plant {
     /// A plant at the `start` pose of `cfg`, at rest. `seed` drives the current's random part.
     pub fn new(cfg: &SimConfig, parts: PlantModel, seed: u64) -> Self {
         let mut channel = [0usize; N_THRUSTERS];
-        for (k, t) in parts.geometry.thrusters.iter().take(N_THRUSTERS).enumerate() {
+        for (k, t) in parts
+            .geometry
+            .thrusters
+            .iter()
+            .take(N_THRUSTERS)
+            .enumerate()
+        {
             channel[k] = (t.channel as usize).saturating_sub(1);
         }
         let s = &cfg.start;
@@ -177,9 +185,7 @@ impl Plant {
         if pwm_us == 0 {
             0.0
         } else {
-            self.curves
-                .current_a(esc_pwm(pwm_us), voltage_v)
-                .max(0.0)
+            self.curves.current_a(esc_pwm(pwm_us), voltage_v).max(0.0)
         }
     }
 

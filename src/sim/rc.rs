@@ -114,7 +114,9 @@ fn override_active(c: &Channel, now_us: u64, override_time_s: f32) -> bool {
 }
 
 /// Rebuilds the 18 fields of an RC_CHANNELS_OVERRIDE message in channel order.
-pub fn override_fields(m: &mavlink::dialects::ardupilotmega::RC_CHANNELS_OVERRIDE_DATA) -> [u16; N_CHANNELS] {
+pub fn override_fields(
+    m: &mavlink::dialects::ardupilotmega::RC_CHANNELS_OVERRIDE_DATA,
+) -> [u16; N_CHANNELS] {
     [
         m.chan1_raw,
         m.chan2_raw,

@@ -126,7 +126,11 @@ impl Sensors {
         }
     }
 
-    pub fn local_position_ned(&mut self, plant: &Plant, time_boot_ms: u32) -> LOCAL_POSITION_NED_DATA {
+    pub fn local_position_ned(
+        &mut self,
+        plant: &Plant,
+        time_boot_ms: u32,
+    ) -> LOCAL_POSITION_NED_DATA {
         let (eta, v) = (plant.eta(), plant.velocity_ned());
         let (sp, sv) = (self.noise.position_m, self.noise.velocity_m_s);
         let sz = self.depth_sigma_m();
@@ -303,7 +307,9 @@ fn dvl_interval_us(rate_hz: f64) -> u64 {
 }
 
 fn cm_s(v_m_s: f64) -> i16 {
-    (v_m_s * 100.0).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+    (v_m_s * 100.0)
+        .round()
+        .clamp(i16::MIN as f64, i16::MAX as f64) as i16
 }
 
 fn cm_u16(m: f64) -> u16 {

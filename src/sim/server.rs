@@ -14,14 +14,14 @@
 use super::{wire, Sim};
 use crate::config::sim::Listen;
 use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::error::MessageReadError;
+use mavlink::AsyncMavlinkReader;
 use mavlink::MavHeader;
 use std::future::Future;
 use std::io;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use mavlink::error::MessageReadError;
-use mavlink::AsyncMavlinkReader;
 use tokio::io::AsyncWriteExt;
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::sync::{broadcast, mpsc};

@@ -146,7 +146,12 @@ impl Streams {
     }
 
     /// SET_MESSAGE_INTERVAL semantics: −1 off, 0 default, > 0 interval (µs).
-    pub fn set_interval(&mut self, id: u32, interval_us: f64, now_us: u64) -> Result<(), IntervalError> {
+    pub fn set_interval(
+        &mut self,
+        id: u32,
+        interval_us: f64,
+        now_us: u64,
+    ) -> Result<(), IntervalError> {
         let s = self.find(id).ok_or(IntervalError::NotStreamed)?;
         let interval = if interval_us == -1.0 {
             None
@@ -165,15 +170,17 @@ impl Streams {
     }
 
     /// REQUEST_DATA_STREAM: a group (or all) at `rate_hz`, or off when `start` is false.
-    pub fn request_data_stream(&mut self, stream: MavDataStream, rate_hz: u16, start: bool, now_us: u64) {
+    pub fn request_data_stream(
+        &mut self,
+        stream: MavDataStream,
+        rate_hz: u16,
+        start: bool,
+        now_us: u64,
+    ) {
         if start && rate_hz == 0 {
             return;
         }
-        let interval = if start {
-            1e6 / rate_hz as f64
-        } else {
-            -1.0
-        };
+        let interval = if start { 1e6 / rate_hz as f64 } else { -1.0 };
         let groups: &[MavDataStream] = if stream == MavDataStream::MAV_DATA_STREAM_ALL {
             &ALL_GROUPS
         } else {
@@ -251,8 +258,14 @@ mod tests {
         assert_eq!(s.interval_us(id::ATTITUDE), Ok(None));
         s.set_interval(id::ATTITUDE, 0.0, 0).unwrap();
         assert_eq!(s.interval_us(id::ATTITUDE), Ok(Some(100_000)));
-        assert_eq!(s.set_interval(9999, 1.0, 0), Err(IntervalError::NotStreamed));
-        assert_eq!(s.set_interval(id::ATTITUDE, -5.0, 0), Err(IntervalError::BadInterval));
+        assert_eq!(
+            s.set_interval(9999, 1.0, 0),
+            Err(IntervalError::NotStreamed)
+        );
+        assert_eq!(
+            s.set_interval(id::ATTITUDE, -5.0, 0),
+            Err(IntervalError::BadInterval)
+        );
     }
 
     #[test]
