@@ -75,12 +75,26 @@ pub enum SimError {
     Model(#[from] crate::model::ModelError),
 }
 
-/// Loads the plant's vehicle (`vehicle` overrides `physics.vehicle`) and its thrusters from `cfg`.
+/// Prefix naming an embedded vehicle instead of a file: `builtin:bluerov2-heavy-wu2018.toml`.
+pub const BUILTIN_PREFIX: &str = "builtin:";
+
+/// Loads the plant's vehicle (`vehicle` overrides `physics.vehicle`; a path `builtin:NAME` names an
+/// embedded vehicle file) and its thrusters from `cfg`.
 pub fn load_model(cfg: &SimConfig, vehicle: Option<&Path>) -> Result<PlantModel, SimError> {
     let vehicle_path = vehicle.or(cfg.physics.vehicle.as_deref());
-    let vehicle = crate::config::vehicle::load_vehicle(vehicle_path)?;
-    let _ = vehicle;
-    todo!("TEMP until actuation lands")
+    let builtin = vehicle_path
+        .and_then(|p| p.to_str())
+        .and_then(|s| s.strip_prefix(BUILTIN_PREFIX));
+    let vehicle = match builtin {
+        Some(name) => crate::model::Vehicle::new(crate::config::vehicle::load_builtin(name)?)?,
+        None => crate::config::vehicle::load_vehicle(vehicle_path)?,
+    };
+    let actuation = crate::config::actuation::load(cfg.physics.thrusters.as_deref())?;
+    Ok(PlantModel {
+        vehicle,
+        geometry: actuation.geometry,
+        curves: actuation.curves,
+    })
 }
 
 /// The plant and its autopilot, stepped in simulated time.
