@@ -139,28 +139,25 @@ fn messages_for_another_system_are_ignored() {
 }
 
 /// ardusub-interface.md: "with passthrough and no RC receiver, an expired override changes nothing ...
-/// the output keeps the last PWM indefinitely"; "no arming gate".
+/// the output keeps the last PWM indefinitely"; "no arming gate". Measured on SITL, where the
+/// pilot-input failsafe is compiled out: FS_PILOT_INPUT = 0 here.
 #[test]
 fn passthrough_copies_overrides_armed_or_not_and_holds_after_timeout() {
-    let mut s = sim();
+    let mut s = sim_with(|c| {
+        c.persona.params.insert("FS_PILOT_INPUT".into(), 0.0);
+    });
     set_functions(&mut s, 51);
     s.run_for(0.1);
     // After boot ArduSub's init_rc_in put 1500 on channels 1..8.
     assert_eq!(first8(&s), NEUTRAL);
-    s.handle(
-        &GCS,
-        &override_msg([1600, 1610, 1620, 1630, 1640, 1650, 1660, 1670]),
-    );
+    let pwm = [1600, 1610, 1620, 1630, 1640, 1650, 1660, 1670];
+    s.handle(&GCS, &override_msg(pwm));
     s.run_for(0.01);
-    assert_eq!(
-        first8(&s),
-        [1600, 1610, 1620, 1630, 1640, 1650, 1660, 1670],
-        "disarmed, still live"
-    );
+    assert_eq!(first8(&s), pwm, "disarmed, still live");
     // Well past RC_OVERRIDE_TIME (3 s): no receiver writes the input, the output stays.
     s.run_for(60.0);
     assert!(!s.persona().armed());
-    assert_eq!(first8(&s), [1600, 1610, 1620, 1630, 1640, 1650, 1660, 1670]);
+    assert_eq!(first8(&s), pwm);
     // Releasing a channel (0) does not bring it back either.
     s.handle(
         &GCS,
@@ -168,6 +165,23 @@ fn passthrough_copies_overrides_armed_or_not_and_holds_after_timeout() {
     );
     s.run_for(0.01);
     assert_eq!(first8(&s)[0], 1600);
+}
+
+/// On a real vehicle FS_PILOT_INPUT (default 2) recentres the six pilot channels after
+/// FS_PILOT_TIMEOUT ("neutralises only the six mapped pilot channels"): passthrough outputs on RCIN1..6
+/// go to 1500, RCIN7 and 8 keep their last PWM.
+#[test]
+fn pilot_input_failsafe_recentres_only_channels_1_to_6() {
+    let mut s = sim();
+    set_functions(&mut s, 51);
+    let pwm = [1600, 1610, 1620, 1630, 1640, 1650, 1660, 1670];
+    s.handle(&GCS, &override_msg(pwm));
+    s.run_for(2.9);
+    assert_eq!(first8(&s), pwm);
+    s.run_for(0.2);
+    assert_eq!(first8(&s), [1500, 1500, 1500, 1500, 1500, 1500, 1660, 1670]);
+    s.run_for(60.0);
+    assert_eq!(first8(&s), [1500, 1500, 1500, 1500, 1500, 1500, 1660, 1670]);
 }
 
 #[test]
@@ -295,7 +309,8 @@ fn script_outputs_emit_no_pulse_without_scripting() {
         [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     );
     assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
-    s.run_for(3.5);
+    // reboot_s = 3 s, then the script's text 1 s after boot.
+    s.run_for(4.5);
     assert_eq!(first8(&s), NEUTRAL);
     let texts: Vec<String> = drain(&mut s)
         .into_iter()

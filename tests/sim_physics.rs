@@ -216,19 +216,21 @@ fn battery_sags_under_full_load_as_the_tables_predict() {
             "thrust {f:.2} N vs {f_expected:.2} N"
         );
     }
-    // The wire says so too.
+    // The wire says so too (SYS_STATUS is built right after the step it reports on).
     drain(&mut s);
-    s.run_for(1.0);
-    let mv = drain(&mut s)
-        .into_iter()
-        .find_map(|(_, m)| match m {
+    let mv = loop {
+        s.step();
+        let st = drain(&mut s).into_iter().find_map(|(_, m)| match m {
             mavlink::dialects::ardupilotmega::MavMessage::SYS_STATUS(st) => {
                 Some(st.voltage_battery)
             }
             _ => None,
-        })
-        .expect("SYS_STATUS");
-    assert!((mv as f64 / 1000.0 - s.plant().battery().voltage_v()).abs() < 0.002);
+        });
+        if let Some(mv) = st {
+            break mv;
+        }
+    };
+    assert!((mv as f64 / 1000.0 - s.plant().battery().voltage_v()).abs() <= 0.0005);
     // Charge counting: one more minute at this draw.
     let (ah0, i0) = (
         s.plant().battery().consumed_ah(),

@@ -142,6 +142,8 @@ fn passthrough_holds_after_rc_override_time() {
     let mut c = Client::udp(plant.addr, GCS);
     assert_eq!(c.set_param("SERVO1_FUNCTION", 51.0), Some(51.0));
     assert_eq!(c.set_param("RC_OVERRIDE_TIME", 1.0), Some(1.0));
+    // As on ArduSub SITL (the pilot-input failsafe would recentre channel 1 after 3 s).
+    assert_eq!(c.set_param("FS_PILOT_INPUT", 0.0), Some(0.0));
     assert_eq!(
         c.set_interval(SERVO_OUTPUT_RAW_ID, 100_000.0),
         Some(MavResult::MAV_RESULT_ACCEPTED)

@@ -39,14 +39,15 @@ impl Listen {
         let (scheme, addr) = text
             .split_once(':')
             .ok_or_else(|| format!("`{text}`: expected udpin:IP:PORT or tcpin:IP:PORT"))?;
-        let addr: SocketAddr = addr
-            .parse()
-            .map_err(|e| format!("`{text}`: bad address `{addr}`: {e}"))?;
+        let parse = |a: &str| {
+            a.parse::<SocketAddr>()
+                .map_err(|e| format!("`{text}`: bad address `{a}` (IP:PORT): {e}"))
+        };
         match scheme {
-            "udpin" => Ok(Listen::Udp(addr)),
-            "tcpin" => Ok(Listen::Tcp(addr)),
+            "udpin" => Ok(Listen::Udp(parse(addr)?)),
+            "tcpin" => Ok(Listen::Tcp(parse(addr)?)),
             _ => Err(format!(
-                "`{text}`: scheme `{scheme}` not supported (udpin or tcpin)"
+                "`{text}`: scheme `{scheme}` not supported (udpin:IP:PORT or tcpin:IP:PORT)"
             )),
         }
     }

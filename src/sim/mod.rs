@@ -32,9 +32,11 @@
 //! An output whose SERVOn_FUNCTION is RCINk copies RC input k raw, armed or not. The plant has no RC
 //! receiver (like a ROV), so when overrides stop — the sender dies, the tether is cut — or a channel is
 //! released, the RC input keeps the last override and the thruster keeps its last PWM indefinitely,
-//! well past RC_OVERRIDE_TIME. Disarming, the pilot-input failsafe and the GCS failsafe do not stop it (the
-//! pilot-input failsafe recentres channels 1..6 only). A companion must send neutral itself on every exit
-//! path. See `rc` and `outputs`. SIM_RC_FAIL = 0 adds a receiver (sticks centred) to show the contrast.
+//! well past RC_OVERRIDE_TIME. Disarming and the GCS failsafe do not stop it. The pilot-input failsafe
+//! (FS_PILOT_INPUT, compiled out of ArduSub SITL; set it to 0 to match SITL) recentres RC channels 1..6
+//! after FS_PILOT_TIMEOUT, so outputs fed from RCIN1..6 drop to 1500 after ~3 s while RCIN7..16 keep going.
+//! A companion must send neutral itself on every exit path. See `rc` and `outputs`. SIM_RC_FAIL = 0 adds
+//! a receiver (sticks centred) to show the contrast.
 //!
 //! ## The deadman
 //! With SERVO1..8_FUNCTION = Script1..8 (94..101) and scripting on (SCR_ENABLE = 1 at boot, the default
