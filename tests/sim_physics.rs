@@ -231,14 +231,21 @@ fn battery_sags_under_full_load_as_the_tables_predict() {
         }
     };
     assert!((mv as f64 / 1000.0 - s.plant().battery().voltage_v()).abs() <= 0.0005);
-    // Charge counting: one more minute at this draw.
-    let (ah0, i0) = (
-        s.plant().battery().consumed_ah(),
-        s.plant().battery().current_a(),
-    );
-    s.run_for(60.0);
+    // Charge counting over one more minute: the current falls a little as V_oc falls with the charge
+    // drawn, so integrate what the pack reports step by step; the state of charge follows C = 18 Ah.
+    let (ah0, soc0) = (s.plant().battery().consumed_ah(), s.plant().battery().soc());
+    let dt_h = s.dt_us() as f64 * 1e-6 / 3600.0;
+    let mut ah_sum = 0.0;
+    let t_end = s.now_us() + 60_000_000;
+    while s.now_us() < t_end {
+        s.step();
+        ah_sum += s.plant().battery().current_a() * dt_h;
+    }
     let ah = s.plant().battery().consumed_ah() - ah0;
-    assert!((ah - i0 * 60.0 / 3600.0).abs() < 0.02 * ah, "{ah} Ah");
+    assert!(ah > 2.0, "{ah} Ah in a minute at ~150 A");
+    assert!((ah - ah_sum).abs() < 1e-6 * ah, "{ah} vs {ah_sum} Ah");
+    let dsoc = soc0 - s.plant().battery().soc();
+    assert!((dsoc - ah / cfg.battery.capacity_ah).abs() < 1e-9);
     // Load off: the voltage comes back up to V_oc − R I_hotel (a little lower: charge was drawn).
     s.handle(&GCS, &override_msg([1500; 8]));
     s.run_for(1.0);
