@@ -341,3 +341,25 @@ fn depth_sensor_reads_hydrostatic_pressure() {
     // p = 101325 Pa + 1000 kg/m³ · 9.80665 m/s² · 7.5 m = 174874.9 Pa = 1748.749 hPa.
     assert!((p as f64 - 1748.749).abs() < 0.01, "{p}");
 }
+
+#[test]
+fn a_neutral_vehicle_drifts_with_the_current() {
+    // Damping acts on the velocity relative to the water, so at rest in the water the vehicle moves over
+    // ground at the current's velocity: here 0.2 m/s towards the east (SIM_CUR_SPD, SIM_CUR_DIR).
+    let cfg = config();
+    let mut params = vehicle::load(None).unwrap();
+    params.buoyancy_n = params.weight_n;
+    let mut parts = load_model(&cfg, None).unwrap();
+    parts.vehicle = Vehicle::new(params).unwrap();
+    let mut cfg2 = cfg.clone();
+    cfg2.start.depth_m = 5.0;
+    cfg2.persona.params.insert("SIM_CUR_SPD".into(), 0.2);
+    cfg2.persona.params.insert("SIM_CUR_DIR".into(), 90.0);
+    let mut s = Sim::new(&cfg2, parts, 3).unwrap();
+    s.run_for(120.0);
+    let v = s.plant().velocity_ned();
+    assert!(
+        (v.y - 0.2).abs() < 0.002 && v.x.abs() < 0.002 && v.z.abs() < 1e-6,
+        "{v:?}"
+    );
+}
