@@ -705,14 +705,18 @@ async fn client_round_trip() {
     assert!(ack
         .text
         .unwrap()
-        .starts_with("rovctl: accepted goto N12.00 E6.00 D3.00"));
+        .starts_with("rovctl: accepted goto N12.0 E6.0 D3.0 Y29"));
 
     let err = client
         .send_goto(GotoFrame::LocalNed, None, None, Some(80.0), None)
         .await
         .unwrap_err();
     assert!(matches!(err, ClientError::Refused { .. }), "{err}");
-    assert!(err.to_string().contains("max_depth_m"), "{err}");
+    // The refusal spans two STATUSTEXT chunks; the client reassembles it.
+    assert!(
+        err.to_string().contains("depth 80.00 > max_depth_m 50.00"),
+        "{err}"
+    );
 
     // Body offset: 1 m forward while facing east (NOW) lands 1 m east of the current position.
     let ack = client
@@ -720,7 +724,7 @@ async fn client_round_trip() {
         .await
         .unwrap();
     assert!(
-        ack.text.unwrap().contains("N10.00 E6.00 D3.00"),
+        ack.text.unwrap().contains("N10.0 E6.0 D3.0"),
         "depth kept from the active target"
     );
 

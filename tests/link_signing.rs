@@ -89,7 +89,17 @@ async fn unsigned_bad_and_replayed_are_refused_and_counted() {
     plain.send(&gcs(190), &hold_command(0)).await.unwrap();
     let f = next_operator_frame(&mut sub).await;
     assert_eq!(f.auth, Auth::Unsigned);
-    assert_eq!(gate.admit(f.auth), Err(AuthRefusal::Unsigned));
+    let refused = operator::authenticate(&mut gate, &f, US).unwrap_err();
+    let reply = operator::reply(&refused, refused.request.as_ref().map(|_| None));
+    let Some(MavMessage::COMMAND_ACK(ack)) = reply.ack else {
+        panic!("{reply:?}")
+    };
+    assert_eq!(
+        (ack.result, ack.result_param2),
+        (MavResult::MAV_RESULT_DENIED, 7)
+    );
+    assert_eq!((ack.target_system, ack.target_component), (255, 190));
+    assert!(reply.text.contains("unsigned"), "{}", reply.text);
 
     // Signed with another key.
     let wrong = crate_sender(port, Some(WRONG)).await;

@@ -23,6 +23,7 @@ use super::operator::{
 };
 use super::params::name_of;
 use super::status::DaemonState;
+use super::telemetry::TextAssembler;
 use super::{Frame, Ident, Link, LinkError, MavMessage, COMPONENT_ID};
 
 /// Who the client is and how patient it is.
@@ -150,6 +151,7 @@ impl<'a> OperatorClient<'a> {
             1
         };
         let mut sub = self.link.subscribe();
+        let mut texts = TextAssembler::default();
         for _ in 0..attempts {
             self.link.send(self.settings.me, &msg).await?;
             let deadline = Instant::now() + self.settings.reply_timeout;
@@ -160,7 +162,7 @@ impl<'a> OperatorClient<'a> {
                     }
                     match &f.msg {
                         MavMessage::STATUSTEXT(d) => {
-                            let text = text_of(&d.text);
+                            let text = texts.push(f.source(), d)?.text;
                             if text.starts_with(&format!("{TEXT_ACCEPTED} goto")) {
                                 Some(Ok(Ack {
                                     text: Some(text),
@@ -240,6 +242,7 @@ impl<'a> OperatorClient<'a> {
     ) -> Result<Ack, ClientError> {
         let mut sub = self.link.subscribe();
         let me = self.settings.me;
+        let mut texts = TextAssembler::default();
         let mut text: Option<String> = None;
         for attempt in 0..self.settings.attempts {
             let msg = command_long(
@@ -264,7 +267,7 @@ impl<'a> OperatorClient<'a> {
                             Some((d.result, d.result_param2))
                         }
                         MavMessage::STATUSTEXT(d) => {
-                            let t = text_of(&d.text);
+                            let t = texts.push(f.source(), d)?.text;
                             if t.starts_with(TEXT_ACCEPTED) || t.starts_with(TEXT_REFUSED) {
                                 text = Some(t);
                             }
@@ -284,7 +287,7 @@ impl<'a> OperatorClient<'a> {
                 text = sub
                     .wait_for(deadline, |f| match &f.msg {
                         MavMessage::STATUSTEXT(d) if self.is_daemon(f) => {
-                            let t = text_of(&d.text);
+                            let t = texts.push(f.source(), d)?.text;
                             t.starts_with(TEXT_REFUSED).then_some(t)
                         }
                         _ => None,
@@ -354,11 +357,6 @@ pub fn daemon_state_name(custom_mode: u32) -> &'static str {
     .into_iter()
     .find(|s| *s as u32 == custom_mode)
     .map_or("unknown", DaemonState::name)
-}
-
-fn text_of(text: &[u8; 50]) -> String {
-    let n = text.iter().position(|&b| b == 0).unwrap_or(text.len());
-    String::from_utf8_lossy(&text[..n]).into_owned()
 }
 
 /// Whether an echoed target equals an absolute goto on every axis the goto sets (f32 precision).

@@ -61,10 +61,10 @@ use super::dialect::{
     MavCmd, MavFrame, MavResult, MavSeverity, PositionTargetTypemask, COMMAND_ACK_DATA,
     COMMAND_LONG_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
-use super::signing::AuthRefusal;
+use super::signing::{AuthRefusal, OperatorGate};
 use super::status;
 use super::telemetry::GeoOrigin;
-use super::{Ident, LinkError, MavMessage};
+use super::{Frame, Ident, LinkError, MavMessage};
 
 /// Command: hold here (p1 = MAV_GOTO_DO_HOLD, p2 = MAV_GOTO_HOLD_AT_CURRENT_POSITION).
 pub const CMD_HOLD: MavCmd = MavCmd::MAV_CMD_OVERRIDE_GOTO;
@@ -196,6 +196,9 @@ pub enum Via {
     Command(MavCmd),
     /// COMMAND_INT (always answered COMMAND_LONG_ONLY).
     CommandInt(MavCmd),
+    /// PARAM_SET to rovctl (handled by [`super::params::ParamTable`]; appears here only when the
+    /// signing gate refused it).
+    ParamSet,
 }
 
 /// One decoded operator message.
@@ -351,6 +354,41 @@ pub fn decode(
         source,
         via,
         request,
+    })
+}
+
+/// The message kind of an operator message (`None` for anything else).
+pub fn via(msg: &MavMessage) -> Option<Via> {
+    Some(match msg {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => Via::SetpointLocal,
+        MavMessage::SET_POSITION_TARGET_GLOBAL_INT(_) => Via::SetpointGlobal,
+        MavMessage::COMMAND_LONG(d) => Via::Command(d.command),
+        MavMessage::COMMAND_INT(d) => Via::CommandInt(d.command),
+        MavMessage::PARAM_SET(_) => Via::ParamSet,
+        _ => return None,
+    })
+}
+
+/// The signing gate for one received frame: `Ok(())` when it is not an operator message for `us`
+/// or when it passes; otherwise the refused input (counted by the gate), ready for [`reply`]
+/// (COMMAND_ACK DENIED with code 7 for commands). Run it before [`decode`] and before the parameter
+/// table sees the frame. Rate-limit the replies: a flood of forged frames should not become a flood
+/// of STATUSTEXT.
+pub fn authenticate(
+    gate: &mut OperatorGate,
+    frame: &Frame,
+    us: Ident,
+) -> Result<(), OperatorInput> {
+    if !is_operator_message(&frame.msg, us) {
+        return Ok(());
+    }
+    gate.admit(frame.auth).map_err(|why| OperatorInput {
+        source: frame.source(),
+        via: via(&frame.msg).unwrap_or(Via::ParamSet),
+        request: Err(Refusal::new(
+            "signature",
+            RefusalReason::NotAuthenticated(why),
+        )),
     })
 }
 
@@ -790,6 +828,7 @@ fn describe(via: &Via, request: Option<&OperatorRequest>) -> &'static str {
         None => match via {
             Via::SetpointLocal | Via::SetpointGlobal => "goto",
             Via::Command(_) | Via::CommandInt(_) => "command",
+            Via::ParamSet => "param set",
         },
     }
 }
@@ -818,7 +857,7 @@ pub fn reply(input: &OperatorInput, outcome: Result<Option<&TargetNed>, &Refusal
             target_system: input.source.system_id,
             target_component: input.source.component_id,
         })),
-        Via::SetpointLocal | Via::SetpointGlobal => None,
+        Via::SetpointLocal | Via::SetpointGlobal | Via::ParamSet => None,
     };
     Reply {
         ack,
@@ -836,8 +875,9 @@ fn accepted_text(
         (Some(OperatorRequest::SelectController(kind)), _) => {
             format!("{TEXT_ACCEPTED} controller {}", kind.name())
         }
+        // One decimal keeps the longest text ("… goto N-123.4 E-123.4 D100.0 Y-180") in one frame.
         (_, Some(t)) => format!(
-            "{TEXT_ACCEPTED} {what} N{:.2} E{:.2} D{:.2} Y{:.0}",
+            "{TEXT_ACCEPTED} {what} N{:.1} E{:.1} D{:.1} Y{:.0}",
             t.north_m,
             t.east_m,
             t.down_m,

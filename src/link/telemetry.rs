@@ -23,9 +23,9 @@ use std::fmt;
 
 use super::dialect::{
     MavAutopilot, MavModeFlag, MavSeverity, MavState, MavSysStatusSensor, MavType,
-    BATTERY_STATUS_DATA, DISTANCE_SENSOR_DATA, SERVO_OUTPUT_RAW_DATA,
+    BATTERY_STATUS_DATA, DISTANCE_SENSOR_DATA, SERVO_OUTPUT_RAW_DATA, STATUSTEXT_DATA,
 };
-use super::MavMessage;
+use super::{Ident, MavMessage};
 
 /// Start of the STATUSTEXT the rovctl deadman Lua script sends when it starts.
 pub const DEADMAN_ANNOUNCEMENT: &str = "rovctl deadman: running";
@@ -234,6 +234,60 @@ impl StatusText {
     /// The rovctl deadman script announcing itself.
     pub fn is_deadman_announcement(&self) -> bool {
         self.text.starts_with(DEADMAN_ANNOUNCEMENT)
+    }
+}
+
+/// Chunks kept at most, across senders, while their texts are incomplete.
+const TEXT_PENDING_MAX: usize = 4;
+
+/// Reassembles long STATUSTEXTs (MAVLink 2: chunks share a non-zero `id`, `chunk_seq` counts from 0,
+/// a chunk shorter than 50 bytes ends the text). A chunk out of order drops the partial text rather
+/// than inventing one.
+#[derive(Clone, Debug, Default)]
+pub struct TextAssembler {
+    pending: Vec<(Ident, u16, u8, String)>,
+}
+
+impl TextAssembler {
+    /// Feed one STATUSTEXT from `source`; returns a complete text when this chunk completes one.
+    pub fn push(&mut self, source: Ident, d: &STATUSTEXT_DATA) -> Option<StatusText> {
+        let n = d.text.iter().position(|&b| b == 0).unwrap_or(d.text.len());
+        let part = String::from_utf8_lossy(&d.text[..n]);
+        let done = |text: String| StatusText {
+            severity: d.severity,
+            text,
+            id: d.id,
+            chunk_seq: d.chunk_seq,
+        };
+        if d.id == 0 {
+            return Some(done(part.into_owned()));
+        }
+        let slot = self
+            .pending
+            .iter()
+            .position(|(s, id, _, _)| *s == source && *id == d.id);
+        let mut text = match (slot, d.chunk_seq) {
+            (Some(i), seq) if self.pending[i].2 == seq => self.pending.remove(i).3,
+            (Some(i), _) => {
+                self.pending.remove(i);
+                if d.chunk_seq != 0 {
+                    return None;
+                }
+                String::new()
+            }
+            (None, 0) => String::new(),
+            (None, _) => return None,
+        };
+        text.push_str(&part);
+        if n < d.text.len() {
+            return Some(done(text));
+        }
+        if self.pending.len() >= TEXT_PENDING_MAX {
+            self.pending.remove(0);
+        }
+        self.pending
+            .push((source, d.id, d.chunk_seq.wrapping_add(1), text));
+        None
     }
 }
 
@@ -797,6 +851,40 @@ mod tests {
         };
         assert!(h.armed && h.is_ardusub());
         assert_eq!(h.mode_name(), "MANUAL");
+    }
+
+    #[test]
+    fn long_texts_are_reassembled() {
+        use crate::link::status::statustext;
+        let ap = Ident::new(1, 1);
+        let long = "rovctl: refused goto: depth 120.00 > max_depth_m 100.00 (and more words)";
+        let mut a = TextAssembler::default();
+        let frames = statustext(MavSeverity::MAV_SEVERITY_WARNING, long, 5);
+        assert_eq!(frames.len(), 2);
+        let mut out = vec![];
+        for f in &frames {
+            let MavMessage::STATUSTEXT(d) = f else {
+                panic!()
+            };
+            out.extend(a.push(ap, d));
+        }
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].text, long);
+        // A missing first chunk yields nothing.
+        let MavMessage::STATUSTEXT(second) = &frames[1] else {
+            panic!()
+        };
+        assert_eq!(TextAssembler::default().push(ap, second), None);
+        // Exactly 100 bytes: two full chunks and the empty terminator.
+        let exact = "y".repeat(100);
+        let mut got = None;
+        for f in statustext(MavSeverity::MAV_SEVERITY_INFO, &exact, 6) {
+            let MavMessage::STATUSTEXT(d) = f else {
+                panic!()
+            };
+            got = got.or(a.push(ap, &d));
+        }
+        assert_eq!(got.unwrap().text, exact);
     }
 
     #[test]
