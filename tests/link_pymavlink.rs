@@ -1,6 +1,7 @@
 //! Signing interoperability with pymavlink, the reference implementation: rovctl's signatures verify
 //! in pymavlink, pymavlink's verify in rovctl. Needs `python3` with pymavlink (as `.ci/run` has), so
-//! it is ignored by default: `cargo test --release --test link_pymavlink -- --ignored`.
+//! it is ignored by default: `cargo test --release --test link_pymavlink -- --ignored`, with
+//! `ROVCTL_PYTHON` naming the interpreter when it is not `python3` (e.g. `.venv/bin/python`).
 
 use std::net::UdpSocket;
 use std::time::Duration;
@@ -65,7 +66,8 @@ async fn signing_interoperates_with_pymavlink() {
     .await
     .unwrap();
 
-    let mut child = tokio::process::Command::new("python3")
+    let python = std::env::var("ROVCTL_PYTHON").unwrap_or_else(|_| "python3".to_string());
+    let mut child = tokio::process::Command::new(python)
         .args([
             "-c",
             SCRIPT,
