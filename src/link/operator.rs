@@ -33,9 +33,10 @@
 //! | MAV_CMD_NAV_GUIDED_ENABLE | 92 | p1 = 1 | engage: same as hold here |
 //! | MAV_CMD_USER_1 | 31010 | p1 = 0 PID, 1 MPC | select the controller (live) |
 //!
-//! COMMAND_ACK.result: ACCEPTED; DENIED (outside the envelope, not authenticated, or not possible
-//! now); UNSUPPORTED (command or parameter combination rovctl does not implement); FAILED (malformed:
-//! non-finite parameter); COMMAND_LONG_ONLY for any COMMAND_INT. On refusal, result_param2 holds a
+//! COMMAND_ACK.result: ACCEPTED; DENIED (outside the envelope, or not authenticated);
+//! TEMPORARILY_REJECTED (needs the EKF origin, or not possible in the current state); UNSUPPORTED
+//! (command or parameter combination rovctl does not implement); FAILED (malformed: non-finite
+//! parameter); COMMAND_LONG_ONLY for any COMMAND_INT. On refusal, result_param2 holds a
 //! [`Refusal::code`] and a STATUSTEXT names the field and the limit:
 //!
 //! | result_param2 | meaning |
