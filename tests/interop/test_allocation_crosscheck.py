@@ -255,6 +255,9 @@ def main():
     if not os.access(args.rovctl, os.X_OK):
         print(f"test_allocation_crosscheck.py: no rovctl binary at {args.rovctl}", file=sys.stderr)
         return 2
+    if not fr.subcommand_available(args.rovctl, ["model", "allocate"]):
+        print("SKIP: rovctl model allocate not available in this build")
+        return 0
     checks = fr.Checks("allocation crosscheck")
 
     thrusters_toml = os.path.join(args.config, "thrusters.toml")

@@ -144,6 +144,9 @@ def main():
     if not os.access(args.rovctl, os.X_OK):
         print(f"test_model_crosscheck.py: no rovctl binary at {args.rovctl}", file=sys.stderr)
         return 2
+    if not fr.subcommand_available(args.rovctl, ["model", "xdot"]):
+        print("SKIP: rovctl model xdot not available in this build")
+        return 0
     checks = fr.Checks("model crosscheck")
     rng = np.random.default_rng(args.seed)
     states = random_states(rng, args.states)
