@@ -258,7 +258,7 @@ def main():
     if not fr.subcommand_available(args.rovctl, ["model", "allocate"]):
         print("SKIP: rovctl model allocate not available in this build")
         return 0
-    checks = fr.Checks("allocation crosscheck")
+    checks = fr.Checks("allocation_crosscheck")
 
     thrusters_toml = os.path.join(args.config, "thrusters.toml")
     if not os.path.exists(thrusters_toml):

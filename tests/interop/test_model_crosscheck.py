@@ -147,7 +147,7 @@ def main():
     if not fr.subcommand_available(args.rovctl, ["model", "xdot"]):
         print("SKIP: rovctl model xdot not available in this build")
         return 0
-    checks = fr.Checks("model crosscheck")
+    checks = fr.Checks("model_crosscheck")
     rng = np.random.default_rng(args.seed)
     states = random_states(rng, args.states)
 

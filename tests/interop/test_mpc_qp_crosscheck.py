@@ -290,7 +290,7 @@ def main():
     ap.add_argument("--qp", help="check this exported QP (FILE and FILE.solution.json) instead of exporting")
     ap.add_argument("--attempts", type=int, default=5)
     args = ap.parse_args()
-    checks = fr.Checks("mpc qp crosscheck")
+    checks = fr.Checks("mpc_qp_crosscheck")
 
     if args.qp:
         qp_path = args.qp
