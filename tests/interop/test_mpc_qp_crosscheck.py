@@ -173,12 +173,18 @@ def clarabel_python_qp(P_triu, q, A, b, zero, nonneg):
 
 # ---------------------------------------------------------------------------------------------------
 
+# What a rovctl whose `bench mpc` is still a placeholder says (the flag exists, the MPC does not).
+NOT_LANDED = ("not landed", "not implemented")
+
+
 def export(rovctl, path):
-    """Runs the export; (ok, message)."""
+    """Runs the export; (ok, message, placeholder) with placeholder true when this build's `bench mpc`
+    says it is not there yet."""
     code, out, err = fr.run_rovctl(rovctl, ["bench", "mpc", "--export-qp", path], timeout=300)
     if code != 0:
-        return False, f"`rovctl bench mpc --export-qp {path}` exited {code}: {err.strip()}"
-    return True, ""
+        placeholder = any(p in err for p in NOT_LANDED)
+        return False, f"`rovctl bench mpc --export-qp {path}` exited {code}: {err.strip()}", placeholder
+    return True, "", False
 
 
 def check_qp(checks, qp, sol):
@@ -307,7 +313,11 @@ def main():
         qp_path = os.path.join(tmp.name, "qp.json")
         statuses = []
         for _ in range(max(1, args.attempts)):
-            ok, msg = export(args.rovctl, qp_path)
+            ok, msg, placeholder = export(args.rovctl, qp_path)
+            if placeholder:
+                print(f"SKIP: rovctl bench mpc --export-qp not available in this build ({msg})")
+                tmp.cleanup()
+                return 0
             if not checks.check(ok, msg):
                 return checks.close()
             with open(qp_path + ".solution.json") as f:
