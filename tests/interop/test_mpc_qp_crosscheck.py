@@ -21,7 +21,9 @@ Parsed here by hand (numpy only) and checked:
    duality gap between 1/2 x^T P x + q^T x and -1/2 x^T P x - b^T z;
 4. the QP re-solved by a dense primal-dual interior-point method written here (Mehrotra predictor-
    corrector on the reduced KKT system) and by clarabel-python (the PyPI front end) has the same optimal
-   value as rovctl's obj_val to 1e-5 relative, and the two re-solves agree with each other to 1e-8.
+   value as rovctl's obj_val to 1e-5 relative (or to the gap tolerance rovctl's solver ran with, if
+   looser: by weak duality that bounds how far obj_val may sit above the optimum), and the two
+   re-solves agree with each other to 1e-8.
 
 The export runs rovctl's real-time guards (iteration cap, time limit); on a loaded machine a cycle can
 stop on the time limit. Up to --attempts exports are made until one reports status "Solved"; the
@@ -42,6 +44,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import fossen_reference as fr  # noqa: E402
 from fossen_reference import np  # noqa: E402
 
+# rovctl's objective against the re-solved optimum: 1e-5 relative, or the solver's own gap tolerance when
+# that is looser (weak duality bounds obj_val - optimum by the duality gap the solver was asked to reach).
 OBJ_RTOL = 1e-5
 RESOLVE_AGREE_RTOL = 1e-8
 # The KKT residuals may exceed the solver's tolerance by this factor (clarabel tests them on its
@@ -260,14 +264,17 @@ def check_qp(checks, qp, sol):
                  f"x violates the constraints: equalities by {viol_eq:.3e}, inequalities by {viol_in:.3e}")
 
     # Independent re-solves.
+    def allowed(opt):
+        return max(OBJ_RTOL, KKT_SLACK * tol_gap_rel, KKT_SLACK * tol_gap_abs / max(1.0, abs(opt)))
+
     x_ip, obj_ip, iters, converged = interior_point_qp(P_full, q, A[zero], b[zero], A[nonneg], b[nonneg])
     if checks.check(converged, f"the numpy interior-point re-solve did not converge in {iters} iterations"):
         rel = abs(obj_ip - sol["obj_val"]) / max(1.0, abs(obj_ip))
         print(f"numpy interior point: optimum {obj_ip!r} in {iters} iterations; rovctl {sol['obj_val']!r} "
               f"(relative difference {rel:.2e})")
-        checks.check(rel <= OBJ_RTOL,
+        checks.check(rel <= allowed(obj_ip),
                      f"rovctl's obj_val {sol['obj_val']!r} differs from the numpy re-solve's optimum "
-                     f"{obj_ip!r} by {rel:.2e} relative")
+                     f"{obj_ip!r} by {rel:.2e} relative (allowed {allowed(obj_ip):.1e})")
     try:
         status, x_cl, obj_cl = clarabel_python_qp(P, q, A, b, zero, nonneg)
     except ImportError:
@@ -277,9 +284,9 @@ def check_qp(checks, qp, sol):
     if checks.check(status == "Solved", f"clarabel-python re-solve: status {status}"):
         rel = abs(obj_cl - sol["obj_val"]) / max(1.0, abs(obj_cl))
         print(f"clarabel-python: optimum {obj_cl!r}; relative difference to rovctl {rel:.2e}")
-        checks.check(rel <= OBJ_RTOL,
+        checks.check(rel <= allowed(obj_cl),
                      f"rovctl's obj_val {sol['obj_val']!r} differs from clarabel-python's {obj_cl!r} "
-                     f"by {rel:.2e} relative")
+                     f"by {rel:.2e} relative (allowed {allowed(obj_cl):.1e})")
         if converged:
             agree = abs(obj_cl - obj_ip) / max(1.0, abs(obj_ip))
             checks.check(agree <= RESOLVE_AGREE_RTOL,
