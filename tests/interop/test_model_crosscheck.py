@@ -14,6 +14,9 @@ For each shipped vehicle file (config/bluerov2-heavy.toml, config/bluerov2-heavy
    cover every roll, pitch up to 85 deg either way, yaw all round, fast rotation, large thrust, and an
    irrotational NED current rotated into the body (nu_c = [R^T v_c; 0], the input rovctl documents).
 
+The reference first checks itself (fossen_reference._self_test): eq. 4.6 against eq. 4.5, m2c(M_RB)
+against Newton-Euler, and the current's rate against a finite difference of R^T v_c.
+
 Exit 0 when everything holds, 1 with a FAIL line per mismatch otherwise, 2 for bad usage.
 """
 
@@ -148,6 +151,11 @@ def main():
         print("SKIP: rovctl model xdot not available in this build")
         return 0
     checks = fr.Checks("model_crosscheck")
+    try:  # the reference's own consistency first (eq. 4.5 vs 4.6, Newton-Euler vs m2c, the current's rate)
+        fr._self_test()
+        checks.check(True, "")
+    except AssertionError as e:
+        checks.check(False, f"fossen_reference self-test: {e}")
     rng = np.random.default_rng(args.seed)
     states = random_states(rng, args.states)
 
