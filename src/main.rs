@@ -40,6 +40,8 @@ enum Command {
     Hold(cli::operator::ConnectArgs),
     /// Operator: release control (neutral thrust).
     Release(cli::operator::ConnectArgs),
+    /// Operator: pick the controller (pid or mpc), live.
+    Controller(cli::operator::ControllerArgs),
     /// The main job on the built-in plant: plant + daemon over loopback MAVLink, a scripted mission.
     Demo(cli::demo::Args),
 }
@@ -57,6 +59,7 @@ fn main() -> ExitCode {
         Command::Goto(a) => cli::operator::goto(a),
         Command::Hold(a) => cli::operator::hold(a),
         Command::Release(a) => cli::operator::release(a),
+        Command::Controller(a) => cli::operator::controller(a),
         Command::Demo(a) => cli::demo::run(a),
     }
 }

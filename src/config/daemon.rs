@@ -10,6 +10,7 @@ use serde::Deserialize;
 
 use super::{check_range, ConfigError, Document, Origin};
 use crate::daemon::supervisor::{FailsafeLimits, OperatorLostAction};
+use crate::estimate::EstimatorSettings;
 
 /// Shipped `config/` documents of this area, embedded in the binary.
 pub const BUILTIN: &[(&str, &str)] = &[("rovctl.toml", include_str!("../../config/rovctl.toml"))];
@@ -55,7 +56,10 @@ pub struct RawDaemonFile {
     pub control: RawControl,
     pub failsafe: RawFailsafe,
     pub envelope: RawEnvelope,
-    pub estimate: toml::Table,
+    pub streams: RawStreams,
+    pub pilot: RawPilot,
+    pub status: RawStatus,
+    pub estimate: EstimatorSettings,
     pub state: RawState,
     pub telemetry: RawTelemetry,
 }
@@ -89,6 +93,8 @@ pub struct RawLink {
     pub component_id: i64,
     pub heartbeat_wait_s: f64,
     pub stream_reassert_s: f64,
+    pub reply_timeout_s: f64,
+    pub attempts: i64,
     pub signing_key_file: String,
 }
 
@@ -101,6 +107,8 @@ impl Default for RawLink {
             component_id: 191,
             heartbeat_wait_s: 30.0,
             stream_reassert_s: 10.0,
+            reply_timeout_s: 1.0,
+            attempts: 3,
             signing_key_file: String::new(),
         }
     }
@@ -113,6 +121,8 @@ pub struct RawOutput {
     pub neutral_hold_s: f64,
     pub servo_mismatch_limit: i64,
     pub servo_tolerance_us: i64,
+    pub deadman_check_s: f64,
+    pub nominal_battery_v: f64,
 }
 
 impl Default for RawOutput {
@@ -122,6 +132,8 @@ impl Default for RawOutput {
             neutral_hold_s: 0.5,
             servo_mismatch_limit: 10,
             servo_tolerance_us: 10,
+            deadman_check_s: 3.0,
+            nominal_battery_v: 14.8,
         }
     }
 }
@@ -184,6 +196,62 @@ impl Default for RawEnvelope {
             max_speed_m_s: 0.5,
             max_vertical_speed_m_s: 0.3,
             max_yaw_rate_deg_s: 30.0,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawStreams {
+    pub attitude_hz: f64,
+    pub scaled_pressure2_hz: f64,
+    pub local_position_ned_hz: f64,
+    pub vision_position_delta_hz: f64,
+    pub sys_status_hz: f64,
+    pub battery_status_hz: f64,
+    pub servo_output_raw_hz: f64,
+}
+
+impl Default for RawStreams {
+    fn default() -> Self {
+        Self {
+            attitude_hz: 50.0,
+            scaled_pressure2_hz: 20.0,
+            local_position_ned_hz: 10.0,
+            vision_position_delta_hz: 10.0,
+            sys_status_hz: 2.0,
+            battery_status_hz: 1.0,
+            servo_output_raw_hz: 10.0,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawPilot {
+    pub stick_deadband: f64,
+}
+
+impl Default for RawPilot {
+    fn default() -> Self {
+        Self {
+            stick_deadband: 0.1,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawStatus {
+    pub rate_hz: f64,
+    pub log_interval_s: f64,
+}
+
+impl Default for RawStatus {
+    fn default() -> Self {
+        Self {
+            rate_hz: 4.0,
+            log_interval_s: 5.0,
         }
     }
 }
@@ -278,6 +346,9 @@ pub struct LinkConfig {
     pub component_id: u8,
     pub heartbeat_wait_s: f64,
     pub stream_reassert_s: f64,
+    /// Wait for one PARAM_VALUE / COMMAND_ACK before asking again (s), and how many times to ask.
+    pub reply_timeout_s: f64,
+    pub attempts: u32,
     pub signing_key_file: Option<PathBuf>,
 }
 
@@ -288,6 +359,43 @@ pub struct OutputConfig {
     pub neutral_hold_s: f64,
     pub servo_mismatch_limit: u32,
     pub servo_tolerance_us: u16,
+    /// How long start-up waits for the deadman script to show life before saying it is missing (s).
+    pub deadman_check_s: f64,
+    /// Battery voltage assumed for the T200 curves until the autopilot reports one (V).
+    pub nominal_battery_v: f64,
+}
+
+/// Requested message rates (Hz); 0 leaves a stream as the autopilot has it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamRates {
+    pub attitude_hz: f64,
+    pub scaled_pressure2_hz: f64,
+    pub local_position_ned_hz: f64,
+    pub vision_position_delta_hz: f64,
+    pub sys_status_hz: f64,
+    pub battery_status_hz: f64,
+    pub servo_output_raw_hz: f64,
+}
+
+impl StreamRates {
+    /// (MAVLink message name, rate Hz, required) for every stream the daemon asks for. ATTITUDE and the
+    /// depth sensor are required (the loop cannot run without them); the others are optional because
+    /// not every vehicle has them (VISION_POSITION_DELTA comes from the DVL extension, not ArduSub).
+    pub fn requests(&self) -> [(&'static str, f64, bool); 7] {
+        [
+            ("ATTITUDE", self.attitude_hz, true),
+            ("SCALED_PRESSURE2", self.scaled_pressure2_hz, true),
+            ("LOCAL_POSITION_NED", self.local_position_ned_hz, false),
+            (
+                "VISION_POSITION_DELTA",
+                self.vision_position_delta_hz,
+                false,
+            ),
+            ("SYS_STATUS", self.sys_status_hz, false),
+            ("BATTERY_STATUS", self.battery_status_hz, false),
+            ("SERVO_OUTPUT_RAW", self.servo_output_raw_hz, true),
+        ]
+    }
 }
 
 /// Setpoint limits.
@@ -320,8 +428,14 @@ pub struct DaemonConfig {
     pub controller: ControllerKind,
     pub failsafe: FailsafeLimits,
     pub envelope: Envelope,
-    /// The `[estimate]` table, resolved by the estimator's own settings type.
-    pub estimate: toml::Table,
+    pub streams: StreamRates,
+    /// MANUAL_CONTROL with a stick beyond this fraction of full scale: the pilot takes over.
+    pub pilot_stick_deadband: f64,
+    /// NAMED_VALUE_FLOAT and POSITION_TARGET_LOCAL_NED rate (Hz).
+    pub status_rate_hz: f64,
+    /// Loop timing is logged this often (s).
+    pub log_interval_s: f64,
+    pub estimate: EstimatorSettings,
     pub state_file: PathBuf,
     pub telemetry: TelemetryConfig,
 }
@@ -393,9 +507,22 @@ pub fn resolve(
             "empty; give an address such as tcpout:127.0.0.1:5760",
         )
     })?;
+    let operator = non_empty(&l.operator);
+    // Addresses are checked here, so a typo is a configuration error (exit 2), not a run-time one.
+    crate::link::LinkAddress::parse(&autopilot)
+        .map_err(|e| ConfigError::new(o, "link.autopilot", e.to_string()))?;
+    if let Some(op) = &operator {
+        crate::link::LinkAddress::parse(op)
+            .map_err(|e| ConfigError::new(o, "link.operator", e.to_string()))?;
+    }
+    let signing_key_file = non_empty(&l.signing_key_file).map(|p| base.join(p));
+    if let Some(p) = &signing_key_file {
+        crate::link::SigningKey::from_file(p)
+            .map_err(|e| ConfigError::new(o, "link.signing_key_file", e.to_string()))?;
+    }
     let link = LinkConfig {
         autopilot,
-        operator: non_empty(&l.operator),
+        operator,
         system_id: check_int(o, "link.system_id", l.system_id, 1, 255)? as u8,
         component_id: check_int(o, "link.component_id", l.component_id, 1, 255)? as u8,
         heartbeat_wait_s: check_range(
@@ -414,7 +541,16 @@ pub fn resolve(
             600.0,
             "s",
         )?,
-        signing_key_file: non_empty(&l.signing_key_file).map(|p| base.join(p)),
+        reply_timeout_s: check_range(
+            o,
+            "link.reply_timeout_s",
+            l.reply_timeout_s,
+            0.05,
+            30.0,
+            "s",
+        )?,
+        attempts: check_int(o, "link.attempts", l.attempts, 1, 20)? as u32,
+        signing_key_file,
     };
     let out = &raw.output;
     let output = OutputConfig {
@@ -441,6 +577,22 @@ pub fn resolve(
             0,
             100,
         )? as u16,
+        deadman_check_s: check_range(
+            o,
+            "output.deadman_check_s",
+            out.deadman_check_s,
+            0.5,
+            60.0,
+            "s",
+        )?,
+        nominal_battery_v: check_range(
+            o,
+            "output.nominal_battery_v",
+            out.nominal_battery_v,
+            10.0,
+            20.0,
+            "V",
+        )?,
     };
     let f = &raw.failsafe;
     let failsafe = FailsafeLimits {
@@ -527,6 +679,47 @@ pub fn resolve(
             ),
         ));
     }
+    let st = &raw.streams;
+    let rate =
+        |field: &str, v: f64| check_range(o, &format!("streams.{field}"), v, 0.0, 200.0, "Hz");
+    let streams = StreamRates {
+        attitude_hz: rate("attitude_hz", st.attitude_hz)?,
+        scaled_pressure2_hz: rate("scaled_pressure2_hz", st.scaled_pressure2_hz)?,
+        local_position_ned_hz: rate("local_position_ned_hz", st.local_position_ned_hz)?,
+        vision_position_delta_hz: rate("vision_position_delta_hz", st.vision_position_delta_hz)?,
+        sys_status_hz: rate("sys_status_hz", st.sys_status_hz)?,
+        battery_status_hz: rate("battery_status_hz", st.battery_status_hz)?,
+        servo_output_raw_hz: rate("servo_output_raw_hz", st.servo_output_raw_hz)?,
+    };
+    // The supervisor needs ATTITUDE and depth well inside its staleness limit, and the output check
+    // needs SERVO_OUTPUT_RAW: these three may not be left at the autopilot's (shared) defaults.
+    for (field, hz) in [
+        ("attitude_hz", streams.attitude_hz),
+        ("scaled_pressure2_hz", streams.scaled_pressure2_hz),
+        ("servo_output_raw_hz", streams.servo_output_raw_hz),
+    ] {
+        let min_hz = 4.0 / failsafe.telemetry_max_age_s;
+        if field != "servo_output_raw_hz" && hz < min_hz {
+            return Err(ConfigError::new(
+                o,
+                format!("streams.{field}"),
+                format!(
+                    "{hz} Hz gives fewer than four samples per failsafe.telemetry_max_age_s; \
+                     need at least {min_hz} Hz"
+                ),
+            ));
+        }
+        if hz <= 0.0 {
+            return Err(ConfigError::new(
+                o,
+                format!("streams.{field}"),
+                "must be > 0: the daemon depends on this stream",
+            ));
+        }
+    }
+    raw.estimate
+        .validate()
+        .map_err(|message| ConfigError::new(o, "estimate", message))?;
     let t = &raw.telemetry;
     let telemetry = TelemetryConfig {
         dir: non_empty(&t.dir).map(|d| base.join(d)),
@@ -562,6 +755,24 @@ pub fn resolve(
         controller: raw.control.controller,
         failsafe,
         envelope,
+        streams,
+        pilot_stick_deadband: check_range(
+            o,
+            "pilot.stick_deadband",
+            raw.pilot.stick_deadband,
+            0.01,
+            0.9,
+            "(fraction of full stick)",
+        )?,
+        status_rate_hz: check_range(o, "status.rate_hz", raw.status.rate_hz, 0.1, 20.0, "Hz")?,
+        log_interval_s: check_range(
+            o,
+            "status.log_interval_s",
+            raw.status.log_interval_s,
+            0.5,
+            3600.0,
+            "s",
+        )?,
         estimate: raw.estimate,
         state_file,
         telemetry,
@@ -626,6 +837,36 @@ mod tests {
         };
         let cfg = resolve(doc.parse().unwrap(), &doc.origin, Path::new(""), &ov).unwrap();
         assert_eq!(cfg.link.autopilot, "tcpout:127.0.0.1:5760");
+    }
+
+    #[test]
+    fn bad_addresses_and_keys_are_configuration_errors() {
+        let err = parse("[link]\nautopilot = \"udp:1.2.3.4:5\"\n").unwrap_err();
+        assert_eq!(err.field, "link.autopilot");
+        assert!(err.message.contains("accepted forms"), "{err}");
+        let err = parse("[link]\noperator = \"udpin:host:1\"\n").unwrap_err();
+        assert_eq!(err.field, "link.operator");
+        let err = parse("[link]\nsigning_key_file = \"/nonexistent/rovctl.key\"\n").unwrap_err();
+        assert_eq!(err.field, "link.signing_key_file");
+    }
+
+    #[test]
+    fn streams_must_outpace_the_staleness_limit() {
+        let err = parse("[streams]\nattitude_hz = 4.0\n").unwrap_err();
+        assert_eq!(err.field, "streams.attitude_hz");
+        assert!(err.message.contains("8 Hz"), "{err}");
+        let err = parse("[streams]\nservo_output_raw_hz = 0.0\n").unwrap_err();
+        assert_eq!(err.field, "streams.servo_output_raw_hz");
+        assert!(parse("[streams]\nbattery_status_hz = 0.0\n").is_ok());
+    }
+
+    #[test]
+    fn estimator_settings_are_checked_here() {
+        let err = parse("[estimate]\nwater_density_kg_m3 = -1.0\n").unwrap_err();
+        assert_eq!(err.field, "estimate");
+        assert!(err.message.contains("water_density_kg_m3"), "{err}");
+        let err = parse("[estimate]\nwater_densty = 1000.0\n").unwrap_err();
+        assert!(err.message.contains("water_densty"), "{err}");
     }
 
     #[test]

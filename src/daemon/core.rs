@@ -1,0 +1,1738 @@
+//! The running daemon as a synchronous state machine: frames in, ticks in, overrides and replies out.
+//!
+//! [`Core`] owns the estimator, the controllers, the supervisor, the operator state and rovctl's
+//! parameter table. It never touches a socket or a clock: the driver ([`super::run`]) hands it every
+//! received frame ([`Core::on_frame`]) and a tick per control period ([`Core::tick`]) with the monotonic
+//! time, sends what it leaves in the outbox, sends the eight PWMs the tick returns as
+//! RC_CHANNELS_OVERRIDE, and runs the parameter jobs it asks for ([`Job`]) off the loop.
+//!
+//! Who may drive the thrusters, tick by tick, is the [`Supervisor`]'s decision; the core only gathers
+//! its observation. The outputs' ownership is a second, slower state ([`Outputs`]): the thruster
+//! outputs carry rovctl's functions (Script1..8 or RCIN1..8), or a parameter job is changing them, or
+//! they are back on the motor functions because the pilot took over. Overrides are sent in the first
+//! two states (neutral unless the supervisor drives) and not at all in the third, so they never fight
+//! the pilot's joystick.
+
+use std::borrow::Cow;
+use std::f64::consts::PI;
+
+use super::control::{ControllerKind, Controllers, StepOutput, Used};
+use super::stats::LoopStats;
+use super::supervisor::{Mode, Observation, OperatorIntent, Supervisor};
+use crate::actuation::ALL_NEUTRAL_US;
+use crate::config::daemon::{DaemonConfig, OutputMode};
+use crate::control::Setpoint;
+use crate::estimate::{Estimate, Estimator, Measurement};
+use crate::link::dialect::{MavSeverity, MavType};
+use crate::link::operator::{
+    self, check_envelope, resolve, OperatorInput, OperatorRequest, Refusal, RefusalReason,
+    TargetNed,
+};
+use crate::link::params::{ParamAction, ParamSpec, ParamTable};
+use crate::link::signing::{Auth, OperatorGate};
+use crate::link::status::{self, DaemonState};
+use crate::link::telemetry::{self, Plausibility};
+use crate::link::{Frame, Ident, LinkError, MavMessage, OutputCheck, OutputMonitor};
+use crate::model;
+
+/// Which link a frame came in on or a reply goes out on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkId {
+    Autopilot,
+    Operator,
+}
+
+/// Where an outgoing message goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dest {
+    /// Back on the link the request came in on.
+    Reply(LinkId),
+    /// Status for everyone: the autopilot link (a router forwards it to ground stations) and the
+    /// operator link.
+    Everyone,
+}
+
+/// A message for the driver to send as rovctl (vehicle system id, 191).
+#[derive(Debug, Clone)]
+pub struct Outgoing {
+    pub dest: Dest,
+    pub msg: MavMessage,
+}
+
+/// A parameter job the driver runs off the loop (each takes a few request/response round trips).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Job {
+    /// Put the saved original SERVOn_FUNCTION values back (hand-over to the pilot).
+    RestoreMotorFunctions,
+    /// Set the thruster outputs to the output mode's functions again (re-engage after a hand-over).
+    ApplyOutputMode,
+    /// The autopilot came back from a reboot or a link gap: read the GCS system id again, re-apply
+    /// the output mode when `apply_outputs`, request the streams again.
+    Restart { apply_outputs: bool },
+}
+
+/// What a finished job found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobResult {
+    Done,
+    /// A restart read this GCS system id.
+    Restarted {
+        gcs_sysid: u8,
+    },
+    Failed(String),
+}
+
+/// Who the thruster outputs belong to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outputs {
+    /// rovctl's functions: overrides every cycle.
+    Ours,
+    /// A job is changing the output functions: neutral overrides meanwhile.
+    Changing(Job),
+    /// Back on the motor functions (the pilot has them): no overrides at all.
+    Pilot,
+}
+
+/// An engagement waiting for the output functions to be re-applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Pending {
+    Goto(TargetNed),
+}
+
+/// What the autopilot told us.
+#[derive(Debug, Clone, Copy, Default)]
+struct Autopilot {
+    last_heartbeat_s: Option<f64>,
+    armed: bool,
+    /// ATTITUDE.time_boot_ms of the last sample (a decrease is a reboot).
+    boot_ms: Option<u32>,
+    /// SYS_STATUS battery voltage (V), preferred; BATTERY_STATUS as a fallback.
+    sys_voltage_v: Option<f64>,
+    battery_voltage_v: Option<f64>,
+    /// Last SERVO_OUTPUT_RAW outputs 1..8 and when it came.
+    servo: Option<(f64, [u16; 8])>,
+    /// The deadman script's start-up STATUSTEXT since the autopilot's last boot.
+    announced: bool,
+    /// The EKF origin (GPS_GLOBAL_ORIGIN), for global setpoints.
+    origin: Option<telemetry::GeoOrigin>,
+}
+
+/// SERVO_OUTPUT_RAW older than this says nothing about the deadman script (s).
+const SERVO_REPORT_MAX_AGE_S: f64 = 2.0;
+
+/// The daemon's state between frames and ticks.
+pub struct Core {
+    cfg: DaemonConfig,
+    us: Ident,
+    autopilot: Ident,
+    gcs_sysid: u8,
+    estimator: Estimator,
+    controllers: Controllers,
+    supervisor: Supervisor,
+    plausibility: Plausibility,
+    ap: Autopilot,
+    outputs: Outputs,
+    /// A restart is due once the running job ends.
+    restart_due: bool,
+    restart_retry_at_s: Option<f64>,
+    monitor: OutputMonitor,
+    gate: OperatorGate,
+    operator_last_s: Option<f64>,
+    pilot_seen: bool,
+    intent: Option<OperatorIntent>,
+    pending: Option<Pending>,
+    /// The active setpoint (absolute, local NED), while engaged.
+    target: Option<TargetNed>,
+    /// Envelope centre (N, E): where the daemon first engaged with a horizontal position.
+    center: Option<(f64, f64)>,
+    envelope: crate::config::daemon::Envelope,
+    params: ParamTable,
+    text_id: u16,
+    outbox: Vec<Outgoing>,
+    jobs: Vec<Job>,
+    pub stats: LoopStats,
+    last_step: Option<StepOutput>,
+    horizontal_valid: bool,
+    xy_resets: u32,
+    start_s: f64,
+    last_tick_s: Option<f64>,
+    next_heartbeat_s: f64,
+    next_status_s: f64,
+    deadman_reported: Option<bool>,
+    rejected_telemetry: u64,
+}
+
+/// Names of rovctl's parameters (component 191).
+pub mod param {
+    pub const CONTROLLER: &str = "ROV_CONTROLLER";
+    pub const MAX_DEPTH: &str = "ROV_MAX_DEPTH";
+    pub const MIN_DEPTH: &str = "ROV_MIN_DEPTH";
+    pub const MAX_RADIUS: &str = "ROV_MAX_RADIUS";
+    pub const OP_TIMEOUT: &str = "ROV_FS_OP_TMO";
+    pub const OP_HOLD: &str = "ROV_FS_OP_HOLD";
+    /// PID gains: `PID_KP_X` … `PID_KD_YAW`.
+    pub const DOF: [&str; 6] = ["X", "Y", "Z", "ROLL", "PITCH", "YAW"];
+}
+
+fn pid_param_name(kind: &str, dof: usize) -> String {
+    format!("PID_{kind}_{}", param::DOF[dof])
+}
+
+/// rovctl's tunables as a parameter table with the config's values and ranges.
+fn param_table(cfg: &DaemonConfig, controllers: &Controllers) -> Result<ParamTable, LinkError> {
+    let e = &cfg.envelope;
+    let f = &cfg.failsafe;
+    let mut specs = vec![
+        ParamSpec::integer(
+            param::CONTROLLER,
+            0.0,
+            1.0,
+            controller_code(controllers.active()),
+        ),
+        ParamSpec::real(param::MAX_DEPTH, 0.0, 300.0, e.max_depth_m as f32),
+        ParamSpec::real(param::MIN_DEPTH, 0.0, 300.0, e.min_depth_m as f32),
+        ParamSpec::real(param::MAX_RADIUS, 0.0, 10_000.0, e.max_radius_m as f32),
+        ParamSpec::real(param::OP_TIMEOUT, 0.5, 600.0, f.operator_timeout_s as f32),
+        ParamSpec::real(param::OP_HOLD, 0.0, 3600.0, f.operator_lost_hold_s as f32),
+    ];
+    let g = controllers.pid_settings().gains;
+    for (kind, v) in [("KP", g.kp), ("KI", g.ki), ("KD", g.kd)] {
+        for dof in 0..6 {
+            // Up to ten times the start-up gain (at least 1 in the gain's unit): room to tune, not to
+            // type a gain a thousand times too large.
+            let max = (10.0 * v[dof]).max(1.0) as f32;
+            specs.push(ParamSpec::real(
+                &pid_param_name(kind, dof),
+                0.0,
+                max,
+                v[dof] as f32,
+            ));
+        }
+    }
+    ParamTable::new(specs)
+}
+
+fn controller_code(kind: ControllerKind) -> f32 {
+    match kind {
+        ControllerKind::Pid => 0.0,
+        ControllerKind::Mpc => 1.0,
+    }
+}
+
+fn controller_of(kind: operator::ControllerKind) -> ControllerKind {
+    match kind {
+        operator::ControllerKind::Pid => ControllerKind::Pid,
+        operator::ControllerKind::Mpc => ControllerKind::Mpc,
+    }
+}
+
+impl Core {
+    /// A core for the autopilot `autopilot` whose overrides are accepted from `gcs_sysid`, started at
+    /// `start_s`.
+    pub fn new(
+        cfg: DaemonConfig,
+        controllers: Controllers,
+        autopilot: Ident,
+        gcs_sysid: u8,
+        start_s: f64,
+    ) -> Result<Self, LinkError> {
+        let us = Ident::new(cfg.link.system_id, cfg.link.component_id);
+        let params = param_table(&cfg, &controllers)?;
+        Ok(Self {
+            us,
+            autopilot,
+            gcs_sysid,
+            estimator: Estimator::new(cfg.estimate.clone()),
+            supervisor: Supervisor::new(cfg.failsafe),
+            plausibility: Plausibility::default(),
+            ap: Autopilot::default(),
+            outputs: Outputs::Ours,
+            restart_due: false,
+            restart_retry_at_s: None,
+            monitor: OutputMonitor::new(cfg.output.servo_tolerance_us),
+            gate: OperatorGate::new(cfg.link.signing_key_file.is_some()),
+            operator_last_s: None,
+            pilot_seen: false,
+            intent: None,
+            pending: None,
+            target: None,
+            center: None,
+            envelope: cfg.envelope,
+            params,
+            text_id: 0,
+            outbox: Vec::with_capacity(256),
+            jobs: Vec::with_capacity(4),
+            stats: LoopStats::default(),
+            last_step: None,
+            horizontal_valid: false,
+            xy_resets: 0,
+            start_s,
+            last_tick_s: None,
+            next_heartbeat_s: start_s,
+            next_status_s: start_s,
+            deadman_reported: None,
+            rejected_telemetry: 0,
+            controllers,
+            cfg,
+        })
+    }
+
+    pub fn us(&self) -> Ident {
+        self.us
+    }
+
+    pub fn gcs_sysid(&self) -> u8 {
+        self.gcs_sysid
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.supervisor.mode()
+    }
+
+    pub fn outputs(&self) -> Outputs {
+        self.outputs
+    }
+
+    pub fn target(&self) -> Option<TargetNed> {
+        self.target
+    }
+
+    pub fn estimate(&self, now_s: f64) -> Estimate {
+        self.estimator.estimate(now_s)
+    }
+
+    pub fn last_step(&self) -> Option<&StepOutput> {
+        self.last_step.as_ref()
+    }
+
+    pub fn controller(&self) -> ControllerKind {
+        self.controllers.active()
+    }
+
+    pub fn auth_counters(&self) -> crate::link::signing::AuthCounters {
+        self.gate.counters()
+    }
+
+    /// Messages to send; the driver drains it after every call.
+    pub fn outbox(&mut self) -> std::vec::Drain<'_, Outgoing> {
+        self.outbox.drain(..)
+    }
+
+    /// Jobs to start; the driver drains it after every call.
+    pub fn jobs(&mut self) -> std::vec::Drain<'_, Job> {
+        self.jobs.drain(..)
+    }
+
+    /// rovctl's state as its heartbeat reports it.
+    pub fn daemon_state(&self) -> DaemonState {
+        match self.supervisor.mode() {
+            Mode::Idle => DaemonState::Idle,
+            Mode::Engaged | Mode::OperatorLost { .. } => DaemonState::Engaged,
+            Mode::Yielded => DaemonState::HandedOver,
+            Mode::Faulted(_) => DaemonState::Fault,
+        }
+    }
+
+    fn time_boot_ms(&self, now_s: f64) -> u32 {
+        ((now_s - self.start_s).max(0.0) * 1e3).min(f64::from(u32::MAX)) as u32
+    }
+
+    /// Queue a STATUSTEXT for everyone (and log it).
+    fn say(&mut self, severity: MavSeverity, text: &str) {
+        self.say_to(Dest::Everyone, severity, text);
+    }
+
+    fn say_to(&mut self, dest: Dest, severity: MavSeverity, text: &str) {
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        for msg in status::statustext(severity, text, self.text_id) {
+            self.outbox.push(Outgoing { dest, msg });
+        }
+    }
+
+    fn send(&mut self, dest: Dest, msg: MavMessage) {
+        self.outbox.push(Outgoing { dest, msg });
+    }
+
+    // ---------------------------------------------------------------- frames in
+
+    /// One received frame, at `now_s`.
+    pub fn on_frame(&mut self, link: LinkId, frame: &Frame, now_s: f64) {
+        let source = frame.source();
+        if source == self.us {
+            return;
+        }
+        if source.system_id == self.autopilot.system_id
+            && source.component_id != self.us.component_id
+        {
+            self.on_autopilot(frame, now_s);
+        }
+        match &frame.msg {
+            MavMessage::HEARTBEAT(d) if d.mavtype == MavType::MAV_TYPE_GCS => {
+                let signed_ok = !self.gate.signing_required() || frame.auth == Auth::Verified;
+                if signed_ok {
+                    self.operator_last_s = Some(now_s);
+                }
+            }
+            MavMessage::MANUAL_CONTROL(d)
+                if d.target == self.us.system_id && self.stick_active(d.x, d.y, d.z, d.r) =>
+            {
+                self.pilot_seen = true;
+            }
+            _ => {}
+        }
+        self.on_operator(link, frame, now_s);
+    }
+
+    fn stick_active(&self, x: i16, y: i16, z: i16, r: i16) -> bool {
+        let db = self.cfg.pilot_stick_deadband;
+        let beyond = |v: i16, centre: f64, half: f64| ((f64::from(v) - centre) / half).abs() > db;
+        beyond(x, 0.0, 1000.0)
+            || beyond(y, 0.0, 1000.0)
+            || beyond(r, 0.0, 1000.0)
+            || beyond(z, 500.0, 500.0)
+    }
+
+    /// Telemetry from the autopilot's system (ArduSub and the DVL extension beside it).
+    fn on_autopilot(&mut self, frame: &Frame, now_s: f64) {
+        let Some(decoded) = telemetry::decode(&frame.msg, &self.plausibility) else {
+            return;
+        };
+        let m = match decoded {
+            Ok(m) => m,
+            Err(rejected) => {
+                self.rejected_telemetry += 1;
+                tracing::debug!("telemetry refused: {rejected}");
+                return;
+            }
+        };
+        use telemetry::Measurement as T;
+        let from_autopilot = frame.source() == self.autopilot;
+        match m {
+            T::Heartbeat(h) if from_autopilot && h.is_ardusub() => {
+                self.on_heartbeat(h.armed, now_s)
+            }
+            T::Attitude(a) if from_autopilot => {
+                if self.ap.boot_ms.is_some_and(|b| a.time_boot_ms + 1000 < b) {
+                    self.autopilot_restarted("ATTITUDE.time_boot_ms went backwards", now_s);
+                }
+                self.ap.boot_ms = Some(a.time_boot_ms);
+                self.fuse(Measurement::Attitude {
+                    t_s: now_s,
+                    rpy_rad: [a.roll_rad, a.pitch_rad, a.yaw_rad],
+                    pqr_rad_s: [a.p_rad_s, a.q_rad_s, a.r_rad_s],
+                });
+            }
+            T::Pressure(p) if from_autopilot && p.sensor == 2 => self.fuse(Measurement::Depth {
+                t_s: now_s,
+                pressure_pa: p.press_abs_hpa * 100.0,
+            }),
+            T::LocalPosition(p) if from_autopilot => self.fuse(Measurement::LocalPosition {
+                t_s: now_s,
+                pos_ned_m: [p.north_m, p.east_m, p.down_m],
+                vel_ned_m_s: [p.v_north_m_s, p.v_east_m_s, p.v_down_m_s],
+            }),
+            T::VisionDelta(v) => self.fuse(Measurement::DvlDelta {
+                t_s: now_s,
+                dt_s: v.dt_s,
+                delta_body_m: v.delta_body_m,
+                confidence: v.confidence_pct.round().clamp(0.0, 100.0) as u8,
+            }),
+            T::Distance(d) if d.pointing_down() => self.fuse(Measurement::Altitude {
+                t_s: now_s,
+                altitude_m: d.distance_m,
+            }),
+            T::Power(p) if from_autopilot => self.ap.sys_voltage_v = p.voltage_v,
+            T::Battery(b) if from_autopilot && b.id == 0 => self.ap.battery_voltage_v = b.voltage_v,
+            T::ServoOutputs(s) if from_autopilot && s.port == 0 => self.on_servo(&s.pwm_us, now_s),
+            T::GlobalOrigin(g) if from_autopilot => self.ap.origin = Some(g),
+            T::StatusText(t) if from_autopilot && t.is_deadman_announcement() => {
+                self.ap.announced = true;
+                tracing::info!("autopilot: {}", t.text);
+            }
+            _ => {}
+        }
+    }
+
+    fn fuse(&mut self, m: Measurement) {
+        if let Err(r) = self.estimator.update(&m) {
+            tracing::debug!("estimate: {r}");
+        }
+    }
+
+    fn on_heartbeat(&mut self, armed: bool, now_s: f64) {
+        let gap = self
+            .ap
+            .last_heartbeat_s
+            .map(|last| now_s - last)
+            .filter(|gap| *gap > self.cfg.failsafe.autopilot_timeout_s);
+        if let Some(gap) = gap {
+            self.autopilot_restarted(&format!("heartbeat back after {gap:.1} s"), now_s);
+        }
+        if self.ap.armed != armed && self.ap.last_heartbeat_s.is_some() {
+            tracing::info!("autopilot {}", if armed { "armed" } else { "disarmed" });
+        }
+        self.ap.armed = armed;
+        self.ap.last_heartbeat_s = Some(now_s);
+    }
+
+    /// The autopilot rebooted or the link had a gap: its parameters and stream rates may be back at
+    /// their defaults. The supervisor has gone (or goes) neutral on its own; redo the start-up.
+    fn autopilot_restarted(&mut self, why: &str, _now_s: f64) {
+        tracing::warn!("autopilot restarted or link gap ({why}): redoing start-up");
+        self.ap.announced = false;
+        self.ap.servo = None;
+        self.ap.boot_ms = None;
+        self.monitor.reset();
+        self.restart_due = true;
+        self.say(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            "rovctl: autopilot restarted: neutral, redoing start-up",
+        );
+        self.start_jobs_if_idle();
+    }
+
+    fn on_servo(&mut self, pwm_us: &[u16; 8], now_s: f64) {
+        self.ap.servo = Some((now_s, *pwm_us));
+        if self.outputs != Outputs::Ours {
+            return;
+        }
+        match self.monitor.check(pwm_us) {
+            OutputCheck::Match | OutputCheck::NothingSent => {}
+            other => {
+                let n = self.monitor.consecutive_mismatches();
+                if n == 1 || n == self.cfg.output.servo_mismatch_limit {
+                    tracing::warn!("SERVO_OUTPUT_RAW: {other:?} ({n} in a row)");
+                }
+            }
+        }
+    }
+
+    /// Whether the deadman script is evidently running (always true in passthrough mode).
+    pub fn deadman_alive(&self, now_s: f64) -> bool {
+        self.deadman_verdict(now_s) == Some(true)
+    }
+
+    /// What the autopilot shows of the deadman script: a recent SERVO_OUTPUT_RAW with pulses on all
+    /// eight thruster outputs (alive) or a 0 (the script is not driving them); without a recent report,
+    /// its start-up STATUSTEXT since the last boot; `None` when there is no evidence either way.
+    fn deadman_verdict(&self, now_s: f64) -> Option<bool> {
+        if self.cfg.output.mode == OutputMode::Passthrough {
+            return Some(true);
+        }
+        match self.ap.servo {
+            Some((t, pwm)) if now_s - t <= SERVO_REPORT_MAX_AGE_S => {
+                Some(pwm.iter().all(|&p| p != 0))
+            }
+            _ => self.ap.announced.then_some(true),
+        }
+    }
+
+    // ---------------------------------------------------------------- operator
+
+    fn on_operator(&mut self, link: LinkId, frame: &Frame, now_s: f64) {
+        let msg = &frame.msg;
+        let dest = Dest::Reply(link);
+        let is_param = matches!(
+            msg,
+            MavMessage::PARAM_REQUEST_LIST(_)
+                | MavMessage::PARAM_REQUEST_READ(_)
+                | MavMessage::PARAM_SET(_)
+        );
+        let is_operator = operator::is_operator_message(msg, self.us);
+        if !is_param && !is_operator {
+            return;
+        }
+        if is_operator {
+            if let Err(why) = self.gate.admit(frame.auth) {
+                let refusal = Refusal::new("signing", RefusalReason::NotAuthenticated(why));
+                tracing::warn!("operator {} refused: {refusal}", frame.source());
+                match operator::decode(msg, frame.source(), self.us, None) {
+                    Some(input) => self.answer(dest, &input, Err(&refusal)),
+                    None => self.say_to(
+                        dest,
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!("{} {refusal}", operator::TEXT_REFUSED),
+                    ),
+                }
+                return;
+            }
+        }
+        if is_param {
+            self.on_param(dest, msg);
+            return;
+        }
+        // Global targets are converted from the EKF origin into ArduSub's local frame, which is the
+        // estimate's only while it is anchored to LOCAL_POSITION_NED.
+        let est = self.estimator.estimate(now_s);
+        let origin = self
+            .ap
+            .origin
+            .filter(|_| est.horizontal_frame == crate::estimate::HorizontalFrame::LocalPosition);
+        let Some(input) = operator::decode(msg, frame.source(), self.us, origin.as_ref()) else {
+            return;
+        };
+        self.operator_last_s = Some(now_s);
+        let outcome = match &input.request {
+            Ok(request) => self.decide(request, now_s),
+            Err(refusal) => Err(refusal.clone()),
+        };
+        match &outcome {
+            Ok(target) => {
+                tracing::info!("operator {}: {:?} accepted", input.source, input.request);
+                self.answer(dest, &input, Ok(target.as_ref()));
+            }
+            Err(refusal) => {
+                tracing::warn!("operator {}: refused: {refusal}", input.source);
+                self.answer(dest, &input, Err(refusal));
+            }
+        }
+    }
+
+    fn answer(
+        &mut self,
+        dest: Dest,
+        input: &OperatorInput,
+        outcome: Result<Option<&TargetNed>, &Refusal>,
+    ) {
+        let reply = operator::reply(input, outcome);
+        if let Some(ack) = reply.ack {
+            self.send(dest, ack);
+        }
+        self.say_to(dest, reply.severity, &reply.text);
+        if let Ok(Some(t)) = outcome {
+            if let Ok(msg) = status::position_target(self.time_boot_ms_now(), t) {
+                self.send(dest, msg);
+            }
+        }
+    }
+
+    fn time_boot_ms_now(&self) -> u32 {
+        self.time_boot_ms(self.last_tick_s.unwrap_or(self.start_s))
+    }
+
+    /// The present pose as a target (local NED).
+    fn pose_now(est: &Estimate) -> TargetNed {
+        let eta = est.eta();
+        TargetNed {
+            north_m: eta[0],
+            east_m: eta[1],
+            down_m: eta[2],
+            yaw_rad: model::wrap_pi(eta[5]),
+        }
+    }
+
+    /// Why the thrusters cannot be engaged now, if they cannot.
+    fn engage_blocked(&self, est: &Estimate, now_s: f64) -> Option<Cow<'static, str>> {
+        if let Outputs::Changing(Job::Restart { .. }) = self.outputs {
+            return Some("autopilot restart in progress".into());
+        }
+        if self.restart_due {
+            return Some("autopilot restart pending".into());
+        }
+        if !self.deadman_alive(now_s) {
+            return Some(
+                "deadman script not running (outputs emit no pulse): install \
+                 config/ardusub/rovctl_deadman.lua, set SCR_ENABLE=1, reboot (hil/README.md)"
+                    .into(),
+            );
+        }
+        if !self.ap.armed {
+            return Some("autopilot disarmed: arm it first".into());
+        }
+        if !(est.valid.depth() && est.valid.attitude()) {
+            return Some("no depth and attitude estimate yet".into());
+        }
+        None
+    }
+
+    /// Decide an operator request: `Ok(target)` (the resolved target of a goto or hold) or the refusal.
+    fn decide(
+        &mut self,
+        request: &OperatorRequest,
+        now_s: f64,
+    ) -> Result<Option<TargetNed>, Refusal> {
+        let est = self.estimator.estimate(now_s);
+        match request {
+            OperatorRequest::Release => {
+                self.intent = Some(OperatorIntent::Release);
+                self.pending = None;
+                self.target = None;
+                Ok(None)
+            }
+            OperatorRequest::SelectController(kind) => {
+                let kind = controller_of(*kind);
+                self.controllers.select(kind);
+                let _ = self.params.set(param::CONTROLLER, controller_code(kind));
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("rovctl: controller {}", controller_name(kind)),
+                );
+                Ok(None)
+            }
+            OperatorRequest::Hold => {
+                let not_now =
+                    |why: Cow<'static, str>| Refusal::new("hold", RefusalReason::NotNow(why));
+                if let Some(why) = self.engage_blocked(&est, now_s) {
+                    return Err(not_now(why));
+                }
+                let mut target = Self::pose_now(&est);
+                target.down_m = target
+                    .down_m
+                    .clamp(self.envelope.min_depth_m, self.envelope.max_depth_m);
+                self.check_target(&target, &est)?;
+                self.engage(Pending::Goto(target), &est, now_s);
+                Ok(Some(target))
+            }
+            OperatorRequest::Goto(goto) => {
+                if let Some(why) = self.engage_blocked(&est, now_s) {
+                    return Err(Refusal::new("goto", RefusalReason::NotNow(why)));
+                }
+                let moves_horizontally = goto.x_m.is_some() || goto.y_m.is_some();
+                if moves_horizontally && !est.valid.horizontal_position() {
+                    return Err(Refusal::new(
+                        "position",
+                        RefusalReason::NotNow(
+                            "no horizontal position (no DVL or LOCAL_POSITION_NED): only depth and yaw"
+                                .into(),
+                        ),
+                    ));
+                }
+                let now = Self::pose_now(&est);
+                let active = if self.supervisor.mode().drives_thrusters() {
+                    self.target
+                } else {
+                    None
+                };
+                let target = resolve(goto, &now, active.as_ref());
+                self.check_target(&target, &est)?;
+                self.engage(Pending::Goto(target), &est, now_s);
+                Ok(Some(target))
+            }
+        }
+    }
+
+    /// The envelope check; the centre is where the daemon first engaged with a horizontal position.
+    fn check_target(&self, target: &TargetNed, est: &Estimate) -> Result<(), Refusal> {
+        let (center_north_m, center_east_m, max_radius_m) = if est.valid.horizontal_position() {
+            let (n, e) = self.center.unwrap_or((est.eta()[0], est.eta()[1]));
+            (n, e, self.envelope.max_radius_m)
+        } else {
+            // No horizontal frame: only depth and yaw are checked (x, y follow the estimate).
+            (target.north_m, target.east_m, f64::INFINITY)
+        };
+        let envelope = operator::Envelope {
+            min_depth_m: self.envelope.min_depth_m,
+            max_depth_m: self.envelope.max_depth_m,
+            max_radius_m,
+            center_north_m,
+            center_east_m,
+        };
+        check_envelope(&envelope, target)
+    }
+
+    /// Hand the thrusters to the controllers with `what` (re-applying the output functions first if
+    /// the pilot has them).
+    fn engage(&mut self, what: Pending, est: &Estimate, now_s: f64) {
+        if est.valid.horizontal_position() && self.center.is_none() {
+            self.center = Some((est.eta()[0], est.eta()[1]));
+        }
+        match self.outputs {
+            Outputs::Ours => self.engage_now(what, est, now_s),
+            Outputs::Pilot => {
+                self.pending = Some(what);
+                self.outputs = Outputs::Changing(Job::ApplyOutputMode);
+                self.jobs.push(Job::ApplyOutputMode);
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "rovctl: re-applying thruster output functions",
+                );
+            }
+            Outputs::Changing(_) => self.pending = Some(what),
+        }
+    }
+
+    fn engage_now(&mut self, what: Pending, est: &Estimate, now_s: f64) {
+        if !self.supervisor.mode().drives_thrusters() {
+            self.controllers.engage(&est.eta(), now_s);
+        }
+        let Pending::Goto(target) = what;
+        let sp = Setpoint {
+            x_m: target.north_m,
+            y_m: target.east_m,
+            z_m: target.down_m,
+            yaw_rad: target.yaw_rad,
+        };
+        if let Err(e) = self.controllers.goto(&sp, now_s) {
+            tracing::error!("reference: {e}");
+            return;
+        }
+        self.target = Some(target);
+        self.intent = Some(OperatorIntent::Engage);
+    }
+
+    fn on_param(&mut self, dest: Dest, msg: &MavMessage) {
+        let Some(action) = self.params.handle(msg, self.us) else {
+            return;
+        };
+        match action {
+            ParamAction::SendAll => {
+                for i in 0..self.params.len() {
+                    if let Some(m) = self.params.param_value(i) {
+                        self.send(dest, m);
+                    }
+                }
+            }
+            ParamAction::Send(i) => {
+                if let Some(m) = self.params.param_value(i) {
+                    self.send(dest, m);
+                }
+            }
+            ParamAction::Changed { index, old, new } => {
+                if let Err(why) = self.apply_param(index, new) {
+                    if let Some(spec) = self.params.spec(index) {
+                        let name = spec.name.clone();
+                        let _ = self.params.set(&name, old);
+                        self.say_to(
+                            dest,
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("{} {name}: {why}", operator::TEXT_REFUSED),
+                        );
+                    }
+                }
+                if let Some(m) = self.params.param_value(index) {
+                    self.send(dest, m);
+                }
+            }
+            ParamAction::Refused { index, refusal } => {
+                if let Some(m) = self.params.param_value(index) {
+                    self.send(dest, m);
+                }
+                self.say_to(
+                    dest,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("{} {refusal}", operator::TEXT_REFUSED),
+                );
+            }
+            ParamAction::Unknown(name) => tracing::debug!("parameter {name}: not ours"),
+        }
+    }
+
+    /// Apply a changed parameter; an error reverts it.
+    fn apply_param(&mut self, index: usize, value: f32) -> Result<(), String> {
+        let Some(name) = self.params.spec(index).map(|s| s.name.clone()) else {
+            return Ok(());
+        };
+        let v = f64::from(value);
+        match name.as_str() {
+            param::CONTROLLER => {
+                let kind = if value >= 0.5 {
+                    ControllerKind::Mpc
+                } else {
+                    ControllerKind::Pid
+                };
+                self.controllers.select(kind);
+            }
+            param::MAX_DEPTH | param::MIN_DEPTH => {
+                let (min, max) = if name == param::MAX_DEPTH {
+                    (self.envelope.min_depth_m, v)
+                } else {
+                    (v, self.envelope.max_depth_m)
+                };
+                if min > max {
+                    return Err(format!(
+                        "{} {min} would be deeper than {} {max}",
+                        param::MIN_DEPTH,
+                        param::MAX_DEPTH
+                    ));
+                }
+                self.envelope.min_depth_m = min;
+                self.envelope.max_depth_m = max;
+            }
+            param::MAX_RADIUS => self.envelope.max_radius_m = v,
+            param::OP_TIMEOUT => self.supervisor.limits.operator_timeout_s = v,
+            param::OP_HOLD => self.supervisor.limits.operator_lost_hold_s = v,
+            _ => {
+                let mut settings = *self.controllers.pid_settings();
+                for dof in 0..6 {
+                    if name == pid_param_name("KP", dof) {
+                        settings.gains.kp[dof] = v;
+                    } else if name == pid_param_name("KI", dof) {
+                        settings.gains.ki[dof] = v;
+                    } else if name == pid_param_name("KD", dof) {
+                        settings.gains.kd[dof] = v;
+                    }
+                }
+                self.controllers.set_pid(settings);
+            }
+        }
+        tracing::info!("parameter {name} = {value}");
+        Ok(())
+    }
+
+    // ---------------------------------------------------------------- jobs
+
+    fn start_jobs_if_idle(&mut self) {
+        if matches!(self.outputs, Outputs::Changing(_)) {
+            return;
+        }
+        if self.restart_due {
+            self.restart_due = false;
+            let apply_outputs = self.outputs != Outputs::Pilot;
+            let job = Job::Restart { apply_outputs };
+            if apply_outputs {
+                self.outputs = Outputs::Changing(job);
+            }
+            self.jobs.push(job);
+        }
+    }
+
+    /// A job finished.
+    pub fn on_job_done(&mut self, job: Job, result: JobResult, now_s: f64) {
+        let failed = match &result {
+            JobResult::Failed(why) => Some(why.clone()),
+            _ => None,
+        };
+        if let JobResult::Restarted { gcs_sysid } = result {
+            if gcs_sysid != self.gcs_sysid {
+                tracing::warn!("GCS system id changed {} → {gcs_sysid}", self.gcs_sysid);
+                self.gcs_sysid = gcs_sysid;
+            }
+        }
+        match (job, failed) {
+            (Job::RestoreMotorFunctions, None) => {
+                self.outputs = Outputs::Pilot;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "rovctl: motor functions restored: the pilot has the thrusters",
+                );
+            }
+            (Job::ApplyOutputMode, None) => {
+                self.outputs = Outputs::Ours;
+                self.monitor.reset();
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "rovctl: thruster outputs are rovctl's again",
+                );
+                if let Some(what) = self.pending.take() {
+                    let est = self.estimator.estimate(now_s);
+                    if let Some(why) = self.engage_blocked(&est, now_s) {
+                        self.say(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("rovctl: not engaging: {why}"),
+                        );
+                    } else {
+                        self.engage_now(what, &est, now_s);
+                    }
+                }
+            }
+            (Job::Restart { apply_outputs }, None) => {
+                self.restart_retry_at_s = None;
+                if apply_outputs {
+                    self.outputs = Outputs::Ours;
+                    self.monitor.reset();
+                }
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "rovctl: start-up redone after the autopilot restart",
+                );
+            }
+            (job, Some(why)) => {
+                tracing::error!("{job:?} failed: {why}");
+                self.pending = None;
+                // Whatever state the outputs were left in, overrides continue and stay neutral until an
+                // operator engages again; a failed restart is retried.
+                self.outputs = Outputs::Ours;
+                if let Job::Restart { .. } = job {
+                    self.restart_retry_at_s = Some(now_s + 5.0);
+                    self.outputs = Outputs::Changing(job);
+                }
+                self.say(
+                    MavSeverity::MAV_SEVERITY_ERROR,
+                    &format!("rovctl: {} failed: {why}", job_name(job)),
+                );
+            }
+        }
+        self.start_jobs_if_idle();
+    }
+
+    // ---------------------------------------------------------------- tick
+
+    /// One control period at `now_s`: the PWMs to send as RC_CHANNELS_OVERRIDE, or `None` when the
+    /// outputs are the pilot's and nothing may be sent.
+    pub fn tick(&mut self, now_s: f64) -> Option<[u16; 8]> {
+        if let Some(last) = self.last_tick_s {
+            self.stats.period_ms.push((now_s - last) * 1e3);
+        }
+        self.last_tick_s = Some(now_s);
+        if self.restart_retry_at_s.is_some_and(|t| now_s >= t) {
+            self.restart_retry_at_s = None;
+            if let Outputs::Changing(job @ Job::Restart { .. }) = self.outputs {
+                self.jobs.push(job);
+            }
+        }
+        self.estimator.predict_to(now_s);
+        let est = self.estimator.estimate(now_s);
+        self.watch_validity(&est, now_s);
+
+        let intent = self.intent.take();
+        let pilot_active = std::mem::take(&mut self.pilot_seen);
+        let wants =
+            self.supervisor.mode().drives_thrusters() || intent == Some(OperatorIntent::Engage);
+        let step = (wants && self.outputs == Outputs::Ours)
+            .then(|| self.controllers.step(&est, now_s, self.voltage_v()));
+        let age = |a: Option<f64>| a.unwrap_or(f64::INFINITY);
+        let obs = Observation {
+            now_s,
+            autopilot_age_s: self
+                .ap
+                .last_heartbeat_s
+                .map_or(f64::INFINITY, |t| now_s - t),
+            armed: self.ap.armed,
+            attitude_age_s: age(est.age_s.attitude),
+            depth_age_s: age(est.age_s.depth),
+            estimate_finite: est.x.iter().all(|v| v.is_finite())
+                && est.valid.attitude()
+                && est.valid.depth(),
+            operator_age_s: self.operator_last_s.map_or(f64::INFINITY, |t| now_s - t),
+            intent,
+            pilot_active,
+            control_finite: step.as_ref().map_or(true, |s| s.finite),
+            servo_mismatches: if self.outputs == Outputs::Ours {
+                self.monitor.consecutive_mismatches()
+            } else {
+                0
+            },
+        };
+        let before = self.supervisor.mode();
+        if let Some(after) = self.supervisor.tick(&obs) {
+            self.on_mode_change(before, after, now_s);
+        }
+        let drives = self.supervisor.mode().drives_thrusters() && self.outputs == Outputs::Ours;
+        if !drives {
+            self.controllers.idle();
+        }
+        self.last_step = step;
+        let pwm = match self.outputs {
+            Outputs::Pilot => None,
+            Outputs::Changing(_) => Some(ALL_NEUTRAL_US),
+            Outputs::Ours => Some(match (&step, drives) {
+                (Some(s), true) => s.pwm_us,
+                _ => ALL_NEUTRAL_US,
+            }),
+        };
+        if let Some(p) = &pwm {
+            self.monitor.record_sent(p);
+        }
+        if let Some(s) = &step {
+            if let Some(ms) = s.solve_ms {
+                self.stats.solve_ms.push(ms);
+            }
+        }
+        self.periodic(now_s, &est);
+        pwm
+    }
+
+    fn voltage_v(&self) -> f64 {
+        self.ap
+            .sys_voltage_v
+            .or(self.ap.battery_voltage_v)
+            .unwrap_or(self.cfg.output.nominal_battery_v)
+    }
+
+    /// Horizontal validity and frame changes while engaged.
+    fn watch_validity(&mut self, est: &Estimate, now_s: f64) {
+        let valid = est.valid.horizontal_position();
+        let engaged = self.supervisor.mode().drives_thrusters();
+        if valid != self.horizontal_valid && engaged {
+            let text = if valid {
+                "rovctl: horizontal position valid again: holding it here"
+            } else {
+                "rovctl: no horizontal position: holding depth and heading only"
+            };
+            self.say(MavSeverity::MAV_SEVERITY_WARNING, text);
+        }
+        let reanchored = est.xy_resets != self.xy_resets;
+        if engaged && valid && (!self.horizontal_valid || reanchored) {
+            // The horizontal frame (re)appeared: hold x, y where the vehicle is now in it, instead of
+            // lunging at a setpoint expressed in the old frame.
+            if let Some(mut t) = self.target {
+                let eta = est.eta();
+                t.north_m = eta[0];
+                t.east_m = eta[1];
+                self.center = Some((eta[0], eta[1]));
+                let sp = Setpoint {
+                    x_m: t.north_m,
+                    y_m: t.east_m,
+                    z_m: t.down_m,
+                    yaw_rad: t.yaw_rad,
+                };
+                if self.controllers.goto(&sp, now_s).is_ok() {
+                    self.target = Some(t);
+                }
+            }
+        }
+        self.horizontal_valid = valid;
+        self.xy_resets = est.xy_resets;
+    }
+
+    fn on_mode_change(&mut self, before: Mode, after: Mode, now_s: f64) {
+        let severity = match after {
+            Mode::Faulted(_) => MavSeverity::MAV_SEVERITY_CRITICAL,
+            Mode::OperatorLost { .. } | Mode::Yielded => MavSeverity::MAV_SEVERITY_WARNING,
+            _ => MavSeverity::MAV_SEVERITY_INFO,
+        };
+        let text = match after {
+            Mode::Engaged => format!(
+                "rovctl: engaged ({})",
+                controller_name(self.controllers.active())
+            ),
+            Mode::OperatorLost { .. } => format!(
+                "rovctl: operator lost: holding {:.0} s, then neutral",
+                self.supervisor.limits.operator_lost_hold_s
+            ),
+            other => format!("rovctl: {other}"),
+        };
+        match after {
+            Mode::Faulted(_) => tracing::error!("{text} (was {before})"),
+            Mode::Yielded | Mode::OperatorLost { .. } => tracing::warn!("{text} (was {before})"),
+            _ => tracing::info!("{text} (was {before})"),
+        }
+        self.say(severity, &text);
+        if !after.drives_thrusters() {
+            self.target = None;
+        }
+        if after == Mode::Yielded {
+            self.pending = None;
+            match self.outputs {
+                Outputs::Ours => {
+                    self.outputs = Outputs::Changing(Job::RestoreMotorFunctions);
+                    self.jobs.push(Job::RestoreMotorFunctions);
+                }
+                Outputs::Changing(_) | Outputs::Pilot => {}
+            }
+        }
+        let _ = now_s;
+    }
+
+    /// Heartbeat, status values, the deadman report.
+    fn periodic(&mut self, now_s: f64, est: &Estimate) {
+        if now_s >= self.next_heartbeat_s {
+            self.next_heartbeat_s = now_s + 1.0;
+            self.send(Dest::Everyone, status::heartbeat(self.daemon_state()));
+        }
+        if now_s >= self.next_status_s {
+            self.next_status_s = now_s + 1.0 / self.cfg.status_rate_hz;
+            self.status_values(now_s, est);
+        }
+        if self.cfg.output.mode == OutputMode::Deadman
+            && now_s - self.start_s >= self.cfg.output.deadman_check_s
+        {
+            let verdict = self.deadman_verdict(now_s);
+            let autopilot_up = self
+                .ap
+                .last_heartbeat_s
+                .is_some_and(|t| now_s - t <= self.cfg.failsafe.autopilot_timeout_s);
+            if let (Some(alive), true, Outputs::Ours) = (verdict, autopilot_up, self.outputs) {
+                if self.deadman_reported == Some(alive) {
+                    return;
+                }
+                self.deadman_reported = Some(alive);
+                if alive {
+                    tracing::info!("deadman script alive (thruster outputs pulse)");
+                } else {
+                    let text = "rovctl: deadman script not running: engage refused. Install \
+                                config/ardusub/rovctl_deadman.lua, set SCR_ENABLE=1, reboot (hil/README.md)";
+                    tracing::error!("{text}");
+                    self.say(MavSeverity::MAV_SEVERITY_ERROR, text);
+                }
+            }
+        }
+    }
+
+    fn status_values(&mut self, now_s: f64, est: &Estimate) {
+        let t_ms = self.time_boot_ms(now_s);
+        let loop_ms = self.stats.step_ms.last().unwrap_or(0.0);
+        let solve_ms = self.last_step.and_then(|s| s.solve_ms).unwrap_or(0.0);
+        let err_m = self.last_step.map_or(0.0, |s| s.err_m);
+        for (name, value) in [
+            ("loop_ms", loop_ms),
+            ("solve_ms", solve_ms),
+            ("err_m", err_m),
+        ] {
+            if let Ok(m) = status::named_value_float(t_ms, name, value) {
+                self.send(Dest::Everyone, m);
+            }
+        }
+        if let Some(t) = self.target {
+            if let Ok(m) = status::position_target(t_ms, &t) {
+                self.send(Dest::Everyone, m);
+            }
+        }
+        let _ = est;
+    }
+
+    /// A line for the log: what the loop is doing.
+    pub fn describe(&self, now_s: f64) -> String {
+        let est = self.estimator.estimate(now_s);
+        let eta = est.eta();
+        let used = self.last_step.map(|s| s.used);
+        format!(
+            "{} | {} | N{:.2} E{:.2} D{:.2} Y{:.0}° | {} V{:.1}{}",
+            self.supervisor.mode(),
+            match used {
+                Some(Used::Mpc) => "mpc",
+                Some(Used::MpcShifted) => "mpc (shifted)",
+                Some(Used::PidFallback) => "pid (mpc fallback)",
+                Some(Used::Pid) => "pid",
+                None => controller_name(self.controllers.active()),
+            },
+            eta[0],
+            eta[1],
+            eta[2],
+            eta[5] * 180.0 / PI,
+            if self.ap.armed { "armed" } else { "disarmed" },
+            self.voltage_v(),
+            if self.gate.signing_required() {
+                let c = self.gate.counters();
+                format!(
+                    " | signing: {} ok, {} unsigned, {} bad, {} replayed",
+                    c.accepted, c.unsigned, c.bad_signature, c.replayed
+                )
+            } else {
+                String::new()
+            },
+        )
+    }
+
+    /// A row for the CSV recorder.
+    pub fn csv_row(&self, now_s: f64) -> [f64; CSV_COLUMNS.len()] {
+        let est = self.estimator.estimate(now_s);
+        let mut row = [f64::NAN; CSV_COLUMNS.len()];
+        row[0] = now_s - self.start_s;
+        row[1] = mode_code(self.supervisor.mode());
+        for i in 0..12 {
+            row[2 + i] = est.x[i];
+        }
+        if let Some(s) = &self.last_step {
+            for i in 0..6 {
+                row[14 + i] = s.reference.eta[i];
+                row[20 + i] = s.tau[i];
+            }
+            for k in 0..8 {
+                row[26 + k] = s.forces_n[k];
+                row[34 + k] = f64::from(s.pwm_us[k]);
+            }
+            row[42] = s.solve_ms.unwrap_or(f64::NAN);
+            row[43] = match s.used {
+                Used::Pid => 0.0,
+                Used::Mpc => 1.0,
+                Used::MpcShifted => 2.0,
+                Used::PidFallback => 3.0,
+            };
+        }
+        row[44] = self.voltage_v();
+        row[45] = self.stats.step_ms.last().unwrap_or(f64::NAN);
+        row
+    }
+
+    /// Everything is neutral and the outputs are rovctl's (for shutdown: the last ticks).
+    pub fn force_neutral(&mut self) {
+        self.intent = Some(OperatorIntent::Release);
+        self.target = None;
+    }
+}
+
+/// Columns of the controller CSV.
+pub const CSV_COLUMNS: [&str; 46] = [
+    "t_s",
+    "mode",
+    "u",
+    "v",
+    "w",
+    "p",
+    "q",
+    "r",
+    "x",
+    "y",
+    "z",
+    "phi",
+    "theta",
+    "psi",
+    "x_ref",
+    "y_ref",
+    "z_ref",
+    "phi_ref",
+    "theta_ref",
+    "psi_ref",
+    "tau_x",
+    "tau_y",
+    "tau_z",
+    "tau_k",
+    "tau_m",
+    "tau_n",
+    "f1",
+    "f2",
+    "f3",
+    "f4",
+    "f5",
+    "f6",
+    "f7",
+    "f8",
+    "pwm1",
+    "pwm2",
+    "pwm3",
+    "pwm4",
+    "pwm5",
+    "pwm6",
+    "pwm7",
+    "pwm8",
+    "solve_ms",
+    "controller",
+    "battery_v",
+    "step_ms",
+];
+
+fn mode_code(mode: Mode) -> f64 {
+    match mode {
+        Mode::Idle => 0.0,
+        Mode::Engaged => 1.0,
+        Mode::OperatorLost { .. } => 2.0,
+        Mode::Yielded => 3.0,
+        Mode::Faulted(_) => 4.0,
+    }
+}
+
+pub fn controller_name(kind: ControllerKind) -> &'static str {
+    match kind {
+        ControllerKind::Pid => "pid",
+        ControllerKind::Mpc => "mpc",
+    }
+}
+
+fn job_name(job: Job) -> &'static str {
+    match job {
+        Job::RestoreMotorFunctions => "restoring the motor functions",
+        Job::ApplyOutputMode => "re-applying the output functions",
+        Job::Restart { .. } => "start-up after the autopilot restart",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::daemon::{self as daemon_config, Overrides};
+    use crate::link::dialect::{self as d, MavModeFlag, MavState};
+    use crate::link::Auth;
+    use mavlink::{MavHeader, MavlinkVersion};
+
+    const AP: Ident = Ident::new(1, 1);
+    const GCS: Ident = Ident::new(255, 190);
+
+    fn config(extra: &str) -> DaemonConfig {
+        let text = format!("[estimate]\nsurface_pressure_pa = 101325.0\n{extra}");
+        let doc = crate::config::Document {
+            origin: crate::config::Origin::Builtin("test.toml"),
+            text,
+        };
+        daemon_config::resolve(
+            doc.parse().unwrap(),
+            &doc.origin,
+            std::path::Path::new(""),
+            &Overrides::default(),
+        )
+        .unwrap()
+    }
+
+    fn core(extra: &str) -> Core {
+        let cfg = config(extra);
+        let stack = super::super::stack::build(&cfg).unwrap();
+        let controllers = Controllers::new(stack, ControllerKind::Pid, 1.0 / cfg.rate_hz);
+        Core::new(cfg, controllers, AP, 255, 0.0).unwrap()
+    }
+
+    fn frame(from: Ident, msg: MavMessage) -> Frame {
+        Frame {
+            header: MavHeader {
+                system_id: from.system_id.into(),
+                component_id: from.component_id,
+                sequence: 0,
+            },
+            msg,
+            version: MavlinkVersion::V2,
+            auth: Auth::Unsigned,
+        }
+    }
+
+    fn heartbeat(armed: bool) -> MavMessage {
+        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if armed {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        MavMessage::HEARTBEAT(d::HEARTBEAT_DATA {
+            custom_mode: 19,
+            mavtype: MavType::MAV_TYPE_SUBMARINE,
+            autopilot: d::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn gcs_heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(d::HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: d::MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn attitude(t_ms: u32) -> MavMessage {
+        MavMessage::ATTITUDE(d::ATTITUDE_DATA {
+            time_boot_ms: t_ms,
+            ..d::ATTITUDE_DATA::DEFAULT
+        })
+    }
+
+    /// SCALED_PRESSURE2 at `depth_m` of fresh water below 101 325 Pa.
+    fn pressure(t_ms: u32, depth_m: f64) -> MavMessage {
+        let pa = 101_325.0 + 997.0 * 9.80665 * depth_m;
+        MavMessage::SCALED_PRESSURE2(d::SCALED_PRESSURE2_DATA {
+            time_boot_ms: t_ms,
+            press_abs: (pa / 100.0) as f32,
+            ..d::SCALED_PRESSURE2_DATA::DEFAULT
+        })
+    }
+
+    fn servo(pwm: [u16; 8]) -> MavMessage {
+        MavMessage::SERVO_OUTPUT_RAW(d::SERVO_OUTPUT_RAW_DATA {
+            servo1_raw: pwm[0],
+            servo2_raw: pwm[1],
+            servo3_raw: pwm[2],
+            servo4_raw: pwm[3],
+            servo5_raw: pwm[4],
+            servo6_raw: pwm[5],
+            servo7_raw: pwm[6],
+            servo8_raw: pwm[7],
+            ..d::SERVO_OUTPUT_RAW_DATA::DEFAULT
+        })
+    }
+
+    fn setpoint(n: f32, e: f32, z: f32) -> MavMessage {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(d::SET_POSITION_TARGET_LOCAL_NED_DATA {
+            x: n,
+            y: e,
+            z,
+            type_mask: status::position_yaw_mask(),
+            target_system: 1,
+            target_component: 191,
+            coordinate_frame: d::MavFrame::MAV_FRAME_LOCAL_NED,
+            ..d::SET_POSITION_TARGET_LOCAL_NED_DATA::DEFAULT
+        })
+    }
+
+    fn local_position(t_ms: u32, depth_m: f64) -> MavMessage {
+        MavMessage::LOCAL_POSITION_NED(d::LOCAL_POSITION_NED_DATA {
+            time_boot_ms: t_ms,
+            z: depth_m as f32,
+            ..d::LOCAL_POSITION_NED_DATA::DEFAULT
+        })
+    }
+
+    /// Feeds the autopilot's telemetry (with LOCAL_POSITION_NED at the origin) from `t0` to `t1` (s) at
+    /// 20 Hz with `depth_m`, ticking the core at every sample; returns the last PWMs. SERVO_OUTPUT_RAW
+    /// reports what the core last commanded (`servo_us` before the first command), or 0 throughout
+    /// when `servo_us` is 0 (the deadman script is not running).
+    fn fly(
+        c: &mut Core,
+        t0: f64,
+        t1: f64,
+        armed: bool,
+        depth_m: f64,
+        servo_us: u16,
+    ) -> Option<[u16; 8]> {
+        fly_with(c, t0, t1, armed, depth_m, servo_us, true)
+    }
+
+    fn fly_with(
+        c: &mut Core,
+        t0: f64,
+        t1: f64,
+        armed: bool,
+        depth_m: f64,
+        servo_us: u16,
+        position: bool,
+    ) -> Option<[u16; 8]> {
+        let mut t = t0;
+        let mut last = None;
+        let mut outputs = [servo_us; 8];
+        while t < t1 {
+            let ms = (t * 1e3) as u32;
+            if ((t * 20.0).round() as u64) % 20 == 0 {
+                c.on_frame(LinkId::Autopilot, &frame(AP, heartbeat(armed)), t);
+                c.on_frame(LinkId::Operator, &frame(GCS, gcs_heartbeat()), t);
+            }
+            c.on_frame(LinkId::Autopilot, &frame(AP, attitude(ms)), t);
+            c.on_frame(LinkId::Autopilot, &frame(AP, pressure(ms, depth_m)), t);
+            c.on_frame(LinkId::Autopilot, &frame(AP, servo(outputs)), t);
+            if position {
+                c.on_frame(
+                    LinkId::Autopilot,
+                    &frame(AP, local_position(ms, depth_m)),
+                    t,
+                );
+            }
+            last = c.tick(t);
+            if let (Some(p), true) = (last, servo_us != 0) {
+                outputs = p;
+            }
+            t += 0.05;
+        }
+        last
+    }
+
+    /// The STATUSTEXTs in the outbox, chunks joined.
+    fn texts(c: &mut Core) -> Vec<String> {
+        let mut out: Vec<(u16, String)> = Vec::new();
+        for o in c.outbox() {
+            if let MavMessage::STATUSTEXT(d) = o.msg {
+                let t = d.text.to_str().unwrap_or("").to_string();
+                match out.last_mut() {
+                    Some((id, acc)) if d.id != 0 && *id == d.id => acc.push_str(&t),
+                    _ => out.push((d.id, t)),
+                }
+            }
+        }
+        out.into_iter().map(|(_, t)| t).collect()
+    }
+
+    #[test]
+    fn refuses_to_engage_while_disarmed_then_engages_armed() {
+        let mut c = core("");
+        fly(&mut c, 0.0, 1.0, false, 0.5, 1500);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 1.0);
+        let t = texts(&mut c).join("|");
+        assert!(t.contains("refused") && t.contains("disarmed"), "{t}");
+        fly(&mut c, 1.0, 2.0, true, 0.5, 1500);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 2.0);
+        let pwm = fly(&mut c, 2.0, 4.0, true, 0.5, 1500).unwrap();
+        assert_eq!(c.mode(), Mode::Engaged);
+        assert!(
+            pwm.iter().any(|&p| p != 1500),
+            "the vehicle is 1.5 m above its goal: {pwm:?}"
+        );
+        let t = texts(&mut c).join("|");
+        assert!(t.contains("accepted goto") && t.contains("engaged"), "{t}");
+    }
+
+    #[test]
+    fn stale_attitude_goes_neutral_and_stays_latched() {
+        let mut c = core("");
+        fly(&mut c, 0.0, 1.0, true, 0.5, 1500);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 1.0);
+        fly(&mut c, 1.0, 2.0, true, 0.5, 1500);
+        assert_eq!(c.mode(), Mode::Engaged);
+        // Depth keeps coming, ATTITUDE stops at t = 2 s.
+        let mut t = 2.0;
+        let mut pwm = None;
+        while t < 2.7 {
+            c.on_frame(
+                LinkId::Autopilot,
+                &frame(AP, pressure((t * 1e3) as u32, 0.5)),
+                t,
+            );
+            pwm = c.tick(t);
+            t += 0.05;
+        }
+        assert!(matches!(
+            c.mode(),
+            Mode::Faulted(super::super::supervisor::Fault::AttitudeStale { .. })
+        ));
+        assert_eq!(pwm, Some(ALL_NEUTRAL_US));
+        assert_eq!(c.target(), None, "no active setpoint while neutral");
+        let pwm = fly(&mut c, 2.7, 3.5, true, 0.5, 1500);
+        assert_eq!(
+            pwm,
+            Some(ALL_NEUTRAL_US),
+            "fresh telemetry alone does not re-engage"
+        );
+    }
+
+    #[test]
+    fn refused_setpoint_leaves_the_active_one() {
+        let mut c = core("");
+        fly(&mut c, 0.0, 1.0, true, 0.5, 1500);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 1.0);
+        fly(&mut c, 1.0, 1.5, true, 0.5, 1500);
+        let before = c.target();
+        assert!(before.is_some());
+        for bad in [
+            setpoint(0.0, 0.0, 150.0),
+            setpoint(f32::NAN, 0.0, 2.0),
+            setpoint(60.0, 0.0, 2.0),
+        ] {
+            c.on_frame(LinkId::Operator, &frame(GCS, bad), 1.5);
+        }
+        let t = texts(&mut c).join("|");
+        assert!(
+            t.contains("max_depth_m") && t.contains("not finite") && t.contains("max_radius_m"),
+            "{t}"
+        );
+        assert_eq!(c.target(), before);
+    }
+
+    #[test]
+    fn pilot_joystick_hands_over_and_an_explicit_command_takes_back() {
+        let mut c = core("");
+        fly(&mut c, 0.0, 1.0, true, 0.5, 1500);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 1.0);
+        fly(&mut c, 1.0, 1.5, true, 0.5, 1500);
+        let stick = MavMessage::MANUAL_CONTROL(d::MANUAL_CONTROL_DATA {
+            x: 0,
+            y: 0,
+            z: 900,
+            r: 0,
+            target: 1,
+            ..d::MANUAL_CONTROL_DATA::DEFAULT
+        });
+        c.on_frame(LinkId::Autopilot, &frame(GCS, stick), 1.5);
+        assert_eq!(c.tick(1.55), Some(ALL_NEUTRAL_US));
+        assert_eq!(c.mode(), Mode::Yielded);
+        assert_eq!(
+            c.jobs().collect::<Vec<_>>(),
+            vec![Job::RestoreMotorFunctions]
+        );
+        c.on_job_done(Job::RestoreMotorFunctions, JobResult::Done, 1.6);
+        assert_eq!(c.outputs(), Outputs::Pilot);
+        assert_eq!(
+            c.tick(1.65),
+            None,
+            "no overrides while the pilot has the motors"
+        );
+        // A goto re-applies the output functions first, then engages.
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 1.0)), 1.7);
+        assert_eq!(c.jobs().collect::<Vec<_>>(), vec![Job::ApplyOutputMode]);
+        assert_eq!(c.tick(1.75), Some(ALL_NEUTRAL_US));
+        c.on_job_done(Job::ApplyOutputMode, JobResult::Done, 1.8);
+        fly(&mut c, 1.8, 2.2, true, 0.5, 1500);
+        assert_eq!(c.mode(), Mode::Engaged);
+    }
+
+    #[test]
+    fn a_reboot_is_detected_and_start_up_redone() {
+        let mut c = core("");
+        fly(&mut c, 0.0, 5.0, true, 0.5, 1500);
+        // time_boot_ms starts again near zero.
+        c.on_frame(LinkId::Autopilot, &frame(AP, attitude(20)), 5.05);
+        let jobs: Vec<_> = c.jobs().collect();
+        assert_eq!(
+            jobs,
+            vec![Job::Restart {
+                apply_outputs: true
+            }]
+        );
+        let est = c.estimate(5.1);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 5.1);
+        let t = texts(&mut c).join("|");
+        assert!(
+            t.contains("restart"),
+            "engage refused during the restart: {t}"
+        );
+        c.on_job_done(
+            Job::Restart {
+                apply_outputs: true,
+            },
+            JobResult::Restarted { gcs_sysid: 250 },
+            5.2,
+        );
+        assert_eq!(c.gcs_sysid(), 250);
+        assert_eq!(c.outputs(), Outputs::Ours);
+        assert!(est.valid.depth());
+    }
+
+    #[test]
+    fn without_a_horizontal_position_only_depth_and_yaw_are_taken() {
+        let mut c = core("");
+        fly_with(&mut c, 0.0, 1.0, true, 0.5, 1500, false);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(3.0, 0.0, 2.0)), 1.0);
+        let t = texts(&mut c).join("|");
+        assert!(
+            t.contains("refused") && t.contains("no horizontal position"),
+            "{t}"
+        );
+        // Depth and yaw only (x, y ignored by the type_mask): accepted, and the loop pushes down.
+        let mut depth_only = setpoint(0.0, 0.0, 2.0);
+        if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) = &mut depth_only {
+            sp.type_mask |= d::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE
+                | d::PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE;
+        }
+        c.on_frame(LinkId::Operator, &frame(GCS, depth_only), 1.0);
+        fly_with(&mut c, 1.0, 3.0, true, 0.5, 1500, false);
+        assert_eq!(c.mode(), Mode::Engaged);
+        let step = c.last_step().copied().unwrap();
+        assert!(
+            step.tau[2] > 0.0,
+            "heave towards the deeper goal: {}",
+            step.tau
+        );
+        assert!(
+            step.tau[0].abs() < 1e-9 && step.tau[1].abs() < 1e-9,
+            "no horizontal control: {}",
+            step.tau
+        );
+    }
+
+    #[test]
+    fn dead_deadman_script_refuses_with_the_install_hint() {
+        let mut c = core("");
+        fly(&mut c, 0.0, 1.0, true, 0.5, 0);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 1.0);
+        let t = texts(&mut c).join("|");
+        assert!(t.contains("refused") && t.contains("hil/README.md"), "{t}");
+    }
+
+    #[test]
+    fn parameter_changes_apply_and_inconsistent_ones_revert() {
+        let mut c = core("");
+        let set = |name: &str, v: f32| {
+            MavMessage::PARAM_SET(d::PARAM_SET_DATA {
+                param_value: v,
+                target_system: 1,
+                target_component: 191,
+                param_id: name.into(),
+                param_type: d::MavParamType::MAV_PARAM_TYPE_REAL32,
+            })
+        };
+        c.on_frame(
+            LinkId::Operator,
+            &frame(GCS, set(param::MAX_DEPTH, 10.0)),
+            0.0,
+        );
+        assert_eq!(c.envelope.max_depth_m, 10.0);
+        c.on_frame(
+            LinkId::Operator,
+            &frame(GCS, set(param::MIN_DEPTH, 20.0)),
+            0.0,
+        );
+        assert_eq!(
+            c.envelope.min_depth_m, 0.0,
+            "min deeper than max is reverted"
+        );
+        let echoed: Vec<f32> = c
+            .outbox()
+            .filter_map(|o| match o.msg {
+                MavMessage::PARAM_VALUE(p) => Some(p.param_value),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(echoed, vec![10.0, 0.0]);
+        c.on_frame(
+            LinkId::Operator,
+            &frame(GCS, set(param::CONTROLLER, 1.0)),
+            0.0,
+        );
+        assert_eq!(c.controller(), ControllerKind::Mpc);
+    }
+}
