@@ -1,4 +1,260 @@
-//! Configuration for `control`: raw TOML structs and their validation. (Being written.)
+//! Configuration for `control`: the reference generator's limits and the PID bank (`control.toml`).
+//!
+//! Raw serde structs mirror the file (`deny_unknown_fields`); [`resolve`] checks every value against its
+//! allowed range and returns the typed [`ControlConfig`]. PID gains of the pole-placement preset are
+//! computed later, from the controller's vehicle ([`crate::control::pid::PidConfig::settings`]).
+
+use std::path::Path;
+
+use nalgebra::Vector6;
+use serde::Deserialize;
+
+use super::{check_range, ConfigError, Document, Origin};
+use crate::control::gains::{PidGains, PolePlacement};
+use crate::control::pid::{AntiWindup, PidConfig, PidPreset, PresetName, Tuning};
+use crate::control::reference::ReferenceSettings;
 
 /// Shipped `config/` documents of this area, embedded in the binary.
-pub const BUILTIN: &[(&str, &str)] = &[];
+pub const BUILTIN: &[(&str, &str)] = &[("control.toml", include_str!("../../config/control.toml"))];
+
+/// The validated contents of `control.toml`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlConfig {
+    pub reference: ReferenceSettings,
+    pub pid: PidConfig,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawControl {
+    reference: RawReference,
+    pid: RawPid,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawReference {
+    speed_m_s: f64,
+    accel_m_s2: f64,
+    horizontal_speed_m_s: f64,
+    vertical_speed_m_s: f64,
+    horizontal_accel_m_s2: f64,
+    vertical_accel_m_s2: f64,
+    yaw_rate_rad_s: f64,
+    yaw_accel_rad_s2: f64,
+    max_waypoints: i64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPid {
+    preset: PresetName,
+    anti_windup: AntiWindup,
+    output_limit: [f64; 6],
+    integral_limit: [f64; 6],
+    design_note: RawFixed,
+    pole_placement: RawPlaced,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFixed {
+    kp: [f64; 6],
+    ki: [f64; 6],
+    kd: [f64; 6],
+    restoring_feedforward: bool,
+    damping_feedforward: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPlaced {
+    natural_frequency_rad_s: [f64; 6],
+    damping_ratio: [f64; 6],
+    integral_pole_fraction: [f64; 6],
+    linearisation_speed: [f64; 6],
+    restoring_feedforward: bool,
+    damping_feedforward: bool,
+}
+
+/// Loads `path`, or the embedded `control.toml` when `None`, and validates it.
+pub fn load(path: Option<&Path>) -> Result<ControlConfig, ConfigError> {
+    let doc = Document::load(path, "control.toml")?;
+    let raw: RawControl = doc.parse()?;
+    resolve(&doc.origin, &raw)
+}
+
+fn resolve(origin: &Origin, raw: &RawControl) -> Result<ControlConfig, ConfigError> {
+    Ok(ControlConfig {
+        reference: resolve_reference(origin, &raw.reference)?,
+        pid: resolve_pid(origin, &raw.pid)?,
+    })
+}
+
+fn resolve_reference(origin: &Origin, r: &RawReference) -> Result<ReferenceSettings, ConfigError> {
+    let f = |name: &str, v: f64, hi: f64, unit: &str| {
+        check_range(origin, &format!("reference.{name}"), v, 1e-3, hi, unit)
+    };
+    if !(1..=10_000).contains(&r.max_waypoints) {
+        return Err(ConfigError::new(
+            origin,
+            "reference.max_waypoints",
+            format!(
+                "{} is outside the allowed range [1, 10000]",
+                r.max_waypoints
+            ),
+        ));
+    }
+    Ok(ReferenceSettings {
+        speed_m_s: f("speed_m_s", r.speed_m_s, 5.0, "m/s")?,
+        accel_m_s2: f("accel_m_s2", r.accel_m_s2, 5.0, "m/s²")?,
+        horizontal_speed_m_s: f("horizontal_speed_m_s", r.horizontal_speed_m_s, 5.0, "m/s")?,
+        vertical_speed_m_s: f("vertical_speed_m_s", r.vertical_speed_m_s, 5.0, "m/s")?,
+        horizontal_accel_m_s2: f(
+            "horizontal_accel_m_s2",
+            r.horizontal_accel_m_s2,
+            5.0,
+            "m/s²",
+        )?,
+        vertical_accel_m_s2: f("vertical_accel_m_s2", r.vertical_accel_m_s2, 5.0, "m/s²")?,
+        yaw_rate_rad_s: f("yaw_rate_rad_s", r.yaw_rate_rad_s, 5.0, "rad/s")?,
+        yaw_accel_rad_s2: f("yaw_accel_rad_s2", r.yaw_accel_rad_s2, 20.0, "rad/s²")?,
+        max_waypoints: r.max_waypoints as usize,
+    })
+}
+
+/// Each of six values in [lo, hi], the field named with its DOF index.
+fn vector6(
+    origin: &Origin,
+    field: &str,
+    values: &[f64; 6],
+    lo: f64,
+    hi: f64,
+    unit: &str,
+) -> Result<Vector6<f64>, ConfigError> {
+    let mut out = Vector6::zeros();
+    for (i, v) in values.iter().enumerate() {
+        out[i] = check_range(origin, &format!("{field}[{i}]"), *v, lo, hi, unit)?;
+    }
+    Ok(out)
+}
+
+fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
+    let d = &p.design_note;
+    let design_note = PidPreset {
+        tuning: Tuning::Fixed(PidGains {
+            kp: vector6(origin, "pid.design_note.kp", &d.kp, 0.0, 1e4, "")?,
+            ki: vector6(origin, "pid.design_note.ki", &d.ki, 0.0, 1e4, "")?,
+            kd: vector6(origin, "pid.design_note.kd", &d.kd, 0.0, 1e4, "")?,
+        }),
+        restoring_feedforward: d.restoring_feedforward,
+        damping_feedforward: d.damping_feedforward,
+    };
+    let q = &p.pole_placement;
+    let pp = "pid.pole_placement";
+    let pole_placement = PidPreset {
+        tuning: Tuning::PolePlacement(PolePlacement {
+            natural_frequency_rad_s: vector6(
+                origin,
+                &format!("{pp}.natural_frequency_rad_s"),
+                &q.natural_frequency_rad_s,
+                0.01,
+                20.0,
+                "rad/s",
+            )?,
+            damping_ratio: vector6(
+                origin,
+                &format!("{pp}.damping_ratio"),
+                &q.damping_ratio,
+                0.1,
+                3.0,
+                "",
+            )?,
+            integral_pole_fraction: vector6(
+                origin,
+                &format!("{pp}.integral_pole_fraction"),
+                &q.integral_pole_fraction,
+                0.0,
+                1.0,
+                "",
+            )?,
+            linearisation_speed: vector6(
+                origin,
+                &format!("{pp}.linearisation_speed"),
+                &q.linearisation_speed,
+                0.0,
+                3.0,
+                "m/s or rad/s",
+            )?,
+        }),
+        restoring_feedforward: q.restoring_feedforward,
+        damping_feedforward: q.damping_feedforward,
+    };
+    Ok(PidConfig {
+        preset: p.preset,
+        design_note,
+        pole_placement,
+        output_limit: vector6(
+            origin,
+            "pid.output_limit",
+            &p.output_limit,
+            1e-3,
+            1e4,
+            "N or N m",
+        )?,
+        integral_limit: vector6(
+            origin,
+            "pid.integral_limit",
+            &p.integral_limit,
+            0.0,
+            1e4,
+            "N or N m",
+        )?,
+        anti_windup: p.anti_windup,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_loads() {
+        let c = load(None).unwrap();
+        assert_eq!(c.pid.preset, PresetName::PolePlacement);
+        // Table 2 as printed.
+        let Tuning::Fixed(g) = c.pid.design_note.tuning else {
+            panic!("design-note must be fixed gains")
+        };
+        assert_eq!(g.kp[0], 0.1);
+        assert_eq!(g.ki[1], 0.05);
+        assert_eq!(g.kd[2], 2.0);
+    }
+
+    #[test]
+    fn out_of_range_names_the_field() {
+        let text = builtin_text().replace("speed_m_s = 0.5", "speed_m_s = -1.0");
+        let doc = Document {
+            origin: Origin::Builtin("control.toml"),
+            text,
+        };
+        let raw: RawControl = doc.parse().unwrap();
+        let err = resolve(&doc.origin, &raw).unwrap_err();
+        assert_eq!(err.field, "reference.speed_m_s");
+        assert!(err.message.contains("allowed range"), "{err}");
+    }
+
+    #[test]
+    fn unknown_field_is_an_error() {
+        let text = builtin_text().replace("[pid.design_note]", "[pid.design_note]\nkq = 1.0");
+        let doc = Document {
+            origin: Origin::Builtin("control.toml"),
+            text,
+        };
+        assert!(doc.parse::<RawControl>().is_err());
+    }
+
+    fn builtin_text() -> String {
+        BUILTIN[0].1.to_owned()
+    }
+}

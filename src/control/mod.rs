@@ -1,7 +1,14 @@
 //! Controllers: a reference generator, a PID bank and a real-time-iteration MPC. Both controllers
 //! take the state estimate and a reference and return a desired body wrench τ_des (the MPC also its
 //! feasible thruster forces); both then go through the one actuation chain.
-//! (API contract: shared types here; `reference`, `pid`, `mpc` being written.)
+//!
+//! - [`reference`]: setpoint or waypoints → a smooth, feasible trajectory, sampled at any time.
+//! - [`gains`]: PID gains, fixed or placed on the linearised model.
+//! - [`pid`]: the PID bank with allocation-driven anti-windup.
+
+pub mod gains;
+pub mod pid;
+pub mod reference;
 
 use nalgebra::Vector6;
 

@@ -1,0 +1,326 @@
+//! The PID bank: six loops on the pose error (the design note's section 10, done properly).
+//!
+//! ```text
+//! e   = [ R(η)ᵀ (p_ref − p) ; φ_ref − φ ; θ_ref − θ ; wrap(ψ_ref − ψ) ]     body frame
+//! ė*  = ν_ref' − ν                                                          measured velocity
+//! τ   = K_p e + τ_I + K_d ė* + [g(η)] + [D(ν_ref') ν_ref']                  then |τ_i| ≤ τ_max,i
+//! ```
+//!
+//! - The position error is rotated from NED into the body frame before it becomes a force: a north error
+//!   seen by a vehicle facing east is a push to port (−y), not a surge.
+//! - The derivative acts on the measured body velocity ν (against the reference's velocity ν_ref', rotated
+//!   into the vehicle's own body frame), never on a differentiated error: no derivative kick on a setpoint
+//!   change and no amplified position noise.
+//! - Integral action: the translational integrator is stored as a force in NED (what a current or a tether
+//!   is) and rotated into the body each cycle, so it stays right while the vehicle yaws; the rotational one
+//!   in the body. Anti-windup is *conditional integration* driven by the allocation: a DOF whose demand
+//!   the thrusters could not deliver (τ_i − (B f)_i beyond a small tolerance, with the allocation reporting
+//!   saturation, or the per-DOF output limit active) stops integrating in the direction that would deepen
+//!   the deficit; it keeps integrating the other way, so it unwinds as soon as the error changes sign.
+//!   A per-DOF clamp on the integral term is a second, independent bound.
+//! - Optional feed-forward of the restoring wrench g(η) (buoyancy and righting moments) and of the damping
+//!   at the reference velocity D(ν_ref')ν_ref' (so a moving reference needs no position lag to push water).
+//!
+//! Use per cycle: [`Pid::output`] (τ_des from the estimate and the reference), allocate it, then
+//! [`Pid::advance`] with the allocation (integrator update). No allocation on the heap in either.
+//! The rotational loops use Euler-angle errors, valid near level where this vehicle lives (it is passively
+//! stable in roll and pitch and the reference holds it level).
+
+use nalgebra::{Matrix3, Vector3, Vector6};
+
+use super::gains::{dof_plants, pole_placement, GainError, PidGains, PolePlacement};
+use super::{ControlOutput, RefPoint};
+use crate::actuation::Allocation;
+use crate::model::{self, State, Vehicle};
+
+/// How the integrators avoid winding up when the thrusters saturate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AntiWindup {
+    /// Conditional integration driven by the allocation's saturation (see the module doc).
+    Conditional,
+    /// Integrate regardless (only the integral clamp bounds it): to demonstrate windup, not to fly.
+    None,
+}
+
+/// Everything a PID bank needs besides the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PidSettings {
+    pub gains: PidGains,
+    /// Per-DOF output limit |τ_i| ≤ τ_max,i (N, N m).
+    pub output_limit: Vector6<f64>,
+    /// Per-DOF clamp on the integral term |τ_I,i| (N, N m).
+    pub integral_limit: Vector6<f64>,
+    /// Feed forward g(η) of the controller's vehicle model.
+    pub restoring_feedforward: bool,
+    /// Feed forward D(ν_ref)ν_ref of the controller's vehicle model.
+    pub damping_feedforward: bool,
+    pub anti_windup: AntiWindup,
+}
+
+/// What [`Pid::output`] computed, kept for [`Pid::advance`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pending {
+    /// Body-frame pose error e.
+    error: Vector6<f64>,
+    /// τ before the output limit.
+    tau_raw: Vector6<f64>,
+    /// R(η) body → NED at the estimate.
+    r_nb: Matrix3<f64>,
+}
+
+/// Six PID loops on the body-frame pose error.
+#[derive(Debug, Clone)]
+pub struct Pid {
+    settings: PidSettings,
+    vehicle: Vehicle,
+    /// Translational integral term as a force in NED (N).
+    integral_ned_n: Vector3<f64>,
+    /// Rotational integral term in the body (N m).
+    integral_rot_nm: Vector3<f64>,
+    pending: Option<Pending>,
+    /// R(η) at the last estimate, to report the integral term in the body.
+    last_r_nb: Matrix3<f64>,
+}
+
+/// Body-frame pose error [R(η)ᵀ(p_ref − p); φ_ref − φ; θ_ref − θ; ψ_ref − ψ], angles on the circle.
+pub fn pose_error_body(eta: &Vector6<f64>, eta_ref: &Vector6<f64>) -> Vector6<f64> {
+    let r_nb = model::rotation_zyx(eta[3], eta[4], eta[5]);
+    let dp_ned = eta_ref.fixed_rows::<3>(0) - eta.fixed_rows::<3>(0);
+    let dp_body = r_nb.transpose() * dp_ned;
+    Vector6::new(
+        dp_body.x,
+        dp_body.y,
+        dp_body.z,
+        model::wrap_pi(eta_ref[3] - eta[3]),
+        model::wrap_pi(eta_ref[4] - eta[4]),
+        model::wrap_pi(eta_ref[5] - eta[5]),
+    )
+}
+
+/// The reference's velocity expressed in the vehicle's own body frame: linear part R(η)ᵀ R(η_ref) v_ref,
+/// angular part T(φ, θ)⁻¹ T(φ_ref, θ_ref) ω_ref (the same Euler-angle rates seen from the vehicle).
+pub fn reference_velocity_body(eta: &Vector6<f64>, reference: &RefPoint) -> Vector6<f64> {
+    let e = &reference.eta;
+    let r_ref = model::rotation_zyx(e[3], e[4], e[5]);
+    let r_nb = model::rotation_zyx(eta[3], eta[4], eta[5]);
+    let v = r_nb.transpose() * (r_ref * reference.nu.fixed_rows::<3>(0));
+    let euler_rates = model::t_zyx(e[3], e[4]) * reference.nu.fixed_rows::<3>(3);
+    let (sphi, cphi) = eta[3].sin_cos();
+    let (sth, cth) = eta[4].sin_cos();
+    // T⁻¹(φ, θ): body rates from Euler rates (the inverse of T_zyx, Fossen 2011 ch. 2).
+    let t_inv = Matrix3::new(
+        1.0,
+        0.0,
+        -sth,
+        0.0,
+        cphi,
+        cth * sphi,
+        0.0,
+        -sphi,
+        cth * cphi,
+    );
+    let w = t_inv * euler_rates;
+    Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
+}
+
+impl Pid {
+    /// A PID bank for `vehicle` (its model supplies the feed-forward terms) with zeroed integrators.
+    pub fn new(vehicle: &Vehicle, settings: PidSettings) -> Self {
+        Self {
+            settings,
+            vehicle: vehicle.clone(),
+            integral_ned_n: Vector3::zeros(),
+            integral_rot_nm: Vector3::zeros(),
+            pending: None,
+            last_r_nb: Matrix3::identity(),
+        }
+    }
+
+    pub fn settings(&self) -> &PidSettings {
+        &self.settings
+    }
+
+    /// Zero the integrators (e.g. when control engages).
+    pub fn reset(&mut self) {
+        self.integral_ned_n = Vector3::zeros();
+        self.integral_rot_nm = Vector3::zeros();
+        self.pending = None;
+    }
+
+    /// The integral term as a body wrench at the last estimate (N, N m).
+    pub fn integral_wrench(&self) -> Vector6<f64> {
+        self.integral_body(&self.last_r_nb)
+    }
+
+    /// τ_des for the estimate `x_hat` and the reference point `reference`, within the output limits.
+    /// A non-finite input gives a zero wrench (neutral thrust) and no integrator update.
+    pub fn output(&mut self, x_hat: &State, reference: &RefPoint) -> ControlOutput {
+        if !(x_hat.iter().all(|v| v.is_finite())
+            && reference.eta.iter().all(|v| v.is_finite())
+            && reference.nu.iter().all(|v| v.is_finite()))
+        {
+            self.pending = None;
+            return ControlOutput {
+                tau: Vector6::zeros(),
+                forces_n: None,
+            };
+        }
+        let nu = model::nu(x_hat);
+        let eta = model::eta(x_hat);
+        let r_nb = model::rotation_zyx(eta[3], eta[4], eta[5]);
+        let g = &self.settings.gains;
+
+        let error = pose_error_body(&eta, &reference.eta);
+        let nu_ref = reference_velocity_body(&eta, reference);
+        let mut tau = g.kp.component_mul(&error) + g.kd.component_mul(&(nu_ref - nu));
+        tau += self.integral_body(&r_nb);
+        if self.settings.restoring_feedforward {
+            tau += self.vehicle.g(&eta);
+        }
+        if self.settings.damping_feedforward {
+            tau += self.damping(&nu_ref);
+        }
+        let limit = &self.settings.output_limit;
+        let tau_out = tau.zip_map(limit, |t, l| t.clamp(-l, l));
+        self.last_r_nb = r_nb;
+        self.pending = Some(Pending {
+            error,
+            tau_raw: tau,
+            r_nb,
+        });
+        ControlOutput {
+            tau: tau_out,
+            forces_n: None,
+        }
+    }
+
+    /// Integrator update after the last [`Pid::output`] went through the allocation `allocation`
+    /// (conditional integration on what the thrusters could not deliver). `dt_s` is the cycle time.
+    pub fn advance(&mut self, allocation: &Allocation, dt_s: f64) {
+        let Some(p) = self.pending.take() else {
+            return;
+        };
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return;
+        }
+        let limit = &self.settings.output_limit;
+        // What was asked and not delivered, per DOF: the output limit plus the thrusters' saturation.
+        let deficit = p.tau_raw - allocation.achieved_wrench;
+        let mut increment = self.settings.gains.ki.component_mul(&p.error) * dt_s;
+        if self.settings.anti_windup == AntiWindup::Conditional {
+            for i in 0..6 {
+                let clamped = p.tau_raw[i].abs() > limit[i];
+                let short = deficit[i].abs() > 1e-4 * limit[i].max(1.0);
+                let saturated = short && (allocation.saturated || clamped);
+                if saturated && increment[i] * deficit[i] > 0.0 {
+                    increment[i] = 0.0;
+                }
+            }
+        }
+        let il = &self.settings.integral_limit;
+        let f_body = p.r_nb.transpose() * self.integral_ned_n + increment.fixed_rows::<3>(0);
+        let f_body = f_body.zip_map(&il.fixed_rows::<3>(0), |f, l| f.clamp(-l, l));
+        self.integral_ned_n = p.r_nb * f_body;
+        let m = self.integral_rot_nm + increment.fixed_rows::<3>(3);
+        self.integral_rot_nm = m.zip_map(&il.fixed_rows::<3>(3), |v, l| v.clamp(-l, l));
+    }
+
+    fn integral_body(&self, r_nb: &Matrix3<f64>) -> Vector6<f64> {
+        let f = r_nb.transpose() * self.integral_ned_n;
+        Vector6::new(
+            f.x,
+            f.y,
+            f.z,
+            self.integral_rot_nm.x,
+            self.integral_rot_nm.y,
+            self.integral_rot_nm.z,
+        )
+    }
+
+    /// D(ν)ν = (D_L + D_NL(ν)) ν of the controller's model (diagonal linear plus quadratic damping).
+    fn damping(&self, nu: &Vector6<f64>) -> Vector6<f64> {
+        let p = &self.vehicle.params;
+        Vector6::from_fn(|i, _| (p.d_lin[i] + p.d_quad[i] * nu[i].abs()) * nu[i])
+    }
+}
+
+/// Which gain preset of [`PidConfig`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PresetName {
+    /// The design note's Table 2, as printed.
+    DesignNote,
+    /// Gains placed on the linearised vehicle model at start-up.
+    PolePlacement,
+}
+
+impl PresetName {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            PresetName::DesignNote => "design-note",
+            PresetName::PolePlacement => "pole-placement",
+        }
+    }
+}
+
+/// How a preset's gains are obtained.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Tuning {
+    Fixed(PidGains),
+    PolePlacement(PolePlacement),
+}
+
+/// One gain preset and its feed-forward switches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PidPreset {
+    pub tuning: Tuning,
+    pub restoring_feedforward: bool,
+    pub damping_feedforward: bool,
+}
+
+/// The validated `[pid]` section of `control.toml`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PidConfig {
+    /// The preset the daemon flies.
+    pub preset: PresetName,
+    pub design_note: PidPreset,
+    pub pole_placement: PidPreset,
+    pub output_limit: Vector6<f64>,
+    pub integral_limit: Vector6<f64>,
+    pub anti_windup: AntiWindup,
+}
+
+impl PidConfig {
+    /// Settings of preset `name` for the controller's `vehicle` (pole placement computes the gains here).
+    pub fn settings(&self, name: PresetName, vehicle: &Vehicle) -> Result<PidSettings, GainError> {
+        let preset = match name {
+            PresetName::DesignNote => &self.design_note,
+            PresetName::PolePlacement => &self.pole_placement,
+        };
+        let gains = match &preset.tuning {
+            Tuning::Fixed(g) => *g,
+            Tuning::PolePlacement(spec) => {
+                let plants = dof_plants(
+                    vehicle,
+                    &spec.linearisation_speed,
+                    preset.restoring_feedforward,
+                );
+                pole_placement(&plants, spec)?
+            }
+        };
+        Ok(PidSettings {
+            gains,
+            output_limit: self.output_limit,
+            integral_limit: self.integral_limit,
+            restoring_feedforward: preset.restoring_feedforward,
+            damping_feedforward: preset.damping_feedforward,
+            anti_windup: self.anti_windup,
+        })
+    }
+
+    /// Settings of the configured preset.
+    pub fn active(&self, vehicle: &Vehicle) -> Result<PidSettings, GainError> {
+        self.settings(self.preset, vehicle)
+    }
+}
