@@ -1,1 +1,217 @@
-//! `bench`: see the architecture table in README.md. (Being written.)
+//! `rovctl bench`: the controllers against the model, in process, faster than real time.
+//!
+//! Every scenario × controller pair is one closed-loop run ([`closed_loop`]): the controller at the
+//! control rate (20 Hz) sees the true state plus sensor noise; the plant (possibly another parameter set
+//! than the controller's) is integrated with RK4 at the plant rate (200 Hz), behind the real T200 chain
+//! and a first-order thruster lag, in a constant current. Each run yields the [`metrics::Metrics`]; the
+//! report prints them as a table or JSON and draws PNG plots (feature `plots`).
+//!
+//! Controllers: `pid-design-note` (the design note's Table 2 gains, no feed-forward), `pid` (gains by
+//! pole placement on the controller's model, feed-forward on) and `mpc`. Runs are independent and are
+//! spread over worker threads; each scenario uses the same noise sequence for every controller.
+
+pub mod closed_loop;
+pub mod metrics;
+#[cfg(feature = "plots")]
+pub mod plot;
+pub mod progress;
+pub mod report;
+pub mod scenario;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use anyhow::Context;
+
+use crate::actuation::Actuation;
+use crate::config::bench::BenchConfig;
+use crate::config::control::ControlConfig;
+use crate::control::pid::{Pid, PresetName};
+use crate::model::Vehicle;
+use closed_loop::{Controller, RunInputs};
+use metrics::{MetricInputs, Metrics, Trace};
+use scenario::{Scenario, ScenarioName};
+
+/// Controller names as the command line and the JSON spell them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerName {
+    /// PID with the design note's Table 2 gains, no feed-forward.
+    PidDesignNote,
+    /// PID with pole-placement gains and feed-forward.
+    Pid,
+}
+
+impl ControllerName {
+    pub const ALL: [ControllerName; 2] = [ControllerName::PidDesignNote, ControllerName::Pid];
+
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ControllerName::PidDesignNote => "pid-design-note",
+            ControllerName::Pid => "pid",
+        }
+    }
+}
+
+/// The models and settings every run shares.
+pub struct BenchInputs {
+    /// The vehicle the controllers are designed on.
+    pub controller_vehicle: Vehicle,
+    /// The vehicle the plant integrates.
+    pub plant_vehicle: Vehicle,
+    pub actuation: Actuation,
+    pub control: ControlConfig,
+    pub bench: BenchConfig,
+}
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    pub scenarios: Vec<ScenarioName>,
+    pub controllers: Vec<ControllerName>,
+    /// Overrides every scenario's current speed (m/s).
+    pub current_m_s: Option<f64>,
+    /// Overrides every scenario's duration (s).
+    pub duration_s: Option<f64>,
+    pub seed: u64,
+    /// Worker threads (≥ 1).
+    pub jobs: usize,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+}
+
+/// One finished run.
+#[derive(Debug, Clone)]
+pub struct Run {
+    pub scenario: ScenarioName,
+    pub controller: ControllerName,
+    pub metrics: Metrics,
+    pub trace: Trace,
+}
+
+/// Runs every requested scenario × controller and returns the runs in that order.
+pub fn run(inputs: &BenchInputs, opts: &BenchOptions) -> anyhow::Result<Vec<Run>> {
+    let scenarios: Vec<Scenario> = opts
+        .scenarios
+        .iter()
+        .map(|s| {
+            Scenario::new(
+                *s,
+                &inputs.bench,
+                &inputs.control.reference,
+                opts.current_m_s,
+                opts.duration_s,
+            )
+        })
+        .collect();
+    let jobs: Vec<(usize, ControllerName)> = (0..scenarios.len())
+        .flat_map(|i| opts.controllers.iter().map(move |c| (i, *c)))
+        .collect();
+    let total_cycles: usize = jobs
+        .iter()
+        .map(|(i, _)| closed_loop::cycles(&scenarios[*i], &inputs.bench.plant))
+        .sum();
+    let progress = AtomicUsize::new(0);
+    let next = AtomicUsize::new(0);
+    let finished = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<anyhow::Result<Run>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    let workers = opts.jobs.clamp(1, jobs.len().max(1));
+    let mut bar = progress::Bar::new(opts.progress, total_cycles, jobs.len());
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| loop {
+                let j = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(si, c)) = jobs.get(j) else { break };
+                let result = run_one(inputs, opts, &scenarios[si], c, &progress);
+                if let Ok(mut r) = results.lock() {
+                    r[j] = Some(result);
+                }
+                finished.fetch_add(1, Ordering::Relaxed);
+            });
+        }
+        while finished.load(Ordering::Relaxed) < jobs.len() {
+            bar.draw(
+                progress.load(Ordering::Relaxed),
+                finished.load(Ordering::Relaxed),
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        bar.finish();
+    });
+    let results = results
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a bench worker panicked"))?;
+    results
+        .into_iter()
+        .map(|r| r.unwrap_or_else(|| Err(anyhow::anyhow!("a bench run did not finish"))))
+        .collect()
+}
+
+fn run_one(
+    inputs: &BenchInputs,
+    opts: &BenchOptions,
+    sc: &Scenario,
+    name: ControllerName,
+    progress: &AtomicUsize,
+) -> anyhow::Result<Run> {
+    let mut controller = controller(inputs, name)?;
+    let plant = &inputs.bench.plant;
+    // Same noise for every controller in a scenario: the seed depends on the scenario only.
+    let seed = opts.seed ^ (sc.name as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let trace = closed_loop::run(
+        &mut controller,
+        &RunInputs {
+            scenario: sc,
+            plant: &inputs.plant_vehicle,
+            actuation: &inputs.actuation,
+            plant_settings: plant,
+            noise: &inputs.bench.noise,
+            saturation_margin_n: inputs.bench.metrics.saturation_margin_n,
+            seed,
+            progress,
+        },
+    )
+    .with_context(|| format!("{} × {}", sc.name.as_str(), name.as_str()))?;
+    let goal = sc.waypoints.last().copied().unwrap_or(sc.start);
+    let m = metrics::metrics(
+        &trace,
+        &MetricInputs {
+            dt_s: 1.0 / plant.control_rate_hz,
+            start: sc.start,
+            goal,
+            is_step: sc.is_step,
+            settle_position_m: inputs.bench.metrics.settle_position_m,
+            settle_yaw_rad: inputs.bench.metrics.settle_yaw_rad,
+        },
+    );
+    Ok(Run {
+        scenario: sc.name,
+        controller: name,
+        metrics: m,
+        trace,
+    })
+}
+
+/// A fresh controller of kind `name` on the controller's vehicle.
+fn controller(inputs: &BenchInputs, name: ControllerName) -> anyhow::Result<Controller> {
+    let v = &inputs.controller_vehicle;
+    let pid = |preset: PresetName| -> anyhow::Result<Pid> {
+        let settings = inputs
+            .control
+            .pid
+            .settings(preset, v)
+            .with_context(|| format!("pid preset {}", preset.as_str()))?;
+        Ok(Pid::new(v, settings))
+    };
+    Ok(match name {
+        ControllerName::PidDesignNote => Controller::Pid(Box::new(pid(PresetName::DesignNote)?)),
+        ControllerName::Pid => Controller::Pid(Box::new(pid(PresetName::PolePlacement)?)),
+    })
+}
+
+/// Where plots go by default.
+pub fn default_out_dir() -> PathBuf {
+    PathBuf::from("out/bench")
+}

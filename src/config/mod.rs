@@ -11,6 +11,7 @@
 //! Errors name the file, the field and the allowed range ([`ConfigError`]).
 
 pub mod actuation;
+pub mod bench;
 pub mod control;
 pub mod daemon;
 pub mod mpc;
@@ -68,6 +69,7 @@ pub mod builtin {
         super::sim::BUILTIN,
         super::daemon::BUILTIN,
         super::mpc::BUILTIN,
+        super::bench::BUILTIN,
     ];
 
     /// Every embedded document as (path under `config/`, contents).

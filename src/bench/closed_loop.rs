@@ -1,0 +1,166 @@
+//! One closed-loop run: a controller at the control rate against the plant integrated with RK4 at the
+//! plant rate, in process and faster than real time.
+//!
+//! Per control cycle: the controller sees the true state plus white sensor noise, computes thruster forces
+//! (PID: τ_des → allocation; MPC: its own feasible forces), the forces go through the real T200 chain
+//! (force → PWM at the battery voltage, rounded to 1 µs) and back to the force that PWM gives on the
+//! published curve (dead band included); each thruster then reaches that force with a first-order lag.
+//! The plant has its own vehicle parameters (possibly another set than the controller's) and a constant
+//! current fixed in NED.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use nalgebra::Vector6;
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+use super::metrics::Trace;
+use super::scenario::Scenario;
+use crate::actuation::{Actuation, ThrustLimits, Vector8, N_THRUSTERS};
+use crate::config::bench::{NoiseSettings, PlantSettings};
+use crate::control::pid::Pid;
+use crate::model::{self, Environment, Integrator, State, Vehicle};
+
+/// The controller of one run.
+pub enum Controller {
+    Pid(Box<Pid>),
+}
+
+/// Everything one run needs.
+pub struct RunInputs<'a> {
+    pub scenario: &'a Scenario,
+    pub plant: &'a Vehicle,
+    pub actuation: &'a Actuation,
+    pub plant_settings: &'a PlantSettings,
+    pub noise: &'a NoiseSettings,
+    pub saturation_margin_n: f64,
+    pub seed: u64,
+    /// Incremented once per control cycle (progress display).
+    pub progress: &'a AtomicUsize,
+}
+
+/// Number of control cycles in a scenario.
+pub fn cycles(scenario: &Scenario, plant: &PlantSettings) -> usize {
+    (scenario.duration_s * plant.control_rate_hz).round() as usize
+}
+
+/// Runs `controller` through the scenario and records the trace.
+pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<Trace> {
+    let sc = inp.scenario;
+    let ps = inp.plant_settings;
+    let v_batt = ps.battery_voltage_v;
+    let dt_c = 1.0 / ps.control_rate_hz;
+    let substeps = (ps.rate_hz / ps.control_rate_hz).round() as usize;
+    let h = dt_c / substeps as f64;
+    let lag = if ps.thruster_time_constant_s > 0.0 {
+        1.0 - (-h / ps.thruster_time_constant_s).exp()
+    } else {
+        1.0
+    };
+    let limits = inp.actuation.curves.limits(v_batt);
+    let b = inp.actuation.allocator.b;
+    let reference = sc
+        .reference_generator()
+        .map_err(|e| anyhow::anyhow!("{}: reference: {e}", sc.name.as_str()))?;
+    let v_c_ned = sc.current_ned();
+    let mut sensor = Sensor::new(inp.noise, inp.seed)?;
+
+    let n = cycles(sc, ps);
+    let mut trace = Trace::with_capacity(n);
+    let mut x = model::state(&Vector6::zeros(), &sc.start_eta());
+    let mut f_delivered = Vector8::zeros();
+    for k in 0..n {
+        let t = k as f64 * dt_c;
+        let x_hat = sensor.measure(&x);
+        let r = reference.sample(t);
+        let forces = match controller {
+            Controller::Pid(pid) => {
+                let out = pid.output(&x_hat, &r);
+                let alloc = inp.actuation.allocator.allocate(&out.tau, &limits);
+                pid.advance(&alloc, dt_c);
+                alloc.forces_n
+            }
+        };
+        let forces = sanitize(&forces, &limits);
+        let pwm = inp.actuation.pwm_for_forces(&forces, v_batt);
+        let mut f_target = Vector8::zeros();
+        let mut power_w = 0.0;
+        for i in 0..N_THRUSTERS {
+            let us = f64::from(pwm[i]);
+            f_target[i] = inp.actuation.curves.force_n(us, v_batt);
+            power_w += v_batt * inp.actuation.curves.current_a(us, v_batt);
+        }
+        trace.t_s.push(t);
+        trace.eta.push(model::eta(&x));
+        trace.eta_ref.push(r.eta);
+        trace.forces_n.push(forces);
+        trace.power_w.push(power_w);
+        trace
+            .saturated
+            .push(at_limit(&forces, &limits, inp.saturation_margin_n));
+        for _ in 0..substeps {
+            f_delivered += (f_target - f_delivered) * lag;
+            let tau = b * f_delivered;
+            let env = Environment {
+                nu_c: model::current_body(&model::eta(&x), &v_c_ned),
+                tau_ext: Vector6::zeros(),
+            };
+            x = inp.plant.step(&x, &tau, &env, h, Integrator::Rk4);
+        }
+        inp.progress.fetch_add(1, Ordering::Relaxed);
+        if !x.iter().all(|v| v.is_finite()) {
+            trace.diverged = true;
+            inp.progress.fetch_add(n - k - 1, Ordering::Relaxed);
+            break;
+        }
+    }
+    Ok(trace)
+}
+
+/// Forces within the limits and finite: what any controller hands the chain is checked once more here.
+fn sanitize(forces: &Vector8, limits: &ThrustLimits) -> Vector8 {
+    forces.map(|f| {
+        if f.is_finite() {
+            f.clamp(limits.max_reverse_n, limits.max_forward_n)
+        } else {
+            0.0
+        }
+    })
+}
+
+fn at_limit(forces: &Vector8, limits: &ThrustLimits, margin_n: f64) -> bool {
+    forces
+        .iter()
+        .any(|f| *f >= limits.max_forward_n - margin_n || *f <= limits.max_reverse_n + margin_n)
+}
+
+/// The true state plus white Gaussian noise per component.
+struct Sensor {
+    rng: StdRng,
+    sigma: [f64; 12],
+    unit: Normal<f64>,
+}
+
+impl Sensor {
+    fn new(n: &NoiseSettings, seed: u64) -> anyhow::Result<Self> {
+        let v = n.velocity_m_s;
+        let w = n.rate_rad_s;
+        let p = n.position_m;
+        let a = n.roll_pitch_rad;
+        Ok(Self {
+            rng: StdRng::seed_from_u64(seed),
+            sigma: [v, v, v, w, w, w, p, p, n.depth_m, a, a, n.yaw_rad],
+            unit: Normal::new(0.0, 1.0)?,
+        })
+    }
+
+    fn measure(&mut self, x: &State) -> State {
+        let mut y = *x;
+        for (i, s) in self.sigma.iter().enumerate() {
+            y[i] += s * self.unit.sample(&mut self.rng);
+        }
+        y[11] = model::wrap_pi(y[11]);
+        y
+    }
+}

@@ -1,0 +1,238 @@
+//! Metrics of one closed-loop run, computed from its trace.
+//!
+//! - Tracking errors are against the reference at the same instant, from the true plant state (not the
+//!   noisy one the controller saw): e_p = ‖p − p_ref‖, e_ψ = wrap(ψ − ψ_ref).
+//! - `iae` = ∫ e_p dt (m s).
+//! - `settle_s`: the time after which the vehicle stays within `settle_position_m` of the plan's final goal
+//!   and `settle_yaw_deg` of its yaw (`None` if it is outside at the end).
+//! - `overshoot_pct` (step scenarios only): how far the vehicle went past the goal along the move, as a
+//!   percentage of the move, translation and yaw each, the larger reported.
+//! - `energy_j`: electrical energy drawn by the eight thrusters, ∫ Σ V·I(PWM_i) dt with I from the T200
+//!   current column at the bench's battery voltage (the T200 power column is that same V·I).
+//! - `saturated_s`: time during which at least one commanded thruster force sat at its limit.
+
+use nalgebra::{Vector3, Vector6};
+
+use crate::actuation::Vector8;
+use crate::control::Setpoint;
+use crate::model::wrap_pi;
+
+/// One sample per control cycle.
+#[derive(Debug, Clone, Default)]
+pub struct Trace {
+    pub t_s: Vec<f64>,
+    /// True plant pose.
+    pub eta: Vec<Vector6<f64>>,
+    /// Reference pose.
+    pub eta_ref: Vec<Vector6<f64>>,
+    /// Commanded thruster forces (N).
+    pub forces_n: Vec<Vector8>,
+    /// Electrical power of the thrusters (W).
+    pub power_w: Vec<f64>,
+    pub saturated: Vec<bool>,
+    /// MPC solve times (ms), one per MPC cycle.
+    pub solve_ms: Vec<f64>,
+    pub fallbacks: usize,
+    /// The plant state went non-finite; the run stopped there.
+    pub diverged: bool,
+}
+
+impl Trace {
+    pub fn with_capacity(n: usize) -> Self {
+        Self {
+            t_s: Vec::with_capacity(n),
+            eta: Vec::with_capacity(n),
+            eta_ref: Vec::with_capacity(n),
+            forces_n: Vec::with_capacity(n),
+            power_w: Vec::with_capacity(n),
+            saturated: Vec::with_capacity(n),
+            solve_ms: Vec::with_capacity(n),
+            fallbacks: 0,
+            diverged: false,
+        }
+    }
+
+    /// ‖p − p_ref‖ at sample k (m).
+    pub fn position_error_m(&self, k: usize) -> f64 {
+        (self.eta[k].fixed_rows::<3>(0) - self.eta_ref[k].fixed_rows::<3>(0)).norm()
+    }
+
+    /// wrap(ψ − ψ_ref) at sample k (rad).
+    pub fn yaw_error_rad(&self, k: usize) -> f64 {
+        wrap_pi(self.eta[k][5] - self.eta_ref[k][5])
+    }
+}
+
+/// The numbers reported per scenario × controller (field names as in `--json`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Metrics {
+    pub rms_pos_m: f64,
+    pub max_pos_m: f64,
+    pub rms_yaw_deg: f64,
+    pub iae: f64,
+    pub settle_s: Option<f64>,
+    pub overshoot_pct: Option<f64>,
+    pub energy_j: f64,
+    pub saturated_s: f64,
+    pub solve_ms_median: Option<f64>,
+    pub solve_ms_p99: Option<f64>,
+    pub solve_ms_max: Option<f64>,
+    pub fallbacks: usize,
+    pub diverged: bool,
+}
+
+/// Thresholds for [`metrics`].
+#[derive(Debug, Clone, Copy)]
+pub struct MetricInputs {
+    pub dt_s: f64,
+    pub start: Setpoint,
+    pub goal: Setpoint,
+    pub is_step: bool,
+    pub settle_position_m: f64,
+    pub settle_yaw_rad: f64,
+}
+
+/// Computes the metrics of `trace` (see the module doc).
+pub fn metrics(trace: &Trace, m: &MetricInputs) -> Metrics {
+    let n = trace.t_s.len();
+    let dt = m.dt_s;
+    let (mut sum_p2, mut max_p, mut sum_y2, mut iae) = (0.0, 0.0_f64, 0.0, 0.0);
+    for k in 0..n {
+        let ep = trace.position_error_m(k);
+        let ey = trace.yaw_error_rad(k);
+        sum_p2 += ep * ep;
+        sum_y2 += ey * ey;
+        max_p = max_p.max(ep);
+        iae += ep * dt;
+    }
+    let count = n.max(1) as f64;
+    let goal_p = Vector3::new(m.goal.x_m, m.goal.y_m, m.goal.z_m);
+    let in_band = |k: usize| {
+        let p = trace.eta[k].fixed_rows::<3>(0).into_owned();
+        (p - goal_p).norm() <= m.settle_position_m
+            && wrap_pi(trace.eta[k][5] - m.goal.yaw_rad).abs() <= m.settle_yaw_rad
+    };
+    let settle_s = if n > 0 && !trace.diverged && in_band(n - 1) {
+        let last_out = (0..n).rev().find(|&k| !in_band(k));
+        Some(last_out.map_or(0.0, |k| trace.t_s[k] + dt))
+    } else {
+        None
+    };
+    let overshoot_pct = (m.is_step && n > 0).then(|| overshoot_pct(trace, &m.start, &m.goal));
+    let energy_j = trace.power_w.iter().sum::<f64>() * dt;
+    let saturated_s = trace.saturated.iter().filter(|s| **s).count() as f64 * dt;
+    let (median, p99, max) = percentiles(&trace.solve_ms);
+    Metrics {
+        rms_pos_m: (sum_p2 / count).sqrt(),
+        max_pos_m: max_p,
+        rms_yaw_deg: (sum_y2 / count).sqrt().to_degrees(),
+        iae,
+        settle_s,
+        overshoot_pct,
+        energy_j,
+        saturated_s,
+        solve_ms_median: median,
+        solve_ms_p99: p99,
+        solve_ms_max: max,
+        fallbacks: trace.fallbacks,
+        diverged: trace.diverged,
+    }
+}
+
+/// Largest excursion past the goal along the move, translation and yaw, in % of the move.
+fn overshoot_pct(trace: &Trace, start: &Setpoint, goal: &Setpoint) -> f64 {
+    let p0 = Vector3::new(start.x_m, start.y_m, start.z_m);
+    let delta = Vector3::new(goal.x_m, goal.y_m, goal.z_m) - p0;
+    let length = delta.norm();
+    let turn = wrap_pi(goal.yaw_rad - start.yaw_rad);
+    let mut worst: f64 = 0.0;
+    if length > 1e-6 {
+        let d = delta / length;
+        for eta in &trace.eta {
+            let along = (eta.fixed_rows::<3>(0) - p0).dot(&d);
+            worst = worst.max((along - length) / length * 100.0);
+        }
+    }
+    if turn.abs() > 1e-6 {
+        for eta in &trace.eta {
+            // Progress of the turn, on the circle, measured from the goal so ±π is never an issue.
+            let past = wrap_pi(eta[5] - goal.yaw_rad) * turn.signum();
+            worst = worst.max(past / turn.abs() * 100.0);
+        }
+    }
+    worst
+}
+
+/// (median, p99, max) of `values` (ms); `None` when empty.
+pub fn percentiles(values: &[f64]) -> (Option<f64>, Option<f64>, Option<f64>) {
+    if values.is_empty() {
+        return (None, None, None);
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
+    (Some(at(0.5)), Some(at(0.99)), v.last().copied())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sp(x: f64, yaw: f64) -> Setpoint {
+        Setpoint {
+            x_m: x,
+            y_m: 0.0,
+            z_m: 0.0,
+            yaw_rad: yaw,
+        }
+    }
+
+    #[test]
+    fn overshoot_and_settling_of_a_known_trace() {
+        // x goes 0 → 1.2 → 1.0: 20 % overshoot, back in the 0.1 m band from t = 3 s.
+        let xs = [0.0, 0.5, 1.2, 1.05, 1.0, 1.0];
+        let mut t = Trace::with_capacity(xs.len());
+        for (k, x) in xs.iter().enumerate() {
+            t.t_s.push(k as f64);
+            t.eta.push(Vector6::new(*x, 0.0, 0.0, 0.0, 0.0, 0.0));
+            t.eta_ref.push(Vector6::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0));
+            t.power_w.push(10.0);
+            t.saturated.push(k < 2);
+        }
+        let m = metrics(
+            &t,
+            &MetricInputs {
+                dt_s: 1.0,
+                start: sp(0.0, 0.0),
+                goal: sp(1.0, 0.0),
+                is_step: true,
+                settle_position_m: 0.1,
+                settle_yaw_rad: 0.1,
+            },
+        );
+        assert!((m.overshoot_pct.unwrap() - 20.0).abs() < 1e-9);
+        assert_eq!(m.settle_s, Some(3.0));
+        assert_eq!(m.max_pos_m, 1.0);
+        assert_eq!(m.energy_j, 60.0);
+        assert_eq!(m.saturated_s, 2.0);
+        // IAE: 1 + 0.5 + 0.2 + 0.05 = 1.75 m s.
+        assert!((m.iae - 1.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn yaw_overshoot_across_pi() {
+        // Turn from 170° to −170° (20° the short way), reaching −165°: 5° past = 25 %.
+        let mut t = Trace::default();
+        for yaw_deg in [170.0_f64, 180.0, -165.0, -170.0] {
+            t.t_s.push(0.0);
+            t.eta
+                .push(Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, yaw_deg.to_radians()));
+        }
+        let pct = overshoot_pct(
+            &t,
+            &sp(0.0, 170f64.to_radians()),
+            &sp(0.0, -170f64.to_radians()),
+        );
+        assert!((pct - 25.0).abs() < 1e-9, "{pct}");
+    }
+}

@@ -1,0 +1,186 @@
+//! The bench's outputs: the metrics table, the JSON document and the linear analysis that shows why the
+//! design note's Table 2 gains are too weak for this vehicle.
+
+use std::fmt::Write as _;
+
+use nalgebra::Vector6;
+
+use super::metrics::Metrics;
+use super::Run;
+use crate::control::gains::{closed_loop_poles, dof_plants, DOF_NAMES};
+use crate::control::pid::{PidConfig, PresetName, Tuning};
+use crate::model::Vehicle;
+
+#[derive(serde::Serialize)]
+struct JsonRun<'a> {
+    scenario: &'a str,
+    controller: &'a str,
+    #[serde(flatten)]
+    metrics: &'a Metrics,
+}
+
+#[derive(serde::Serialize)]
+struct JsonReport<'a> {
+    runs: Vec<JsonRun<'a>>,
+}
+
+/// `{"runs":[{"scenario", "controller", metrics…}]}`; absent values (e.g. a PID's solve time) are null.
+pub fn json(runs: &[Run]) -> anyhow::Result<String> {
+    let report = JsonReport {
+        runs: runs
+            .iter()
+            .map(|r| JsonRun {
+                scenario: r.scenario.as_str(),
+                controller: r.controller.as_str(),
+                metrics: &r.metrics,
+            })
+            .collect(),
+    };
+    Ok(serde_json::to_string_pretty(&report)?)
+}
+
+fn opt(v: Option<f64>, width: usize, prec: usize) -> String {
+    match v {
+        Some(x) => format!("{x:>width$.prec$}"),
+        None => format!("{:>width$}", "-"),
+    }
+}
+
+/// The metrics as a fixed-width table.
+pub fn table(runs: &[Run]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<16} {:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>22} {:>5}",
+        "scenario",
+        "controller",
+        "rms_pos",
+        "max_pos",
+        "rms_yaw",
+        "iae",
+        "settle",
+        "overshoot",
+        "energy",
+        "sat",
+        "solve med/p99/max",
+        "fb"
+    );
+    let _ = writeln!(
+        s,
+        "{:<16} {:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>22} {:>5}",
+        "", "", "m", "m", "deg", "m s", "s", "%", "kJ", "s", "ms", ""
+    );
+    for r in runs {
+        let m = &r.metrics;
+        let solve = match (m.solve_ms_median, m.solve_ms_p99, m.solve_ms_max) {
+            (Some(a), Some(b), Some(c)) => format!("{a:.2}/{b:.2}/{c:.2}"),
+            _ => "-".to_owned(),
+        };
+        let _ = writeln!(
+            s,
+            "{:<16} {:<16} {:>8.3} {:>8.3} {:>8.2} {:>8.2} {} {} {:>9.2} {:>7.2} {:>22} {:>5}{}",
+            r.scenario.as_str(),
+            r.controller.as_str(),
+            m.rms_pos_m,
+            m.max_pos_m,
+            m.rms_yaw_deg,
+            m.iae,
+            opt(m.settle_s, 8, 1),
+            opt(m.overshoot_pct, 9, 1),
+            m.energy_j / 1000.0,
+            m.saturated_s,
+            solve,
+            m.fallbacks,
+            if m.diverged { "  DIVERGED" } else { "" }
+        );
+    }
+    s
+}
+
+/// Closed-loop poles of each linearised DOF of `vehicle` under both presets, the slowest time constant,
+/// and the position error at which K_p alone balances a `current_m_s` current's drag (surge, sway) or the
+/// net weight (heave): the numbers behind "Table 2 is too weak".
+pub fn gain_analysis(pid: &PidConfig, vehicle: &Vehicle, current_m_s: f64) -> String {
+    let mut s = String::new();
+    let p = &vehicle.params;
+    let _ = writeln!(
+        s,
+        "Linearised closed loop per DOF on '{}' (m ÿ + d ẏ + k y = τ; poles of m s³ + (d+K_d) s² + (k+K_p) s + K_i):",
+        p.name
+    );
+    let _ = writeln!(
+        s,
+        "{:<6} {:<15} {:>8} {:>8} {:>8}  {:<40} {:>10} {:>12}",
+        "dof", "preset", "K_p", "K_i", "K_d", "poles (1/s)", "slowest τ", "P-only error"
+    );
+    for preset in [PresetName::DesignNote, PresetName::PolePlacement] {
+        let Ok(settings) = pid.settings(preset, vehicle) else {
+            let _ = writeln!(
+                s,
+                "{:<6} {:<15} (gains not computable)",
+                "-",
+                preset.as_str()
+            );
+            continue;
+        };
+        let speed = match pid.pole_placement.tuning {
+            Tuning::PolePlacement(spec) => spec.linearisation_speed,
+            Tuning::Fixed(_) => Vector6::zeros(),
+        };
+        let plants = dof_plants(vehicle, &speed, settings.restoring_feedforward);
+        let g = &settings.gains;
+        for i in 0..6 {
+            let poles = closed_loop_poles(&plants[i], g.kp[i], g.ki[i], g.kd[i]);
+            // Without integral action one root is the absent integrator at s = 0: drop it.
+            let shown: Vec<_> = poles
+                .iter()
+                .filter(|z| g.ki[i] > 0.0 || z.norm() > 1e-12)
+                .collect();
+            let text = shown
+                .iter()
+                .map(|z| {
+                    if z.im.abs() < 1e-9 {
+                        format!("{:.4}", z.re)
+                    } else {
+                        format!("{:.3}{:+.3}i", z.re, z.im)
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(", ");
+            let slowest = shown.iter().map(|z| -z.re).fold(f64::INFINITY, f64::min);
+            let tau = if slowest > 0.0 {
+                format!("{:.1} s", 1.0 / slowest)
+            } else {
+                "unstable".to_owned()
+            };
+            // The steady load K_p must carry before the integrator (if any) takes over.
+            let load = match i {
+                0 | 1 => (p.d_lin[i] + p.d_quad[i] * current_m_s) * current_m_s,
+                2 if !settings.restoring_feedforward => (p.weight_n - p.buoyancy_n).abs(),
+                _ => 0.0,
+            };
+            let offset = if load > 0.0 && g.kp[i] > 0.0 {
+                format!("{:.2} m", load / g.kp[i])
+            } else {
+                "-".to_owned()
+            };
+            let _ = writeln!(
+                s,
+                "{:<6} {:<15} {:>8.3} {:>8.3} {:>8.3}  {:<40} {:>10} {:>12}",
+                DOF_NAMES[i],
+                preset.as_str(),
+                g.kp[i],
+                g.ki[i],
+                g.kd[i],
+                text,
+                tau,
+                offset
+            );
+        }
+    }
+    let _ = writeln!(
+        s,
+        "P-only error: surge/sway: drag of a {current_m_s} m/s current ÷ K_p; heave: |W − B| ÷ K_p (no feed-forward)."
+    );
+    s
+}

@@ -1,0 +1,380 @@
+//! Configuration for `bench`: the benchmark's plant, sensor noise, metric thresholds and scenarios
+//! (`bench.toml`). Raw serde structs mirror the file; [`load`] validates and returns [`BenchConfig`].
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use super::{check_range, ConfigError, Document, Origin};
+use crate::control::Setpoint;
+
+/// Shipped `config/` documents of this area, embedded in the binary.
+pub const BUILTIN: &[(&str, &str)] = &[("bench.toml", include_str!("../../config/bench.toml"))];
+
+/// The plant side of the benchmark.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantSettings {
+    pub rate_hz: f64,
+    pub control_rate_hz: f64,
+    pub thruster_time_constant_s: f64,
+    pub battery_voltage_v: f64,
+}
+
+/// 1σ sensor noise on the state the controller sees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NoiseSettings {
+    pub position_m: f64,
+    pub depth_m: f64,
+    pub roll_pitch_rad: f64,
+    pub yaw_rad: f64,
+    pub velocity_m_s: f64,
+    pub rate_rad_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MetricSettings {
+    pub settle_position_m: f64,
+    pub settle_yaw_rad: f64,
+    pub saturation_margin_n: f64,
+}
+
+/// A constant current: speed and the direction it flows toward (rad from north, clockwise).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Current {
+    pub speed_m_s: f64,
+    pub toward_rad: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StationKeeping {
+    pub duration_s: f64,
+    pub start: Setpoint,
+    pub current: Current,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    pub duration_s: f64,
+    pub start: Setpoint,
+    pub goal: Setpoint,
+    pub current: Current,
+    /// Multiplies every speed and acceleration limit of the reference (1 = as configured).
+    pub reference_scale: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Survey {
+    pub duration_s: f64,
+    pub start: Setpoint,
+    pub legs: usize,
+    pub leg_length_m: f64,
+    pub leg_spacing_m: f64,
+    pub depths_m: Vec<f64>,
+    pub speed_m_s: f64,
+    pub current: Current,
+}
+
+/// The validated contents of `bench.toml`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchConfig {
+    pub plant: PlantSettings,
+    pub noise: NoiseSettings,
+    pub metrics: MetricSettings,
+    pub station_keeping: StationKeeping,
+    pub coupled_step: Step,
+    pub survey: Survey,
+    pub saturation: Step,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBench {
+    plant: RawPlant,
+    noise: RawNoise,
+    metrics: RawMetrics,
+    station_keeping: RawStation,
+    coupled_step: RawStep,
+    survey: RawSurvey,
+    saturation: RawStep,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPlant {
+    rate_hz: f64,
+    control_rate_hz: f64,
+    thruster_time_constant_s: f64,
+    battery_voltage_v: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawNoise {
+    position_m: f64,
+    depth_m: f64,
+    roll_pitch_rad: f64,
+    yaw_rad: f64,
+    velocity_m_s: f64,
+    rate_rad_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMetrics {
+    settle_position_m: f64,
+    settle_yaw_deg: f64,
+    saturation_margin_n: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStation {
+    duration_s: f64,
+    start: [f64; 4],
+    current_m_s: f64,
+    current_toward_deg: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStep {
+    duration_s: f64,
+    start: [f64; 4],
+    goal: [f64; 4],
+    current_m_s: f64,
+    current_toward_deg: f64,
+    #[serde(default = "one")]
+    reference_scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSurvey {
+    duration_s: f64,
+    start: [f64; 4],
+    legs: i64,
+    leg_length_m: f64,
+    leg_spacing_m: f64,
+    depths_m: Vec<f64>,
+    speed_m_s: f64,
+    current_m_s: f64,
+    current_toward_deg: f64,
+}
+
+/// Loads `path`, or the embedded `bench.toml` when `None`, and validates it.
+pub fn load(path: Option<&Path>) -> Result<BenchConfig, ConfigError> {
+    let doc = Document::load(path, "bench.toml")?;
+    let raw: RawBench = doc.parse()?;
+    resolve(&doc.origin, &raw)
+}
+
+fn resolve(o: &Origin, raw: &RawBench) -> Result<BenchConfig, ConfigError> {
+    let p = &raw.plant;
+    let plant = PlantSettings {
+        rate_hz: check_range(o, "plant.rate_hz", p.rate_hz, 200.0, 10_000.0, "Hz")?,
+        control_rate_hz: check_range(
+            o,
+            "plant.control_rate_hz",
+            p.control_rate_hz,
+            1.0,
+            200.0,
+            "Hz",
+        )?,
+        thruster_time_constant_s: check_range(
+            o,
+            "plant.thruster_time_constant_s",
+            p.thruster_time_constant_s,
+            0.0,
+            2.0,
+            "s",
+        )?,
+        battery_voltage_v: check_range(
+            o,
+            "plant.battery_voltage_v",
+            p.battery_voltage_v,
+            10.0,
+            20.0,
+            "V",
+        )?,
+    };
+    let ratio = plant.rate_hz / plant.control_rate_hz;
+    if (ratio - ratio.round()).abs() > 1e-9 {
+        return Err(ConfigError::new(
+            o,
+            "plant.rate_hz",
+            format!(
+                "{} Hz is not a whole multiple of control_rate_hz = {} Hz",
+                plant.rate_hz, plant.control_rate_hz
+            ),
+        ));
+    }
+    let n = &raw.noise;
+    let noise = NoiseSettings {
+        position_m: check_range(o, "noise.position_m", n.position_m, 0.0, 5.0, "m")?,
+        depth_m: check_range(o, "noise.depth_m", n.depth_m, 0.0, 5.0, "m")?,
+        roll_pitch_rad: check_range(o, "noise.roll_pitch_rad", n.roll_pitch_rad, 0.0, 0.5, "rad")?,
+        yaw_rad: check_range(o, "noise.yaw_rad", n.yaw_rad, 0.0, 0.5, "rad")?,
+        velocity_m_s: check_range(o, "noise.velocity_m_s", n.velocity_m_s, 0.0, 1.0, "m/s")?,
+        rate_rad_s: check_range(o, "noise.rate_rad_s", n.rate_rad_s, 0.0, 1.0, "rad/s")?,
+    };
+    let m = &raw.metrics;
+    let metrics = MetricSettings {
+        settle_position_m: check_range(
+            o,
+            "metrics.settle_position_m",
+            m.settle_position_m,
+            1e-3,
+            10.0,
+            "m",
+        )?,
+        settle_yaw_rad: check_range(
+            o,
+            "metrics.settle_yaw_deg",
+            m.settle_yaw_deg,
+            0.01,
+            90.0,
+            "deg",
+        )?
+        .to_radians(),
+        saturation_margin_n: check_range(
+            o,
+            "metrics.saturation_margin_n",
+            m.saturation_margin_n,
+            0.0,
+            10.0,
+            "N",
+        )?,
+    };
+    let s = &raw.station_keeping;
+    let station_keeping = StationKeeping {
+        duration_s: duration(o, "station_keeping", s.duration_s)?,
+        start: pose(o, "station_keeping.start", &s.start)?,
+        current: current(o, "station_keeping", s.current_m_s, s.current_toward_deg)?,
+    };
+    let v = &raw.survey;
+    if !(1..=50).contains(&v.legs) {
+        return Err(ConfigError::new(
+            o,
+            "survey.legs",
+            format!("{} is outside the allowed range [1, 50]", v.legs),
+        ));
+    }
+    if v.depths_m.is_empty() {
+        return Err(ConfigError::new(
+            o,
+            "survey.depths_m",
+            "needs at least one depth",
+        ));
+    }
+    let mut depths_m = Vec::with_capacity(v.depths_m.len());
+    for (i, d) in v.depths_m.iter().enumerate() {
+        depths_m.push(check_range(
+            o,
+            &format!("survey.depths_m[{i}]"),
+            *d,
+            0.0,
+            300.0,
+            "m",
+        )?);
+    }
+    let survey = Survey {
+        duration_s: duration(o, "survey", v.duration_s)?,
+        start: pose(o, "survey.start", &v.start)?,
+        legs: v.legs as usize,
+        leg_length_m: check_range(o, "survey.leg_length_m", v.leg_length_m, 0.1, 1000.0, "m")?,
+        leg_spacing_m: check_range(o, "survey.leg_spacing_m", v.leg_spacing_m, 0.0, 100.0, "m")?,
+        depths_m,
+        speed_m_s: check_range(o, "survey.speed_m_s", v.speed_m_s, 0.01, 3.0, "m/s")?,
+        current: current(o, "survey", v.current_m_s, v.current_toward_deg)?,
+    };
+    Ok(BenchConfig {
+        plant,
+        noise,
+        metrics,
+        station_keeping,
+        coupled_step: step(o, "coupled_step", &raw.coupled_step)?,
+        survey,
+        saturation: step(o, "saturation", &raw.saturation)?,
+    })
+}
+
+fn step(o: &Origin, name: &str, s: &RawStep) -> Result<Step, ConfigError> {
+    Ok(Step {
+        duration_s: duration(o, name, s.duration_s)?,
+        start: pose(o, &format!("{name}.start"), &s.start)?,
+        goal: pose(o, &format!("{name}.goal"), &s.goal)?,
+        current: current(o, name, s.current_m_s, s.current_toward_deg)?,
+        reference_scale: check_range(
+            o,
+            &format!("{name}.reference_scale"),
+            s.reference_scale,
+            0.1,
+            20.0,
+            "",
+        )?,
+    })
+}
+
+fn duration(o: &Origin, name: &str, v: f64) -> Result<f64, ConfigError> {
+    check_range(o, &format!("{name}.duration_s"), v, 1.0, 3600.0, "s")
+}
+
+/// Validates a current; the speed range matches the `--current` flag's.
+pub fn current(
+    o: &Origin,
+    name: &str,
+    speed: f64,
+    toward_deg: f64,
+) -> Result<Current, ConfigError> {
+    Ok(Current {
+        speed_m_s: check_range(o, &format!("{name}.current_m_s"), speed, 0.0, 3.0, "m/s")?,
+        toward_rad: check_range(
+            o,
+            &format!("{name}.current_toward_deg"),
+            toward_deg,
+            -360.0,
+            360.0,
+            "deg",
+        )?
+        .to_radians(),
+    })
+}
+
+fn pose(o: &Origin, field: &str, v: &[f64; 4]) -> Result<Setpoint, ConfigError> {
+    let c = |i: usize, lo: f64, hi: f64, unit: &str| {
+        check_range(o, &format!("{field}[{i}]"), v[i], lo, hi, unit)
+    };
+    Ok(Setpoint {
+        x_m: c(0, -1e4, 1e4, "m")?,
+        y_m: c(1, -1e4, 1e4, "m")?,
+        z_m: c(2, 0.0, 300.0, "m")?,
+        yaw_rad: c(3, -360.0, 360.0, "deg")?.to_radians(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_loads() {
+        let c = load(None).unwrap();
+        assert_eq!(c.plant.rate_hz / c.plant.control_rate_hz, 10.0);
+        assert!((c.coupled_step.goal.yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn plant_rate_must_be_a_multiple() {
+        let text = BUILTIN[0].1.replace("rate_hz = 200", "rate_hz = 210");
+        let doc = Document {
+            origin: Origin::Builtin("bench.toml"),
+            text,
+        };
+        let err = resolve(&doc.origin, &doc.parse().unwrap()).unwrap_err();
+        assert_eq!(err.field, "plant.rate_hz");
+    }
+}
