@@ -1,0 +1,296 @@
+//! Controller tests against the vehicle model: pole placement checked on the model's own Jacobian, the
+//! NED → body rotation of the position error, yaw across ±π, and closed loops to a setpoint.
+
+use std::f64::consts::{FRAC_PI_2, PI};
+
+use nalgebra::{Complex, DMatrix, Matrix6, Vector3, Vector6};
+use rovctl::actuation::{Allocation, Vector8};
+use rovctl::config;
+use rovctl::control::gains::{closed_loop_poles, dof_plants, pole_placement, PidGains};
+use rovctl::control::pid::{AntiWindup, Pid, PidSettings, PresetName, Tuning};
+use rovctl::control::reference::{ReferenceGenerator, ReferenceSettings};
+use rovctl::control::{RefPoint, Setpoint};
+use rovctl::model::{self, Environment, Integrator, Vehicle};
+
+fn set_a() -> Vehicle {
+    config::vehicle::load_vehicle(None).unwrap()
+}
+
+/// The requested poles of one DOF: −ζω ± jω√(1−ζ²) and −αω (ζ < 1 in the shipped config).
+fn requested(omega: f64, zeta: f64, alpha: f64) -> Vec<Complex<f64>> {
+    let wd = omega * (1.0 - zeta * zeta).sqrt();
+    let mut p = vec![
+        Complex::new(-zeta * omega, wd),
+        Complex::new(-zeta * omega, -wd),
+    ];
+    if alpha > 0.0 {
+        p.push(Complex::new(-alpha * omega, 0.0));
+    }
+    p
+}
+
+/// Greedy nearest matching of `want` in `got` (with multiplicity); returns the worst distance.
+fn worst_match(want: &[Complex<f64>], got: &[Complex<f64>]) -> f64 {
+    let mut pool: Vec<Complex<f64>> = got.to_vec();
+    let mut worst: f64 = 0.0;
+    for w in want {
+        let (i, d) = pool
+            .iter()
+            .enumerate()
+            .map(|(i, g)| (i, (g - w).norm()))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        worst = worst.max(d);
+        pool.remove(i);
+    }
+    worst
+}
+
+fn placed_spec() -> rovctl::control::gains::PolePlacement {
+    let cfg = config::control::load(None).unwrap();
+    match cfg.pid.pole_placement.tuning {
+        Tuning::PolePlacement(s) => s,
+        Tuning::Fixed(_) => panic!("the default preset is pole placement"),
+    }
+}
+
+#[test]
+fn pole_placement_roots_of_the_characteristic_polynomial() {
+    let v = set_a();
+    let spec = placed_spec();
+    let plants = dof_plants(&v, &spec.linearisation_speed, true);
+    let g = pole_placement(&plants, &spec).unwrap();
+    for i in 0..6 {
+        let got = closed_loop_poles(&plants[i], g.kp[i], g.ki[i], g.kd[i]);
+        let want = requested(
+            spec.natural_frequency_rad_s[i],
+            spec.damping_ratio[i],
+            spec.integral_pole_fraction[i],
+        );
+        let shown: Vec<_> = got
+            .iter()
+            .copied()
+            .filter(|z| g.ki[i] > 0.0 || z.norm() > 1e-12)
+            .collect();
+        assert!(worst_match(&want, &shown) < 1e-9, "dof {i}: {got:?} vs {want:?}");
+    }
+}
+
+/// The closed loop of the full linearised model (the model's own analytic Jacobian at hover, all 12
+/// states, six integrators) under the PID as state feedback has exactly the requested poles: the
+/// per-DOF design is valid for this vehicle (set A is decoupled at hover, r_G = 0, M diagonal).
+#[test]
+fn pole_placement_on_the_full_model_jacobian() {
+    let v = set_a();
+    let mut spec = placed_spec();
+    // At hover the Jacobian's damping is D_L: linearise the design there too.
+    spec.linearisation_speed = Vector6::zeros();
+    let plants = dof_plants(&v, &spec.linearisation_speed, true);
+    let g = pole_placement(&plants, &spec).unwrap();
+
+    let eta0 = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0);
+    let x0 = model::state(&Vector6::zeros(), &eta0);
+    let tau0 = v.g(&eta0);
+    let (a, b) = v.jacobians(&x0, &tau0, &Environment::default());
+    // ∂g/∂η by central differences (g is trigonometric: h = 1e-6 is accurate to ~1e-10).
+    let mut g_eta = Matrix6::zeros();
+    for j in 0..6 {
+        let mut e = Vector6::zeros();
+        e[j] = 1e-6;
+        let col = (v.g(&(eta0 + e)) - v.g(&(eta0 - e))) / 2e-6;
+        g_eta.set_column(j, &col);
+    }
+    // States [ν; η − η0; ξ], ξ̇ = e = −(η − η0); τ = −K_p (η − η0) + K_i ξ − K_d ν + g(η).
+    let kp = Matrix6::from_diagonal(&g.kp);
+    let ki = Matrix6::from_diagonal(&g.ki);
+    let kd = Matrix6::from_diagonal(&g.kd);
+    let b_nu = b.fixed_view::<6, 6>(0, 0).into_owned();
+    let mut acl = DMatrix::<f64>::zeros(18, 18);
+    let a_nn = a.fixed_view::<6, 6>(0, 0) - b_nu * kd;
+    let a_ne = a.fixed_view::<6, 6>(0, 6) + b_nu * (g_eta - kp);
+    acl.view_mut((0, 0), (6, 6)).copy_from(&a_nn);
+    acl.view_mut((0, 6), (6, 6)).copy_from(&a_ne);
+    acl.view_mut((0, 12), (6, 6)).copy_from(&(b_nu * ki));
+    acl.view_mut((6, 0), (6, 6))
+        .copy_from(&a.fixed_view::<6, 6>(6, 0));
+    acl.view_mut((6, 6), (6, 6))
+        .copy_from(&a.fixed_view::<6, 6>(6, 6));
+    acl.view_mut((12, 6), (6, 6))
+        .copy_from(&(-Matrix6::<f64>::identity()));
+    let mut want = Vec::new();
+    for i in 0..6 {
+        want.extend(requested(
+            spec.natural_frequency_rad_s[i],
+            spec.damping_ratio[i],
+            spec.integral_pole_fraction[i],
+        ));
+    }
+    assert_eq!(want.len(), 18);
+    // Distinct requested poles with their multiplicity (the translational DOFs share ω_n and ζ).
+    let mut distinct: Vec<(Complex<f64>, usize)> = Vec::new();
+    for w in &want {
+        match distinct.iter_mut().find(|(d, _)| (d - w).norm() < 1e-9) {
+            Some((_, k)) => *k += 1,
+            None => distinct.push((*w, 1)),
+        }
+    }
+    // λ is an eigenvalue of A_cl with k independent eigenvectors iff p I − A_cl has exactly k zero
+    // singular values. Multiplicities summing to 18 then pin the whole spectrum to the requested poles.
+    // (Singular values, not an eigen-solver: robust for repeated eigenvalues.)
+    let a_c = acl.map(|v| Complex::new(v, 0.0));
+    let mut total = 0;
+    for (pole, k) in &distinct {
+        let m = DMatrix::<Complex<f64>>::identity(18, 18) * *pole - &a_c;
+        let mut sv: Vec<f64> = m.singular_values().iter().copied().collect();
+        sv.sort_by(f64::total_cmp);
+        assert!(sv[k - 1] < 1e-9, "pole {pole}: σ = {:?}", &sv[..k + 1]);
+        assert!(sv[*k] > 1e-4, "pole {pole} has more than {k} eigenvectors: {:?}", &sv[..k + 1]);
+        total += k;
+    }
+    assert_eq!(total, 18);
+}
+
+/// P-only gains 1 on every DOF, nothing else: τ = e.
+fn unit_p() -> PidSettings {
+    PidSettings {
+        gains: PidGains {
+            kp: Vector6::repeat(1.0),
+            ki: Vector6::zeros(),
+            kd: Vector6::zeros(),
+        },
+        output_limit: Vector6::repeat(1e3),
+        integral_limit: Vector6::repeat(1e3),
+        restoring_feedforward: false,
+        damping_feedforward: false,
+        anti_windup: AntiWindup::Conditional,
+    }
+}
+
+fn hold_at(x: f64, y: f64, z: f64, yaw: f64) -> RefPoint {
+    RefPoint {
+        eta: Vector6::new(x, y, z, 0.0, 0.0, yaw),
+        nu: Vector6::zeros(),
+    }
+}
+
+#[test]
+fn north_error_becomes_a_body_force_by_heading() {
+    let v = set_a();
+    let mut pid = Pid::new(&v, unit_p());
+    // Target 1 m north of the vehicle. Facing east (ψ = 90°) north is on the port side, −y; facing west
+    // (ψ = −90°) it is starboard, +y; facing south it is astern, −x; facing north it is ahead, +x.
+    for (psi, want) in [
+        (FRAC_PI_2, Vector3::new(0.0, -1.0, 0.0)),
+        (-FRAC_PI_2, Vector3::new(0.0, 1.0, 0.0)),
+        (PI, Vector3::new(-1.0, 0.0, 0.0)),
+        (0.0, Vector3::new(1.0, 0.0, 0.0)),
+    ] {
+        let x = model::state(
+            &Vector6::zeros(),
+            &Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, psi),
+        );
+        let tau = pid.output(&x, &hold_at(1.0, 0.0, 2.0, psi)).tau;
+        let f = tau.fixed_rows::<3>(0).into_owned();
+        assert!((f - want).norm() < 1e-12, "ψ = {psi}: {f:?}");
+    }
+}
+
+#[test]
+fn yaw_error_takes_the_short_way_across_pi() {
+    let v = set_a();
+    let mut pid = Pid::new(&v, unit_p());
+    // At 179° wanting −179°: turning on through 180° is the 2° way, so the error is +2° (not −358°).
+    let x = model::state(
+        &Vector6::zeros(),
+        &Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 179f64.to_radians()),
+    );
+    let tau = pid.output(&x, &hold_at(0.0, 0.0, 2.0, (-179f64).to_radians())).tau;
+    assert!((tau[5] - 2f64.to_radians()).abs() < 1e-12, "{}", tau[5]);
+    // A reference yaw unwrapped past π (3.3 rad ≡ −2.98 rad) is the same heading.
+    let x = model::state(
+        &Vector6::zeros(),
+        &Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, -2.98),
+    );
+    let tau = pid.output(&x, &hold_at(0.0, 0.0, 2.0, 3.3)).tau;
+    assert!((tau[5] - model::wrap_pi(3.3 + 2.98)).abs() < 1e-12);
+    assert!(tau[5].abs() < 0.01);
+}
+
+#[test]
+fn yaw_reference_crosses_pi_the_short_way_without_a_jump() {
+    let settings = ReferenceSettings::default();
+    let start = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 170f64.to_radians());
+    let mut g = ReferenceGenerator::new(settings, &start, 0.0);
+    g.goto(
+        &Setpoint {
+            x_m: 0.0,
+            y_m: 0.0,
+            z_m: 2.0,
+            yaw_rad: (-170f64).to_radians(),
+        },
+        0.0,
+    )
+    .unwrap();
+    let dt = 0.01;
+    let mut prev = g.sample(0.0).eta[5];
+    let mut t = 0.0;
+    while t < g.end_time_s() + 1.0 {
+        t += dt;
+        let psi = g.sample(t).eta[5];
+        // Continuous: no step larger than the rate limit allows.
+        assert!((psi - prev).abs() <= settings.yaw_rate_rad_s * dt + 1e-9);
+        // The short way: always within the 20° arc from 170° up through 180° to 190° (= −170°).
+        let progress = model::wrap_pi(psi - 170f64.to_radians()).to_degrees();
+        assert!((-1e-9..=20.0 + 1e-9).contains(&progress), "{progress}° at {t}");
+        prev = psi;
+    }
+    let end = g.sample(t).eta[5];
+    assert!((model::wrap_pi(end) - (-170f64).to_radians()).abs() < 1e-9);
+    // 20° at ≤ 0.5 rad/s and 0.5 rad/s²: the short way takes ~1.2 s, the long way (340°) ~13 s.
+    assert!(g.end_time_s() < 2.0, "{}", g.end_time_s());
+}
+
+/// Perfect actuation: the wrench asked is the wrench delivered.
+fn delivered(tau: &Vector6<f64>) -> Allocation {
+    Allocation {
+        forces_n: Vector8::zeros(),
+        achieved_wrench: *tau,
+        saturated: false,
+    }
+}
+
+#[test]
+fn pid_drives_the_model_to_a_setpoint_in_a_current() {
+    let v = set_a();
+    let cfg = config::control::load(None).unwrap();
+    let mut pid = Pid::new(&v, cfg.pid.settings(PresetName::PolePlacement, &v).unwrap());
+    let start = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 170f64.to_radians());
+    let mut reference = ReferenceGenerator::new(cfg.reference, &start, 0.0);
+    let goal = Setpoint {
+        x_m: 3.0,
+        y_m: -2.0,
+        z_m: 3.0,
+        yaw_rad: (-150f64).to_radians(),
+    };
+    reference.goto(&goal, 0.0).unwrap();
+    let mut x = model::state(&Vector6::zeros(), &start);
+    let v_c = Vector3::new(0.2, -0.1, 0.0);
+    let dt = 0.05;
+    for k in 0..(90.0 / dt) as usize {
+        let out = pid.output(&x, &reference.sample(k as f64 * dt));
+        pid.advance(&delivered(&out.tau), dt);
+        for _ in 0..10 {
+            let env = Environment {
+                nu_c: model::current_body(&model::eta(&x), &v_c),
+                tau_ext: Vector6::zeros(),
+            };
+            x = v.step(&x, &out.tau, &env, dt / 10.0, Integrator::Rk4);
+        }
+    }
+    let eta = model::eta(&x);
+    let p_err = (eta.fixed_rows::<3>(0) - Vector3::new(goal.x_m, goal.y_m, goal.z_m)).norm();
+    // Integral action removes the offset the current would leave (P alone: drag / K_p ≈ 0.3 m).
+    assert!(p_err < 0.02, "position error {p_err} m");
+    assert!(model::wrap_pi(eta[5] - goal.yaw_rad).abs() < 1f64.to_radians());
+    assert!(eta[3].abs() < 0.02 && eta[4].abs() < 0.02, "level: {eta:?}");
+}
