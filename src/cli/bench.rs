@@ -1,10 +1,239 @@
-//! `rovctl bench`. (Being written.)
+//! `rovctl bench`: the closed-loop benchmark of the controllers against the model, in process.
+//!
+//! `rovctl bench` runs every scenario × controller (or those named with `--scenario`/`--controller`),
+//! prints the metrics table (or `--json`) and writes PNG plots to `--out` (default `out/bench`).
+//! `rovctl bench mpc` times the MPC cycle alone (see `bench::mpc`).
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-#[derive(clap::Args)]
-pub struct Args {}
+use rovctl::bench::scenario::ScenarioName;
+use rovctl::bench::{self, BenchInputs, BenchOptions, ControllerName};
+use rovctl::config::{self, ConfigError};
+use rovctl::model::{Vehicle, VehicleParams};
 
-pub fn run(_args: Args) -> ExitCode {
-    super::failure("rovctl bench: not implemented yet")
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct Args {
+    #[command(subcommand)]
+    command: Option<Sub>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(clap::Subcommand)]
+enum Sub {
+    /// The MPC cycle alone (linearise + build + solve) for several horizons.
+    Mpc(MpcArgs),
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scenario to run (repeatable; default: all).
+    #[arg(long, value_enum)]
+    scenario: Vec<ScenarioName>,
+    /// Controller to run (repeatable; default: all).
+    #[arg(long, value_enum)]
+    controller: Vec<ControllerName>,
+    /// Current speed for every scenario (m/s, 0..3), replacing the configured one.
+    #[arg(long, value_name = "M_S")]
+    current: Option<f64>,
+    /// Duration of every scenario (s, 1..3600), replacing the configured one.
+    #[arg(long, value_name = "S")]
+    duration: Option<f64>,
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print `{"runs":[...]}` instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Folder for the PNG plots.
+    #[arg(long, value_name = "DIR", default_value = "out/bench")]
+    out: PathBuf,
+    /// Do not draw plots.
+    #[arg(long)]
+    no_plots: bool,
+    /// Vehicle file the controllers are designed on (`builtin:NAME` for an embedded one; default: the
+    /// embedded default vehicle).
+    #[arg(long, value_name = "FILE")]
+    vehicle: Option<String>,
+    /// Vehicle file the plant integrates (default: the controller's).
+    #[arg(long, value_name = "FILE")]
+    plant_vehicle: Option<String>,
+    /// Thruster file (default: the embedded thrusters.toml).
+    #[arg(long, value_name = "FILE")]
+    actuation: Option<PathBuf>,
+    /// Controller settings (default: the embedded control.toml).
+    #[arg(long, value_name = "FILE")]
+    control: Option<PathBuf>,
+    /// Bench settings: plant, noise, scenarios (default: the embedded bench.toml).
+    #[arg(long, value_name = "FILE")]
+    bench_config: Option<PathBuf>,
+    /// Worker threads (default: the number of CPUs).
+    #[arg(long, value_name = "N")]
+    jobs: Option<usize>,
+    /// No progress bar on stderr.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
+struct MpcArgs {
+    /// Print `{"results":[...]}` instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Write one cycle's QP (clarabel JSON) to FILE and its solution to FILE.solution.json, then exit.
+    #[arg(long, value_name = "FILE")]
+    export_qp: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> ExitCode {
+    match args.command {
+        Some(Sub::Mpc(m)) => run_mpc(&m),
+        None => run_bench(&args.run),
+    }
+}
+
+fn run_mpc(args: &MpcArgs) -> ExitCode {
+    let _ = args;
+    super::failure("rovctl bench mpc: the MPC has not landed yet")
+}
+
+/// A vehicle from a file, `builtin:NAME`, or the embedded default.
+fn vehicle(arg: Option<&str>) -> Result<VehicleParams, ConfigError> {
+    match arg {
+        None => config::vehicle::load(None),
+        Some(s) => match s.strip_prefix("builtin:") {
+            Some(name) => config::vehicle::load_builtin(name),
+            None => config::vehicle::load(Some(Path::new(s))),
+        },
+    }
+}
+
+fn run_bench(a: &RunArgs) -> ExitCode {
+    if let Some(c) = a.current {
+        if !(c.is_finite() && (0.0..=3.0).contains(&c)) {
+            return super::bad_input(format!(
+                "--current: {c} is outside the allowed range [0, 3] m/s"
+            ));
+        }
+    }
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && (1.0..=3600.0).contains(&d)) {
+            return super::bad_input(format!(
+                "--duration: {d} is outside the allowed range [1, 3600] s"
+            ));
+        }
+    }
+    if a.jobs == Some(0) {
+        return super::bad_input("--jobs: 0 is outside the allowed range [1, 256]");
+    }
+    let inputs = match load_inputs(a) {
+        Ok(i) => i,
+        Err(e) => return super::bad_input(e),
+    };
+    let opts = BenchOptions {
+        scenarios: if a.scenario.is_empty() {
+            ScenarioName::ALL.to_vec()
+        } else {
+            dedup(&a.scenario)
+        },
+        controllers: if a.controller.is_empty() {
+            ControllerName::ALL.to_vec()
+        } else {
+            dedup(&a.controller)
+        },
+        current_m_s: a.current,
+        duration_s: a.duration,
+        seed: a.seed,
+        jobs: a.jobs.unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+        }),
+        progress: !a.quiet,
+    };
+    let runs = match bench::run(&inputs, &opts) {
+        Ok(r) => r,
+        Err(e) => return super::failure(e),
+    };
+    if a.json {
+        match bench::report::json(&runs) {
+            Ok(text) => println!("{text}"),
+            Err(e) => return super::failure(e),
+        }
+    } else {
+        print!("{}", bench::report::table(&runs));
+        println!();
+        let current = a
+            .current
+            .unwrap_or(inputs.bench.station_keeping.current.speed_m_s);
+        print!(
+            "{}",
+            bench::report::gain_analysis(
+                &inputs.control.pid,
+                &inputs.controller_vehicle,
+                current
+            )
+        );
+    }
+    if !a.no_plots {
+        if let Err(e) = plots(&a.out, &runs) {
+            return super::failure(e);
+        }
+    }
+    ExitCode::SUCCESS
+}
+
+#[cfg(feature = "plots")]
+fn plots(dir: &Path, runs: &[bench::Run]) -> anyhow::Result<()> {
+    let files = bench::plot::write_all(dir, runs)?;
+    eprintln!("bench: {} plots in {}", files.len(), dir.display());
+    Ok(())
+}
+
+#[cfg(not(feature = "plots"))]
+fn plots(_dir: &Path, _runs: &[bench::Run]) -> anyhow::Result<()> {
+    eprintln!("bench: built without the `plots` feature; no plots written");
+    Ok(())
+}
+
+fn dedup<T: PartialEq + Copy>(v: &[T]) -> Vec<T> {
+    let mut out: Vec<T> = Vec::with_capacity(v.len());
+    for x in v {
+        if !out.contains(x) {
+            out.push(*x);
+        }
+    }
+    out
+}
+
+fn load_inputs(a: &RunArgs) -> anyhow::Result<BenchInputs> {
+    let controller_params = vehicle(a.vehicle.as_deref())?;
+    let plant_params = match a.plant_vehicle.as_deref() {
+        Some(p) => vehicle(Some(p))?,
+        None => controller_params.clone(),
+    };
+    let controller_vehicle = Vehicle::new(controller_params)
+        .map_err(|e| anyhow::anyhow!("--vehicle: {e}"))?;
+    let plant_vehicle =
+        Vehicle::new(plant_params).map_err(|e| anyhow::anyhow!("--plant-vehicle: {e}"))?;
+    let actuation = config::actuation::load(a.actuation.as_deref())?.build()?;
+    let control = config::control::load(a.control.as_deref())?;
+    let bench = config::bench::load(a.bench_config.as_deref())?;
+    // The PID gains must be computable on the controller's vehicle: a bad tuning is bad input.
+    for preset in [
+        rovctl::control::pid::PresetName::DesignNote,
+        rovctl::control::pid::PresetName::PolePlacement,
+    ] {
+        control
+            .pid
+            .settings(preset, &controller_vehicle)
+            .map_err(|e| anyhow::anyhow!("pid.{}: {e}", preset.as_str()))?;
+    }
+    Ok(BenchInputs {
+        controller_vehicle,
+        plant_vehicle,
+        actuation,
+        control,
+        bench,
+    })
 }
