@@ -4,7 +4,6 @@
 use std::f64::consts::{FRAC_PI_2, PI};
 
 use nalgebra::{Complex, DMatrix, Matrix6, Vector3, Vector6};
-use rovctl::actuation::{Allocation, Vector8};
 use rovctl::config;
 use rovctl::control::gains::{closed_loop_poles, dof_plants, pole_placement, PidGains};
 use rovctl::control::pid::{AntiWindup, Pid, PidSettings, PresetName, Tuning};
@@ -60,8 +59,8 @@ fn pole_placement_roots_of_the_characteristic_polynomial() {
     let spec = placed_spec();
     let plants = dof_plants(&v, &spec.linearisation_speed, true);
     let g = pole_placement(&plants, &spec).unwrap();
-    for i in 0..6 {
-        let got = closed_loop_poles(&plants[i], g.kp[i], g.ki[i], g.kd[i]);
+    for (i, plant) in plants.iter().enumerate() {
+        let got = closed_loop_poles(plant, g.kp[i], g.ki[i], g.kd[i]);
         let want = requested(
             spec.natural_frequency_rad_s[i],
             spec.damping_ratio[i],
@@ -72,7 +71,10 @@ fn pole_placement_roots_of_the_characteristic_polynomial() {
             .copied()
             .filter(|z| g.ki[i] > 0.0 || z.norm() > 1e-12)
             .collect();
-        assert!(worst_match(&want, &shown) < 1e-9, "dof {i}: {got:?} vs {want:?}");
+        assert!(
+            worst_match(&want, &shown) < 1e-9,
+            "dof {i}: {got:?} vs {want:?}"
+        );
     }
 }
 
@@ -144,7 +146,11 @@ fn pole_placement_on_the_full_model_jacobian() {
         let mut sv: Vec<f64> = m.singular_values().iter().copied().collect();
         sv.sort_by(f64::total_cmp);
         assert!(sv[k - 1] < 1e-9, "pole {pole}: σ = {:?}", &sv[..k + 1]);
-        assert!(sv[*k] > 1e-4, "pole {pole} has more than {k} eigenvectors: {:?}", &sv[..k + 1]);
+        assert!(
+            sv[*k] > 1e-4,
+            "pole {pole} has more than {k} eigenvectors: {:?}",
+            &sv[..k + 1]
+        );
         total += k;
     }
     assert_eq!(total, 18);
@@ -204,7 +210,9 @@ fn yaw_error_takes_the_short_way_across_pi() {
         &Vector6::zeros(),
         &Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 179f64.to_radians()),
     );
-    let tau = pid.output(&x, &hold_at(0.0, 0.0, 2.0, (-179f64).to_radians())).tau;
+    let tau = pid
+        .output(&x, &hold_at(0.0, 0.0, 2.0, (-179f64).to_radians()))
+        .tau;
     assert!((tau[5] - 2f64.to_radians()).abs() < 1e-12, "{}", tau[5]);
     // A reference yaw unwrapped past π (3.3 rad ≡ −2.98 rad) is the same heading.
     let x = model::state(
@@ -241,7 +249,10 @@ fn yaw_reference_crosses_pi_the_short_way_without_a_jump() {
         assert!((psi - prev).abs() <= settings.yaw_rate_rad_s * dt + 1e-9);
         // The short way: always within the 20° arc from 170° up through 180° to 190° (= −170°).
         let progress = model::wrap_pi(psi - 170f64.to_radians()).to_degrees();
-        assert!((-1e-9..=20.0 + 1e-9).contains(&progress), "{progress}° at {t}");
+        assert!(
+            (-1e-9..=20.0 + 1e-9).contains(&progress),
+            "{progress}° at {t}"
+        );
         prev = psi;
     }
     let end = g.sample(t).eta[5];
@@ -250,18 +261,11 @@ fn yaw_reference_crosses_pi_the_short_way_without_a_jump() {
     assert!(g.end_time_s() < 2.0, "{}", g.end_time_s());
 }
 
-/// Perfect actuation: the wrench asked is the wrench delivered.
-fn delivered(tau: &Vector6<f64>) -> Allocation {
-    Allocation {
-        forces_n: Vector8::zeros(),
-        achieved_wrench: *tau,
-        saturated: false,
-    }
-}
-
 #[test]
 fn pid_drives_the_model_to_a_setpoint_in_a_current() {
     let v = set_a();
+    let act = config::actuation::load(None).unwrap().build().unwrap();
+    let limits = act.curves.limits(16.0);
     let cfg = config::control::load(None).unwrap();
     let mut pid = Pid::new(&v, cfg.pid.settings(PresetName::PolePlacement, &v).unwrap());
     let start = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 170f64.to_radians());
@@ -278,13 +282,16 @@ fn pid_drives_the_model_to_a_setpoint_in_a_current() {
     let dt = 0.05;
     for k in 0..(90.0 / dt) as usize {
         let out = pid.output(&x, &reference.sample(k as f64 * dt));
-        pid.advance(&delivered(&out.tau), dt);
+        // The real chain: allocation within the T200 limits, τ = B f.
+        let alloc = act.allocator.allocate(&out.tau, &limits);
+        pid.advance(&alloc, dt);
+        let tau = act.allocator.b * alloc.forces_n;
         for _ in 0..10 {
             let env = Environment {
                 nu_c: model::current_body(&model::eta(&x), &v_c),
                 tau_ext: Vector6::zeros(),
             };
-            x = v.step(&x, &out.tau, &env, dt / 10.0, Integrator::Rk4);
+            x = v.step(&x, &tau, &env, dt / 10.0, Integrator::Rk4);
         }
     }
     let eta = model::eta(&x);
@@ -293,4 +300,64 @@ fn pid_drives_the_model_to_a_setpoint_in_a_current() {
     assert!(p_err < 0.02, "position error {p_err} m");
     assert!(model::wrap_pi(eta[5] - goal.yaw_rad).abs() < 1f64.to_radians());
     assert!(eta[3].abs() < 0.02 && eta[4].abs() < 0.02, "level: {eta:?}");
+}
+
+/// A current the thrusters cannot hold against: the vehicle is swept away and the position error grows
+/// without bound. Returns the PID's horizontal integral force ‖τ_I,xy‖ at 30 s and at 60 s.
+fn swept_away(anti_windup: AntiWindup) -> (f64, f64) {
+    let v = set_a();
+    let act = config::actuation::load(None).unwrap().build().unwrap();
+    let limits = act.curves.limits(16.0);
+    let cfg = config::control::load(None).unwrap();
+    let mut settings = cfg.pid.settings(PresetName::PolePlacement, &v).unwrap();
+    // Only the anti-windup may bound the integrator here.
+    settings.integral_limit = Vector6::repeat(1e9);
+    settings.anti_windup = anti_windup;
+    let mut pid = Pid::new(&v, settings);
+    let eta0 = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0);
+    let hold = RefPoint {
+        eta: eta0,
+        nu: Vector6::zeros(),
+    };
+    let mut x = model::state(&Vector6::zeros(), &eta0);
+    // 1.5 m/s from ahead: surge drag 13.7·1.5 + 141·1.5² ≈ 338 N against ≈ 129 N of surge thrust.
+    let v_c = Vector3::new(-1.5, 0.0, 0.0);
+    let dt = 0.05;
+    let mut at_30 = 0.0;
+    for k in 0..(60.0 / dt) as usize {
+        let out = pid.output(&x, &hold);
+        let alloc = act.allocator.allocate(&out.tau, &limits);
+        pid.advance(&alloc, dt);
+        let tau = act.allocator.b * alloc.forces_n;
+        for _ in 0..10 {
+            let env = Environment {
+                nu_c: model::current_body(&model::eta(&x), &v_c),
+                tau_ext: Vector6::zeros(),
+            };
+            x = v.step(&x, &tau, &env, dt / 10.0, Integrator::Rk4);
+        }
+        if k + 1 == (30.0 / dt) as usize {
+            at_30 = pid.integral_wrench().fixed_rows::<2>(0).norm();
+        }
+    }
+    assert!(model::eta(&x)[0] < -20.0, "the current must win: {x:?}");
+    (at_30, pid.integral_wrench().fixed_rows::<2>(0).norm())
+}
+
+#[test]
+fn integrator_stays_bounded_when_the_thrusters_saturate() {
+    // All four horizontal T200s at full forward thrust (16 V) give at most 4 × 51.5 N in any horizontal
+    // direction: an integral term beyond that asks for thrust that does not exist.
+    let act = config::actuation::load(None).unwrap().build().unwrap();
+    let horizontal_max_n = 4.0 * act.curves.limits(16.0).max_forward_n;
+    let (i30, i60) = swept_away(AntiWindup::Conditional);
+    assert!(i60 <= horizontal_max_n, "{i60} N > {horizontal_max_n} N");
+    // And it has stopped growing although the error keeps growing (it may unwind a little).
+    assert!(
+        i60 <= i30 + 0.01 * horizontal_max_n,
+        "still winding: {i30} → {i60} N"
+    );
+    // Without anti-windup the same run winds far beyond what the thrusters could ever deliver.
+    let (_, wound) = swept_away(AntiWindup::None);
+    assert!(wound > 10.0 * horizontal_max_n, "{wound} N");
 }

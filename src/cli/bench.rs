@@ -168,11 +168,7 @@ fn run_bench(a: &RunArgs) -> ExitCode {
             .unwrap_or(inputs.bench.station_keeping.current.speed_m_s);
         print!(
             "{}",
-            bench::report::gain_analysis(
-                &inputs.control.pid,
-                &inputs.controller_vehicle,
-                current
-            )
+            bench::report::gain_analysis(&inputs.control.pid, &inputs.controller_vehicle, current)
         );
     }
     if !a.no_plots {
@@ -212,8 +208,8 @@ fn load_inputs(a: &RunArgs) -> anyhow::Result<BenchInputs> {
         Some(p) => vehicle(Some(p))?,
         None => controller_params.clone(),
     };
-    let controller_vehicle = Vehicle::new(controller_params)
-        .map_err(|e| anyhow::anyhow!("--vehicle: {e}"))?;
+    let controller_vehicle =
+        Vehicle::new(controller_params).map_err(|e| anyhow::anyhow!("--vehicle: {e}"))?;
     let plant_vehicle =
         Vehicle::new(plant_params).map_err(|e| anyhow::anyhow!("--plant-vehicle: {e}"))?;
     let actuation = config::actuation::load(a.actuation.as_deref())?.build()?;

@@ -1,0 +1,178 @@
+//! The closed-loop benchmark: it runs, reports every metric, and its numbers agree with physics.
+
+use rovctl::bench::scenario::ScenarioName;
+use rovctl::bench::{self, BenchInputs, BenchOptions, ControllerName, Run};
+use rovctl::config;
+
+fn inputs(plant: Option<&str>) -> BenchInputs {
+    let controller = config::vehicle::load_vehicle(None).unwrap();
+    let plant = match plant {
+        Some(name) => {
+            rovctl::model::Vehicle::new(config::vehicle::load_builtin(name).unwrap()).unwrap()
+        }
+        None => controller.clone(),
+    };
+    BenchInputs {
+        controller_vehicle: controller,
+        plant_vehicle: plant,
+        actuation: config::actuation::load(None).unwrap().build().unwrap(),
+        control: config::control::load(None).unwrap(),
+        bench: config::bench::load(None).unwrap(),
+    }
+}
+
+fn options(
+    scenarios: &[ScenarioName],
+    controllers: &[ControllerName],
+    duration_s: Option<f64>,
+) -> BenchOptions {
+    BenchOptions {
+        scenarios: scenarios.to_vec(),
+        controllers: controllers.to_vec(),
+        current_m_s: None,
+        duration_s,
+        seed: 7,
+        jobs: 2,
+        progress: false,
+    }
+}
+
+fn find(runs: &[Run], s: ScenarioName, c: ControllerName) -> &Run {
+    runs.iter()
+        .find(|r| r.scenario == s && r.controller == c)
+        .unwrap()
+}
+
+#[test]
+fn every_run_reports_every_field() {
+    let runs = bench::run(
+        &inputs(None),
+        &options(&ScenarioName::ALL, &ControllerName::ALL, Some(5.0)),
+    )
+    .unwrap();
+    assert_eq!(
+        runs.len(),
+        ScenarioName::ALL.len() * ControllerName::ALL.len()
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&bench::report::json(&runs).unwrap()).unwrap();
+    let list = json["runs"].as_array().unwrap();
+    assert_eq!(list.len(), runs.len());
+    for r in list {
+        for key in [
+            "scenario",
+            "controller",
+            "rms_pos_m",
+            "max_pos_m",
+            "rms_yaw_deg",
+            "iae",
+            "settle_s",
+            "overshoot_pct",
+            "energy_j",
+            "saturated_s",
+            "solve_ms_median",
+            "solve_ms_p99",
+            "fallbacks",
+        ] {
+            assert!(r.get(key).is_some(), "{key} missing in {r}");
+        }
+        // A PID has no solve time; step scenarios report overshoot, the others do not.
+        assert!(r["solve_ms_median"].is_null());
+        let step = ["coupled-step", "saturation"].contains(&r["scenario"].as_str().unwrap());
+        assert_eq!(r["overshoot_pct"].is_null(), !step, "{r}");
+        assert!(r["energy_j"].as_f64().unwrap() > 0.0);
+    }
+    assert!(bench::report::table(&runs).lines().count() == runs.len() + 2);
+}
+
+/// Table 2's K_p = 0.1 N/m in surge and sway cannot hold against a 0.3 m/s current (≈ 17-20 N of drag
+/// needs ≈ 170-200 m of error on K_p alone; its tiny K_i takes minutes): the vehicle drifts metres. The
+/// pole-placement gains hold it within decimetres.
+#[test]
+fn table_2_drifts_in_a_current_where_the_placed_gains_hold() {
+    let runs = bench::run(
+        &inputs(None),
+        &options(&[ScenarioName::StationKeeping], &ControllerName::ALL, None),
+    )
+    .unwrap();
+    let weak = &find(
+        &runs,
+        ScenarioName::StationKeeping,
+        ControllerName::PidDesignNote,
+    )
+    .metrics;
+    let tuned = &find(&runs, ScenarioName::StationKeeping, ControllerName::Pid).metrics;
+    assert!(
+        weak.max_pos_m > 3.0,
+        "Table 2 held within {} m",
+        weak.max_pos_m
+    );
+    assert!(
+        tuned.max_pos_m < 0.5,
+        "pole placement drifted {} m",
+        tuned.max_pos_m
+    );
+    assert!(tuned.settle_s.is_some() && weak.settle_s.is_none());
+}
+
+/// No noise, no current, hold the start: the whole chain (feed-forward of the net buoyancy, allocation,
+/// PWM rounding and the T200 dead band, thruster lag) must leave the vehicle where it is.
+#[test]
+fn a_quiet_plant_holds_still() {
+    let mut inp = inputs(None);
+    let n = &mut inp.bench.noise;
+    n.position_m = 0.0;
+    n.depth_m = 0.0;
+    n.roll_pitch_rad = 0.0;
+    n.yaw_rad = 0.0;
+    n.velocity_m_s = 0.0;
+    n.rate_rad_s = 0.0;
+    let mut opts = options(
+        &[ScenarioName::StationKeeping],
+        &[ControllerName::Pid],
+        Some(30.0),
+    );
+    opts.current_m_s = Some(0.0);
+    let runs = bench::run(&inp, &opts).unwrap();
+    let m = &runs[0].metrics;
+    assert!(m.max_pos_m < 0.02, "{m:?}");
+    assert!(m.rms_yaw_deg < 0.2, "{m:?}");
+}
+
+/// The controller designed on set A flies the set B plant (8× less surge drag, 2 N buoyant, other
+/// inertia): the coupled step still settles (with more overshoot: the damping feed-forward of set A
+/// pushes harder than set B's water resists).
+#[test]
+fn tuned_pid_flies_the_other_parameter_set() {
+    let runs = bench::run(
+        &inputs(Some("bluerov2-heavy-wu2018")),
+        &options(&[ScenarioName::CoupledStep], &[ControllerName::Pid], None),
+    )
+    .unwrap();
+    let m = &runs[0].metrics;
+    assert!(!m.diverged);
+    assert!(m.settle_s.is_some_and(|s| s < 40.0), "{m:?}");
+    assert!(m.max_pos_m < 1.5, "{m:?}");
+}
+
+#[cfg(feature = "plots")]
+#[test]
+fn plots_are_png_files() {
+    let runs = bench::run(
+        &inputs(None),
+        &options(
+            &[ScenarioName::CoupledStep],
+            &[ControllerName::Pid],
+            Some(5.0),
+        ),
+    )
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("rovctl-bench-plots-{}", std::process::id()));
+    let files = bench::plot::write_all(&dir, &runs).unwrap();
+    assert_eq!(files.len(), 2);
+    for f in &files {
+        let bytes = std::fs::read(f).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}", f.display());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
