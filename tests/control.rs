@@ -361,3 +361,19 @@ fn integrator_stays_bounded_when_the_thrusters_saturate() {
     let (_, wound) = swept_away(AntiWindup::None);
     assert!(wound > 10.0 * horizontal_max_n, "{wound} N");
 }
+
+#[test]
+fn reference_velocity_is_seen_from_the_vehicle_body() {
+    // The reference moves north at 0.5 m/s facing north (ν_ref = [0.5, 0, 0]); a vehicle facing east
+    // sees that motion to its port side: [0, −0.5, 0]. A reference yaw rate is the same yaw rate.
+    let reference = RefPoint {
+        eta: Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0),
+        nu: Vector6::new(0.5, 0.0, 0.0, 0.0, 0.0, 0.2),
+    };
+    let eta = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, FRAC_PI_2);
+    let v = rovctl::control::pid::reference_velocity_body(&eta, &reference);
+    assert!(
+        (v - Vector6::new(0.0, -0.5, 0.0, 0.0, 0.0, 0.2)).norm() < 1e-12,
+        "{v:?}"
+    );
+}
