@@ -412,7 +412,11 @@ impl Core {
                 self.on_heartbeat(h.armed, now_s)
             }
             T::Attitude(a) if from_autopilot => {
-                if self.ap.boot_ms.is_some_and(|b| a.time_boot_ms + 1000 < b) {
+                if self
+                    .ap
+                    .boot_ms
+                    .is_some_and(|b| a.time_boot_ms.saturating_add(1000) < b)
+                {
                     self.autopilot_restarted("ATTITUDE.time_boot_ms went backwards", now_s);
                 }
                 self.ap.boot_ms = Some(a.time_boot_ms);
@@ -629,12 +633,21 @@ impl Core {
         if self.restart_due {
             return Some("autopilot restart pending".into());
         }
-        if !self.deadman_alive(now_s) {
-            return Some(
-                "deadman script not running (outputs emit no pulse): install \
-                 config/ardusub/rovctl_deadman.lua, set SCR_ENABLE=1, reboot (hil/README.md)"
-                    .into(),
-            );
+        match self.deadman_verdict(now_s) {
+            Some(true) => {}
+            Some(false) => {
+                return Some(
+                    "deadman script not running (outputs emit no pulse): install \
+                     config/ardusub/rovctl_deadman.lua, set SCR_ENABLE=1, reboot (hil/README.md)"
+                        .into(),
+                )
+            }
+            None => {
+                return Some(
+                    "no SERVO_OUTPUT_RAW from the autopilot: cannot see the deadman script run"
+                        .into(),
+                )
+            }
         }
         if !self.ap.armed {
             return Some("autopilot disarmed: arm it first".into());
@@ -905,6 +918,11 @@ impl Core {
                     MavSeverity::MAV_SEVERITY_INFO,
                     "rovctl: motor functions restored: the pilot has the thrusters",
                 );
+                if self.pending.is_some() {
+                    // An operator asked to engage while the functions were being restored.
+                    self.outputs = Outputs::Changing(Job::ApplyOutputMode);
+                    self.jobs.push(Job::ApplyOutputMode);
+                }
             }
             (Job::ApplyOutputMode, None) => {
                 self.outputs = Outputs::Ours;
@@ -1175,33 +1193,44 @@ impl Core {
     pub fn describe(&self, now_s: f64) -> String {
         let est = self.estimator.estimate(now_s);
         let eta = est.eta();
-        let used = self.last_step.map(|s| s.used);
-        format!(
-            "{} | {} | N{:.2} E{:.2} D{:.2} Y{:.0}° | {} V{:.1}{}",
+        let used = match self.last_step.map(|s| s.used) {
+            Some(Used::Mpc) => "mpc",
+            Some(Used::MpcShifted) => "mpc (shifted)",
+            Some(Used::PidFallback) => "pid (mpc fallback)",
+            Some(Used::Pid) => "pid",
+            None => controller_name(self.controllers.active()),
+        };
+        let mut line = format!(
+            "{} | {used} | N{:.2} E{:.2} D{:.2} Y{:.0}° | {} V{:.1}",
             self.supervisor.mode(),
-            match used {
-                Some(Used::Mpc) => "mpc",
-                Some(Used::MpcShifted) => "mpc (shifted)",
-                Some(Used::PidFallback) => "pid (mpc fallback)",
-                Some(Used::Pid) => "pid",
-                None => controller_name(self.controllers.active()),
-            },
             eta[0],
             eta[1],
             eta[2],
             eta[5] * 180.0 / PI,
             if self.ap.armed { "armed" } else { "disarmed" },
             self.voltage_v(),
-            if self.gate.signing_required() {
-                let c = self.gate.counters();
-                format!(
-                    " | signing: {} ok, {} unsigned, {} bad, {} replayed",
-                    c.accepted, c.unsigned, c.bad_signature, c.replayed
-                )
-            } else {
-                String::new()
-            },
-        )
+        );
+        let m = self.controllers.mpc().stats();
+        if m.cycles > 0 {
+            line.push_str(&format!(
+                " | mpc {} cycles: {} fresh, {} shifted, {} fallback ({} late, {} not converged)",
+                m.cycles, m.fresh, m.shifted, m.fallbacks, m.late, m.not_converged
+            ));
+        }
+        if self.gate.signing_required() {
+            let c = self.gate.counters();
+            line.push_str(&format!(
+                " | signing: {} ok, {} unsigned, {} bad, {} replayed",
+                c.accepted, c.unsigned, c.bad_signature, c.replayed
+            ));
+        }
+        if self.rejected_telemetry > 0 {
+            line.push_str(&format!(
+                " | {} telemetry messages refused",
+                self.rejected_telemetry
+            ));
+        }
+        line
     }
 
     /// A row for the CSV recorder.

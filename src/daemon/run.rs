@@ -16,7 +16,7 @@
 
 use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
@@ -24,7 +24,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::{Instant, MissedTickBehavior};
 
 use super::control::Controllers;
-use super::core::{Core, Dest, Job, JobResult, LinkId, CSV_COLUMNS};
+use super::core::{Core, Dest, Job, JobResult, LinkId, Outputs, CSV_COLUMNS};
 use super::params;
 use super::stack::Stack;
 use super::state_file::SavedState;
@@ -67,6 +67,8 @@ struct Ctx {
     operator_link: Option<Arc<Link>>,
     saved: SavedState,
     gcs_sysid: AtomicU8,
+    /// The thruster outputs are on the motor functions (the pilot flies): shutdown sends no overrides.
+    pilot_outputs: AtomicBool,
     /// The recorder is `Send` but not `Sync`: one lock, uncontended but for the jobs' rare sends.
     tlog: Option<Mutex<TlogRecorder>>,
     period: Duration,
@@ -295,6 +297,7 @@ pub async fn run(
         operator_link,
         saved,
         gcs_sysid: AtomicU8::new(gcs_sysid),
+        pilot_outputs: AtomicBool::new(false),
         tlog: tlog.map(Mutex::new),
         period,
         start: Instant::now(),
@@ -435,6 +438,8 @@ async fn run_loop(
                             csv.record(core.csv_row(now_s));
                         }
                         ctx.gcs_sysid.store(core.gcs_sysid(), Ordering::Relaxed);
+                        ctx.pilot_outputs
+                            .store(core.outputs() == Outputs::Pilot, Ordering::Relaxed);
                         if now_s >= next_log_s {
                             next_log_s = now_s + ctx.cfg.log_interval_s;
                             log_timing(&mut core, now_s);
@@ -590,17 +595,22 @@ async fn shutdown(ctx: &Ctx) -> Result<(), String> {
         ctx.send(op, us, &stopping).await;
     }
     let hold_s = ctx.cfg.output.neutral_hold_s;
-    tracing::info!("neutral 1500 µs on all eight for {hold_s:.1} s");
-    if let Err(e) = params::hold_neutral(
-        &ctx.autopilot_link,
-        ctx.override_sender(),
-        ctx.session.autopilot(),
-        hold_s,
-        ctx.period,
-    )
-    .await
-    {
-        tracing::warn!("neutral: {e}");
+    if ctx.pilot_outputs.load(Ordering::Relaxed) {
+        // The motor functions are back and the pilot flies: overrides now would fight the joystick.
+        tracing::info!("the pilot has the thrusters: no neutral overrides");
+    } else {
+        tracing::info!("neutral 1500 µs on all eight for {hold_s:.1} s");
+        let sent = params::hold_neutral(
+            &ctx.autopilot_link,
+            ctx.override_sender(),
+            ctx.session.autopilot(),
+            hold_s,
+            ctx.period,
+        )
+        .await;
+        if let Err(e) = sent {
+            tracing::warn!("neutral: {e}");
+        }
     }
     let restored = params::restore(&ctx.session, &ctx.saved, &ctx.cfg.state_file).await;
     match &restored {
