@@ -164,7 +164,8 @@ impl Streams {
         };
         s.interval_us = interval;
         if let Some(i) = interval {
-            s.next_due_us = now_us + i;
+            // param2 is any float from the wire: an absurd interval saturates (never due), never wraps.
+            s.next_due_us = now_us.saturating_add(i);
         }
         Ok(())
     }
@@ -204,10 +205,10 @@ impl Streams {
                 continue;
             }
             emit(s.id);
-            s.next_due_us += interval;
+            s.next_due_us = s.next_due_us.saturating_add(interval);
             if s.next_due_us <= now_us {
                 // Fell more than an interval behind (a pause, a reboot): restart from now.
-                s.next_due_us = now_us + interval;
+                s.next_due_us = now_us.saturating_add(interval);
             }
         }
     }
@@ -266,6 +267,22 @@ mod tests {
             s.set_interval(id::ATTITUDE, -5.0, 0),
             Err(IntervalError::BadInterval)
         );
+    }
+
+    #[test]
+    fn an_absurd_interval_from_the_wire_means_never_not_every_step() {
+        // SET_MESSAGE_INTERVAL's param2 is a float: 1e30 µs saturates the u64 interval. The due time
+        // must saturate too; wrapping around would make the stream due on every physics step.
+        let mut s = streams();
+        let start_us = 1_000_000;
+        s.set_interval(id::ATTITUDE, 1e30, start_us).unwrap();
+        let mut n = 0;
+        for k in 0..400u64 {
+            s.due(start_us + 2_500 * k, |i| {
+                n += usize::from(i == id::ATTITUDE)
+            });
+        }
+        assert_eq!(n, 0);
     }
 
     #[test]
