@@ -5,8 +5,9 @@
 
 mod sim_support;
 
+use rovctl::config::sim::SimConfig;
 use rovctl::config::vehicle;
-use rovctl::model::{self, Vehicle};
+use rovctl::model::{self, Vehicle, VehicleParams};
 use rovctl::sim::{load_model, Sim};
 use sim_support::*;
 
@@ -109,17 +110,26 @@ fn neutral_pwm_slightly_heavy_vehicle_sinks_at_its_terminal_speed() {
     );
 }
 
-#[test]
-fn neutral_and_trimmed_vehicle_stays_put() {
-    // The same vehicle with ∇ = m / ρ: W = B, CB straight above CG. 1500 µs on every output.
-    let cfg = config();
-    let mut params = vehicle::load(None).unwrap();
-    params.buoyancy_n = params.weight_n;
+/// A plant (noise off, `edit` applied to sim.toml) whose vehicle is `params` instead of its file's.
+fn sim_with_vehicle(params: VehicleParams, edit: impl FnOnce(&mut SimConfig)) -> Sim {
+    let mut cfg = config();
+    edit(&mut cfg);
     let mut parts = load_model(&cfg, None).unwrap();
     parts.vehicle = Vehicle::new(params).unwrap();
-    let mut cfg2 = cfg.clone();
-    cfg2.start.depth_m = 5.0;
-    let mut s = Sim::new(&cfg2, parts, 3).unwrap();
+    Sim::new(&cfg, parts, 3).unwrap()
+}
+
+/// Set A trimmed neutral: ∇ = m / ρ, so W = B (the CB stays straight above the CG).
+fn neutral_set_a() -> VehicleParams {
+    let mut params = vehicle::load(None).unwrap();
+    params.buoyancy_n = params.weight_n;
+    params
+}
+
+#[test]
+fn neutral_and_trimmed_vehicle_stays_put() {
+    // 1500 µs on every output.
+    let mut s = sim_with_vehicle(neutral_set_a(), |c| c.start.depth_m = 5.0);
     let eta0 = s.plant().eta();
     s.run_for(60.0);
     let d = s.plant().eta() - eta0;
@@ -321,6 +331,44 @@ fn dvl_reports_body_frame_displacement_and_altitude() {
 }
 
 #[test]
+fn dvl_sees_the_velocity_of_its_transducer_not_of_the_co() {
+    // No restoring moment (W = B, r_B = r_G = 0) and no roll damping: a roll rate p about the principal
+    // x axis through the CO stays constant and the CO does not move (ω × Iω = 0, no linear momentum).
+    // The transducer, h below the CO, moves at ω × r = (0, −p h, 0) in the body frame: over one 0.2 s
+    // report, −p h · 0.2 s sideways and nothing else.
+    let mut params = neutral_set_a();
+    params.r_b_m = params.r_g_m;
+    params.d_lin[3] = 0.0;
+    params.d_quad[3] = 0.0;
+    let mut s = sim_with_vehicle(params, |c| c.start.depth_m = 5.0);
+    let p_rad_s = 0.5;
+    let mut x = *s.plant().state();
+    x[3] = p_rad_s;
+    s.plant_mut().set_state(x);
+    drain(&mut s);
+    s.run_for(1.0);
+    assert!(
+        model::nu(s.plant().state()).fixed_rows::<3>(0).norm() < 1e-12,
+        "the CO is still"
+    );
+    let h_m = config().dvl.mount_below_co_m;
+    let deltas: Vec<_> = drain(&mut s)
+        .into_iter()
+        .filter_map(|(_, m)| match m {
+            mavlink::dialects::ardupilotmega::MavMessage::VISION_POSITION_DELTA(v) => Some(v),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(deltas.len(), 5, "5 Hz for 1 s");
+    for v in &deltas {
+        let dt_s = v.time_delta_usec as f64 * 1e-6;
+        let [dx, dy, dz] = v.position_delta.map(f64::from);
+        assert!((dy + p_rad_s * h_m * dt_s).abs() < 1e-7, "Δy {dy} m");
+        assert!(dx.abs() < 1e-9 && dz.abs() < 1e-9, "Δx {dx}, Δz {dz}");
+    }
+}
+
+#[test]
 fn depth_sensor_reads_hydrostatic_pressure() {
     let mut s = sim_with(|c| {
         c.start.depth_m = 7.5;
@@ -346,16 +394,11 @@ fn depth_sensor_reads_hydrostatic_pressure() {
 fn a_neutral_vehicle_drifts_with_the_current() {
     // Damping acts on the velocity relative to the water, so at rest in the water the vehicle moves over
     // ground at the current's velocity: here 0.2 m/s towards the east (SIM_CUR_SPD, SIM_CUR_DIR).
-    let cfg = config();
-    let mut params = vehicle::load(None).unwrap();
-    params.buoyancy_n = params.weight_n;
-    let mut parts = load_model(&cfg, None).unwrap();
-    parts.vehicle = Vehicle::new(params).unwrap();
-    let mut cfg2 = cfg.clone();
-    cfg2.start.depth_m = 5.0;
-    cfg2.persona.params.insert("SIM_CUR_SPD".into(), 0.2);
-    cfg2.persona.params.insert("SIM_CUR_DIR".into(), 90.0);
-    let mut s = Sim::new(&cfg2, parts, 3).unwrap();
+    let mut s = sim_with_vehicle(neutral_set_a(), |c| {
+        c.start.depth_m = 5.0;
+        c.persona.params.insert("SIM_CUR_SPD".into(), 0.2);
+        c.persona.params.insert("SIM_CUR_DIR".into(), 90.0);
+    });
     s.run_for(120.0);
     let v = s.plant().velocity_ned();
     assert!(

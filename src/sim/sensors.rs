@@ -5,10 +5,12 @@
 //! - SCALED_PRESSURE2 (the depth sensor, ArduSub's second barometer): absolute pressure
 //!   p = p_air + ρ g z in hPa, water temperature in cdegC.
 //! - SCALED_PRESSURE (the enclosure barometer): the sealed tube stays at surface air pressure.
-//! - DVL (a Water Linked A50): VISION_POSITION_DELTA with the body-frame position change over the
-//!   report interval (∫ν₁ dt, the velocity over ground in the body frame), the change of the Euler angles,
-//!   and a confidence; DISTANCE_SENSOR with the altitude of the transducer above the flat seabed (cm,
-//!   pointing down). Out of bottom-lock range: confidence 0 and no position change.
+//! - DVL (a Water Linked A50): VISION_POSITION_DELTA with the body-frame position change of the
+//!   transducer over the report interval (∫(ν₁ + ω × r_dvl) dt with r_dvl = [0, 0, `mount_below_co_m`]:
+//!   the DVL measures its own velocity over ground, and neither the A50 nor BlueOS's extension removes
+//!   the lever arm, so a vehicle rolling or pitching about its CO shows a velocity there), the change of
+//!   the Euler angles, and a confidence; DISTANCE_SENSOR with the altitude of the same transducer above
+//!   the flat seabed (cm, pointing down). Out of bottom-lock range: confidence 0 and no position change.
 //! - LOCAL_POSITION_NED and GLOBAL_POSITION_INT: the "EKF", truth plus noise. The local position exists
 //!   only with a position source (DVL); without one GLOBAL_POSITION_INT has no latitude/longitude (0) and
 //!   only the depth.
@@ -75,10 +77,14 @@ impl Sensors {
         z * sigma * self.scale
     }
 
-    /// Integrates the DVL's position change over one physics step.
+    /// Integrates the DVL transducer's position change over one physics step: it moves at
+    /// v + ω × r_dvl in the body frame.
     pub fn accumulate(&mut self, plant: &Plant, dt_s: f64) {
         let nu = plant.nu();
-        self.window.position_delta_m += Vector3::new(nu[0], nu[1], nu[2]) * dt_s;
+        let v_m_s = Vector3::new(nu[0], nu[1], nu[2]);
+        let omega_rad_s = Vector3::new(nu[3], nu[4], nu[5]);
+        let r_dvl_m = Vector3::new(0.0, 0.0, self.dvl.mount_below_co_m);
+        self.window.position_delta_m += (v_m_s + omega_rad_s.cross(&r_dvl_m)) * dt_s;
     }
 
     pub fn attitude(&mut self, plant: &Plant, time_boot_ms: u32) -> ATTITUDE_DATA {
