@@ -4,8 +4,9 @@
 //! - UDP (`udpin:`): one socket we manage. A peer is any address a valid frame came from; every frame
 //!   goes to every peer heard from within `peer_timeout` (like ArduPilot's and MAVProxy's UDP servers),
 //!   so several clients can share the plant. Nothing is sent before the first peer speaks.
-//! - TCP (`tcpin:`): every accepted client gets every frame; a reader task per client forwards what it
-//!   sends. A client that falls behind loses frames rather than slowing the plant.
+//! - TCP (`tcpin:`): every accepted client gets every frame (the frames of one wake-up in one write); a
+//!   reader task per client forwards what it sends. A client that falls behind loses frames rather than
+//!   slowing the plant.
 //!
 //! The tick is short (2 ms) so a 50 Hz stream and the 250 ms deadman hold are resolved to a few
 //! milliseconds; each tick runs as many physics steps as simulated time is behind. If the host stalls
@@ -32,7 +33,8 @@ const TICK: Duration = Duration::from_millis(2);
 const MAX_LAG_US: u64 = 500_000;
 /// Largest UDP datagram read.
 const DATAGRAM_MAX: usize = 65_536;
-/// Frames buffered per TCP client before it starts losing them.
+/// Writes (each the frames of one wake-up of the loop) buffered per TCP client before it starts
+/// losing them.
 const TCP_BACKLOG: usize = 4096;
 
 /// How the server runs the plant.
@@ -231,9 +233,13 @@ async fn run_tcp(
                 sim.handle(&header, &msg);
             }
         }
+        // TCP is a byte stream: everything due now goes out as one buffer, one allocation per wake-up
+        // rather than one per frame.
+        tx.clear();
         for frame in sim.outbox().drain() {
-            tx.clear();
             wire::encode(&frame, &mut tx);
+        }
+        if !tx.is_empty() {
             // No receivers (no client yet) is not an error.
             let _ = to_clients.send(Arc::from(tx.as_slice()));
         }
@@ -257,7 +263,7 @@ fn spawn_client(
                     }
                 }
                 Err(broadcast::error::RecvError::Lagged(n)) => {
-                    tracing::warn!("tcp client too slow: {n} frames dropped");
+                    tracing::warn!("tcp client too slow: {n} writes of frames dropped");
                 }
                 Err(broadcast::error::RecvError::Closed) => break,
             }
