@@ -14,6 +14,7 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector6};
 
+use crate::model::kinematics::{self, EulerTrig};
 use crate::model::{self, Matrix12, State};
 
 /// Index of each state in x = [u v w p q r x y z φ θ ψ].
@@ -79,73 +80,15 @@ pub fn rotation_zyx_partials(phi: f64, theta: f64, psi: f64) -> [Matrix3<f64>; 3
     ]
 }
 
-/// ∂T_zyx/∂φ and ∂T_zyx/∂θ of T = [[1, sφ tθ, cφ tθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]], with the
-/// model's guard: cθ is the clamped c_g (|c_g| ≥ [`model::COS_THETA_MIN`], constant inside the clamp),
-/// so d(sθ/c_g)/dθ = (cθ c_g − sθ c_g′)/c_g² and d(1/c_g)/dθ = −c_g′/c_g² (sec²θ and sec θ tan θ
-/// outside the clamp).
-pub fn t_zyx_partials(phi: f64, theta: f64) -> [Matrix3<f64>; 2] {
-    let (s_phi, c_phi) = phi.sin_cos();
-    let (s_theta, c_theta) = theta.sin_cos();
-    let (c_g, dc_g) = guarded_cos(c_theta, s_theta);
-    let t_theta = s_theta / c_g;
-    let sec = 1.0 / c_g;
-    let d_tan = (c_theta * c_g - s_theta * dc_g) / (c_g * c_g);
-    let d_sec = -dc_g / (c_g * c_g);
-    let d_phi = Matrix3::new(
-        0.0,
-        c_phi * t_theta,
-        -s_phi * t_theta,
-        0.0,
-        -s_phi,
-        -c_phi,
-        0.0,
-        c_phi * sec,
-        -s_phi * sec,
-    );
-    let d_theta = Matrix3::new(
-        0.0,
-        s_phi * d_tan,
-        c_phi * d_tan,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        s_phi * d_sec,
-        c_phi * d_sec,
-    );
-    [d_phi, d_theta]
-}
-
-/// The model's guarded cos θ and its derivative: (cθ, −sθ) when |cθ| ≥ COS_THETA_MIN, else the
-/// clamp value with the sign of cθ and derivative zero.
-fn guarded_cos(c_theta: f64, s_theta: f64) -> (f64, f64) {
-    if c_theta.abs() >= model::COS_THETA_MIN {
-        (c_theta, -s_theta)
-    } else {
-        (model::COS_THETA_MIN.copysign(c_theta), 0.0)
-    }
-}
-
 /// η̇ = J(η) ν.
 fn eta_dot(eta: &Vector6<f64>, nu: &Vector6<f64>) -> Vector6<f64> {
     model::j(eta) * nu
 }
 
-/// ∂(J(η) ν)/∂η (6×6): only the angle columns are non-zero.
+/// ∂(J(η) ν)/∂η (6×6): only the angle columns are non-zero. This is the vehicle model's own derivative
+/// (with its guard on cos θ near ±90°), so the filter linearises exactly the kinematics it integrates.
 pub fn kinematics_jacobian_eta(eta: &Vector6<f64>, nu: &Vector6<f64>) -> SMatrix<f64, 6, 6> {
-    let (phi, theta, psi) = (eta[3], eta[4], eta[5]);
-    let v = nu.fixed_rows::<3>(0).into_owned();
-    let w = nu.fixed_rows::<3>(3).into_owned();
-    let d_r = rotation_zyx_partials(phi, theta, psi);
-    let d_t = t_zyx_partials(phi, theta);
-    let mut out = SMatrix::<f64, 6, 6>::zeros();
-    for (k, d) in d_r.iter().enumerate() {
-        out.fixed_view_mut::<3, 1>(0, 3 + k).copy_from(&(d * v));
-    }
-    for (k, d) in d_t.iter().enumerate() {
-        out.fixed_view_mut::<3, 1>(3, 3 + k).copy_from(&(d * w));
-    }
-    out
+    kinematics::eta_dot_jacobian_eta(&EulerTrig::of(eta), nu)
 }
 
 /// F = ∂f/∂x of the kinematic process model.
@@ -324,31 +267,45 @@ mod tests {
         }
     }
 
-    #[test]
-    fn t_partials_match_finite_differences() {
-        let (phi, theta) = (-0.7, 0.5);
-        let d = t_zyx_partials(phi, theta);
-        let n = [
-            numeric(|a| model::t_zyx(a, theta), phi),
-            numeric(|a| model::t_zyx(phi, a), theta),
-        ];
-        for k in 0..2 {
-            assert!((d[k] - n[k]).amax() < 1e-7, "k={k}: {} vs {}", d[k], n[k]);
-        }
+    /// Central differences of η ↦ J(η) ν.
+    fn numeric_kinematics_jacobian(eta: &Vector6<f64>, nu: &Vector6<f64>) -> SMatrix<f64, 6, 6> {
+        let h = 1e-7;
+        SMatrix::<f64, 6, 6>::from_fn(|r, c| {
+            let (mut ep, mut em) = (*eta, *eta);
+            ep[c] += h;
+            em[c] -= h;
+            (eta_dot(&ep, nu)[r] - eta_dot(&em, nu)[r]) / (2.0 * h)
+        })
     }
 
     #[test]
-    fn t_partials_match_inside_the_gimbal_guard() {
-        // 0.02° from vertical: T is evaluated with the clamped cos θ; its derivative must match.
-        let (phi, theta) = (0.4, std::f64::consts::FRAC_PI_2 - 3.5e-4);
-        let d = t_zyx_partials(phi, theta);
-        let n = numeric(|a| model::t_zyx(phi, a), theta);
-        assert!(
-            (d[1] - n).amax() < 1e-3 * n.amax().max(1.0),
-            "{} vs {}",
-            d[1],
-            n
+    fn kinematics_jacobian_matches_finite_differences() {
+        let nu = Vector6::new(0.4, -0.3, 0.2, 0.5, -0.6, 0.7);
+        let eta = Vector6::new(1.0, 2.0, 3.0, -0.7, 0.5, 2.5);
+        let (d, n) = (
+            kinematics_jacobian_eta(&eta, &nu),
+            numeric_kinematics_jacobian(&eta, &nu),
         );
+        assert!((d - n).amax() < 1e-7, "{d} vs {n}");
+    }
+
+    #[test]
+    fn kinematics_jacobian_matches_inside_the_gimbal_guard() {
+        // 0.02° from vertical: T is evaluated with the clamped cos θ; its derivative must match.
+        let nu = Vector6::new(0.4, -0.3, 0.2, 0.5, -0.6, 0.7);
+        let eta = Vector6::new(
+            0.0,
+            0.0,
+            0.0,
+            0.4,
+            std::f64::consts::FRAC_PI_2 - 3.5e-4,
+            1.0,
+        );
+        let (d, n) = (
+            kinematics_jacobian_eta(&eta, &nu),
+            numeric_kinematics_jacobian(&eta, &nu),
+        );
+        assert!((d - n).amax() < 1e-3 * n.amax().max(1.0), "{d} vs {n}");
     }
 
     #[test]
