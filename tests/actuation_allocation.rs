@@ -131,12 +131,30 @@ fn beyond_the_limits_constrained_beats_pinv_clip_on_a_concrete_wrench() {
     assert!(p.saturated && c.saturated);
 
     // Pseudo-inverse + clip equals the independent SVD pseudo-inverse, clipped.
-    let f_ref = pinv_clip(&p_b(), &tau, &l);
+    let b = p_b();
+    let f_ref = pinv_clip(&b, &tau, &l);
     assert!((p.forces_n - f_ref).amax() < 1e-9);
+    // Only thruster 2 is clipped, so the wrench error is its cut times its column of B:
+    // (51.25 − 39.91) N × ‖b₂‖ ≈ 11.57 N.
+    let f_pinv = pinv_svd(&b) * tau;
+    let clipped: Vec<usize> = (0..8).filter(|&k| f_ref[k] != f_pinv[k]).collect();
+    assert_eq!(clipped, [1]);
+    let e_pinv_expected = (f_pinv[1] - l.max_reverse_n).abs() * b.column(1).norm();
     let e_pinv = (p.achieved_wrench - tau).norm();
+    assert!(
+        (e_pinv - e_pinv_expected).abs() < 1e-9,
+        "pinv+clip error {e_pinv}"
+    );
+    // The constrained error is the optimum's, found by the brute-force enumeration (≈ 4.05 N): less
+    // than half of pseudo-inverse + clip's.
+    let a = allocator(Strategy::Constrained);
+    let f_bf = brute_force(&a, &tau, &l);
     let e_con = (c.achieved_wrench - tau).norm();
-    assert!((e_pinv - 11.5726).abs() < 1e-3, "pinv+clip error {e_pinv}");
-    assert!((e_con - 4.0468).abs() < 1e-3, "constrained error {e_con}");
+    assert!(
+        (e_con - (a.b * f_bf - tau).norm()).abs() < 1e-6,
+        "constrained error {e_con}"
+    );
+    assert!(e_con < 0.5 * e_pinv, "{e_con} vs {e_pinv}");
     assert!(
         (p.achieved_wrench[1] - tau[1]).abs() > 8.0,
         "clipping leaks into sway"
@@ -147,8 +165,6 @@ fn beyond_the_limits_constrained_beats_pinv_clip_on_a_concrete_wrench() {
     );
 
     // And it is the optimum: the brute-force enumeration finds the same wrench and objective.
-    let a = allocator(Strategy::Constrained);
-    let f_bf = brute_force(&a, &tau, &l);
     assert!((c.achieved_wrench - a.b * f_bf).amax() < 1e-6);
     assert!(a.objective(&c.forces_n, &tau) <= a.objective(&f_bf, &tau) * (1.0 + 1e-9));
 }

@@ -224,8 +224,22 @@ fn allocate_constrained_beats_pseudo_inverse_beyond_the_limits() {
             .sqrt()
     };
     let (pinv, constrained) = (error("pseudo_inverse"), error("constrained"));
-    assert!((pinv - 11.5726).abs() < 1e-3, "{pinv}");
-    assert!((constrained - 4.0468).abs() < 1e-3, "{constrained}");
+    // Independently: B from `model params`, its SVD pseudo-inverse, clipped to the published 16 V
+    // limits (+5.25 / −4.07 kgf), gives the pseudo-inverse error (≈ 11.57 N).
+    let rows = matrix(
+        &ok_json(&["model", "params", "--json"])["thruster_matrix"],
+        6,
+        8,
+    );
+    let b = nalgebra::SMatrix::<f64, 6, 8>::from_fn(|r, c| rows[r][c]);
+    let tau = nalgebra::Vector6::new(100.0, 0.0, 0.0, 0.0, 0.0, 12.0);
+    let f = (b.pseudo_inverse(1e-12).unwrap() * tau).map(|f| f.clamp(-4.07 * KGF, 5.25 * KGF));
+    let expected = (b * f - tau).norm();
+    // The committed tables round newtons to 1e-4, hence the tolerance.
+    assert!((pinv - expected).abs() < 1e-3, "{pinv} vs {expected}");
+    // The constrained optimum (checked against brute force in tests/actuation_allocation.rs, ≈ 4.05 N)
+    // does better than half of that.
+    assert!(constrained < 0.5 * pinv, "{constrained} vs {pinv}");
 }
 
 #[test]
