@@ -10,12 +10,12 @@
 //! therefore reads and checks all of stdin before it prints its first line.
 
 use nalgebra::{SMatrix, Vector6};
-use rovctl::actuation::{Actuation, Strategy, N_THRUSTERS, PWM_MAX_US, PWM_MIN_US};
+use rovctl::actuation::{Actuation, Strategy, T200Curves, N_THRUSTERS, PWM_MAX_US, PWM_MIN_US};
 use rovctl::config;
 use rovctl::model::{state, Environment, State, Vehicle};
 use serde_json::{json, Value};
 use std::io::Read;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(clap::Args)]
@@ -325,29 +325,36 @@ fn allocate(args: AllocateArgs) -> ExitCode {
 }
 
 fn pwm(args: PwmArgs) -> ExitCode {
-    let cfg = match config::actuation::load(args.thrusters.as_deref()) {
-        Ok(c) => c,
-        Err(e) => return super::bad_input(e),
-    };
-    let pwm_us = cfg.curves.pwm_us(args.force, args.voltage);
-    if args.json {
-        println!("{}", json!({ "pwm_us": pwm_us }));
-    } else {
-        println!("{pwm_us}");
+    match load_curves(args.thrusters.as_deref()) {
+        Ok(curves) => print_scalar(args.json, "pwm_us", curves.pwm_us(args.force, args.voltage)),
+        Err(code) => code,
     }
-    ExitCode::SUCCESS
 }
 
 fn force(args: ForceArgs) -> ExitCode {
-    let cfg = match config::actuation::load(args.thrusters.as_deref()) {
-        Ok(c) => c,
-        Err(e) => return super::bad_input(e),
-    };
-    let force_n = cfg.curves.force_n(args.pwm, args.voltage);
-    if args.json {
-        println!("{}", json!({ "force_n": force_n }));
+    match load_curves(args.thrusters.as_deref()) {
+        Ok(curves) => print_scalar(args.json, "force_n", curves.force_n(args.pwm, args.voltage)),
+        Err(code) => code,
+    }
+}
+
+/// The T200 curves of a thrusters file (default: the embedded one), or the bad-input exit.
+fn load_curves(thrusters: Option<&Path>) -> Result<T200Curves, ExitCode> {
+    config::actuation::load(thrusters)
+        .map(|cfg| cfg.curves)
+        .map_err(super::bad_input)
+}
+
+/// One number: bare, or as `{"key": value}` with `--json`.
+fn print_scalar<T: std::fmt::Display + serde::Serialize>(
+    json: bool,
+    key: &str,
+    value: T,
+) -> ExitCode {
+    if json {
+        println!("{}", json!({ key: value }));
     } else {
-        println!("{force_n}");
+        println!("{value}");
     }
     ExitCode::SUCCESS
 }
