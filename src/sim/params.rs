@@ -50,6 +50,18 @@ pub enum Allowed {
     OneOf(&'static [f32]),
 }
 
+impl std::fmt::Display for Allowed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Allowed::Range(lo, hi) => write!(f, "the allowed range is [{lo}, {hi}]"),
+            Allowed::OneOf(set) => {
+                let values: Vec<String> = set.iter().map(f32::to_string).collect();
+                write!(f, "the allowed values are {}", values.join(", "))
+            }
+        }
+    }
+}
+
 impl Allowed {
     fn admits(&self, v: f32) -> bool {
         match *self {
@@ -317,7 +329,7 @@ impl ParamTable {
                     return Err(crate::config::ConfigError::new(
                         &cfg.origin,
                         field,
-                        format!("{value} is not allowed ({allowed:?})"),
+                        format!("{value} is refused: {allowed}"),
                     ));
                 }
                 SetOutcome::Unknown => {
@@ -476,6 +488,15 @@ mod tests {
         cfg.persona.params.insert("SCR_ENABLEX".into(), 0.0);
         let e = ParamTable::ardusub(&cfg).unwrap_err();
         assert_eq!(e.field, "persona.params.SCR_ENABLEX");
+        cfg.persona.params.remove("SCR_ENABLEX");
+        cfg.persona.params.insert("RC_OVERRIDE_TIME".into(), 500.0);
+        let e = ParamTable::ardusub(&cfg).unwrap_err();
+        assert_eq!(e.field, "persona.params.RC_OVERRIDE_TIME");
+        assert!(e.message.contains("[-1, 120]"), "{e}");
+        cfg.persona.params.insert("RC_OVERRIDE_TIME".into(), 3.0);
+        cfg.persona.params.insert("MOT_2_DIRECTION".into(), 0.0);
+        let e = ParamTable::ardusub(&cfg).unwrap_err();
+        assert!(e.message.contains("-1, 1"), "{e}");
     }
 
     #[test]
