@@ -88,14 +88,14 @@ fn parameter_set_read_unknown_and_refused() {
     assert!(v.is_some());
 }
 
-#[test]
-fn arm_override_reaches_servo_output_raw_and_strangers_are_ignored() {
-    let plant = serve(sim(), false);
-    let mut c = Client::udp(plant.addr, GCS);
-    for n in 1..=8 {
+/// Over the wire: outputs 1..8 set to functions `first_function`.. + 7, SERVO_OUTPUT_RAW at 50 Hz,
+/// armed; each step must be accepted.
+fn set_up_outputs_and_arm(c: &mut Client, first_function: u16) {
+    for n in 1..=8u16 {
+        let function = f32::from(first_function + n - 1);
         assert_eq!(
-            c.set_param(&format!("SERVO{n}_FUNCTION"), (50 + n) as f32),
-            Some((50 + n) as f32)
+            c.set_param(&format!("SERVO{n}_FUNCTION"), function),
+            Some(function)
         );
     }
     assert_eq!(
@@ -109,6 +109,13 @@ fn arm_override_reaches_servo_output_raw_and_strangers_are_ignored() {
         ),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
+}
+
+#[test]
+fn arm_override_reaches_servo_output_raw_and_strangers_are_ignored() {
+    let plant = serve(sim(), false);
+    let mut c = Client::udp(plant.addr, GCS);
+    set_up_outputs_and_arm(&mut c, 51);
     let (_, hb) = heartbeat(&mut c, 2 * S).unwrap();
     assert!(hb
         .base_mode
@@ -166,23 +173,7 @@ fn passthrough_holds_after_rc_override_time() {
 fn script_outputs_return_to_trim_about_250_ms_after_the_last_override() {
     let plant = serve(sim(), false);
     let mut c = Client::udp(plant.addr, DAEMON);
-    for n in 1..=8 {
-        assert_eq!(
-            c.set_param(&format!("SERVO{n}_FUNCTION"), (93 + n) as f32),
-            Some((93 + n) as f32)
-        );
-    }
-    assert_eq!(
-        c.set_interval(SERVO_OUTPUT_RAW_ID, 20_000.0),
-        Some(MavResult::MAV_RESULT_ACCEPTED)
-    );
-    assert_eq!(
-        c.command(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        ),
-        Some(MavResult::MAV_RESULT_ACCEPTED)
-    );
+    set_up_outputs_and_arm(&mut c, 94);
     let mut last_sent = Instant::now();
     for _ in 0..20 {
         c.send(&override_msg([1700; 8]));

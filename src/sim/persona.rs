@@ -33,6 +33,7 @@ use super::plant::{Knobs, Plant};
 use super::rc::{override_fields, RcInput, N_CHANNELS};
 use super::sensors::Sensors;
 use super::streams::{id, IntervalError, Streams};
+use crate::actuation::{PWM_MAX_US, PWM_MIN_US};
 use crate::config::sim::{PersonaConfig, SimConfig};
 use crate::config::ConfigError;
 use mavlink::dialects::ardupilotmega::*;
@@ -499,9 +500,13 @@ impl Persona {
 
     fn manual_control(&mut self, m: &MANUAL_CONTROL_DATA, now: u64) {
         let gain = self.cfg.joystick_gain;
+        // ArduSub's joystick.cpp: ±1000 on x, y, r → ±400·gain µs; 0..1000 on z → 800·gain µs around 500.
         let rpy_scale = 400.0 * gain / 1000.0;
         let throttle_scale = 800.0 * gain / 1000.0;
-        let pwm = |v: f64| v.round().clamp(1100.0, 1900.0) as u16;
+        let pwm = |v: f64| {
+            v.round()
+                .clamp(f64::from(PWM_MIN_US), f64::from(PWM_MAX_US)) as u16
+        };
         let centre = BOOT_CENTRE_US as f64;
         let fields: [(usize, u16); 11] = [
             (1, BOOT_CENTRE_US),                                      // pitch (no trim)
