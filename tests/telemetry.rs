@@ -1,5 +1,8 @@
 //! Telemetry recorders: `.tlog` frames read back and parsed by the mavlink crate, rotation and the size cap,
-//! CSV rows read back, and a full queue dropping records instead of blocking the caller.
+//! CSV rows read back, a full queue dropping records instead of blocking the caller, and recording without
+//! a heap allocation on the caller's thread (the control loop).
+
+mod alloc_support;
 
 use std::fs;
 use std::io::Read;
@@ -83,6 +86,37 @@ fn read_all(path: &Path) -> Vec<rovctl::telemetry::TlogEntry> {
         .unwrap()
         .collect::<Result<Vec<_>, _>>()
         .unwrap()
+}
+
+#[test]
+fn recording_does_not_allocate_on_the_callers_thread() {
+    // The writer thread may allocate (file buffers); the control loop that records must not.
+    let dir = test_dir("no-alloc");
+    let tlog = TlogRecorder::create(dir.join("run.tlog"), &RecorderSettings::default()).unwrap();
+    let csv = CsvRecorder::create(
+        dir.join("run.csv"),
+        ["t_s", "z_m", "pwm_us"],
+        &RecorderSettings::default(),
+    )
+    .unwrap();
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 191,
+        sequence: 0,
+    };
+    let mut raw = MAVLinkV2MessageRaw::new();
+    raw.serialize_message(header, &rc_override(1600));
+    let ((), allocations) = alloc_support::allocations_in(|| {
+        for k in 0..500u32 {
+            let t_us = 1_000_000 + 50_000 * u64::from(k);
+            assert!(tlog.record_message(t_us, header, &attitude(k)));
+            assert!(tlog.record_frame(t_us, raw.raw_bytes()));
+            assert!(csv.record([f64::from(k) * 0.05, 1.0, 1600.0]));
+        }
+    });
+    assert_eq!(allocations, 0, "heap allocations while recording");
+    assert_eq!(tlog.finish().unwrap().written, 1000);
+    assert_eq!(csv.finish().unwrap().written, 500);
 }
 
 #[test]
