@@ -331,6 +331,52 @@ fn dvl_reports_body_frame_displacement_and_altitude() {
 }
 
 #[test]
+fn each_pilot_axis_moves_the_vehicle_its_way_through_the_mixer_thrusters_and_physics() {
+    // ArduSub's convention for the pilot channels (RCMAP defaults: 1 pitch, 2 roll, 3 throttle, 4 yaw,
+    // 5 forward, 6 lateral): a stick above 1500 asks for nose up, starboard down, up, clockwise,
+    // forward, starboard. Through the Vectored_6DOF factors, thrusters.toml's directions, the T200
+    // tables and the Fossen model, each must start that motion in the body frame: q > 0, p > 0, w < 0
+    // (z down), r > 0, u > 0, v > 0, and be the largest rate of its kind.
+    let cases: [(usize, usize, f64); 6] = [
+        (1, 4, 1.0),
+        (2, 3, 1.0),
+        (3, 2, -1.0),
+        (4, 5, 1.0),
+        (5, 0, 1.0),
+        (6, 1, 1.0),
+    ];
+    for (channel, axis, sign) in cases {
+        let mut s = sim_with_vehicle(neutral_set_a(), |c| {
+            c.start.depth_m = 5.0;
+            c.environment.seabed_depth_m = 200.0;
+            c.persona.params.insert("SIM_BATT_VOLT".into(), 16.0);
+        });
+        assert_eq!(
+            arm(&mut s, true),
+            Some(mavlink::dialects::ardupilotmega::MavResult::MAV_RESULT_ACCEPTED)
+        );
+        let mut pwm = [1500u16; 8];
+        pwm[channel - 1] = 1600;
+        s.handle(&GCS, &override_msg(pwm));
+        s.run_for(0.3);
+        let nu = model::nu(s.plant().state());
+        assert!(
+            sign * nu[axis] > 0.0,
+            "channel {channel}: ν[{axis}] = {} has the wrong sign ({nu})",
+            nu[axis]
+        );
+        let kind = if axis < 3 { 0..3 } else { 3..6 };
+        for other in kind.filter(|&k| k != axis) {
+            assert!(
+                nu[other].abs() < nu[axis].abs(),
+                "channel {channel}: ν[{other}] = {} beats ν[{axis}] ({nu})",
+                nu[other]
+            );
+        }
+    }
+}
+
+#[test]
 fn dvl_sees_the_velocity_of_its_transducer_not_of_the_co() {
     // No restoring moment (W = B, r_B = r_G = 0) and no roll damping: a roll rate p about the principal
     // x axis through the CO stays constant and the CO does not move (ω × Iω = 0, no linear momentum).
