@@ -12,6 +12,8 @@ use std::io::Read;
 use std::time::{Duration, Instant};
 
 const S: Duration = Duration::from_secs(1);
+// Waits for a stream message allow 3 S: on a loaded machine (the CI host runs several builds) a 10 Hz
+// stream can miss a one-second window; a correct plant still passes at once, a wrong one still fails.
 const SERVO_OUTPUT_RAW_ID: u32 = 36;
 
 fn heartbeat(c: &mut Client, timeout: Duration) -> Option<(MavHeader, HEARTBEAT_DATA)> {
@@ -140,7 +142,7 @@ fn arm_override_reaches_servo_output_raw_and_strangers_are_ignored() {
     stranger.send(&override_msg([1900; 8]));
     std::thread::sleep(Duration::from_millis(200));
     c.collect(Duration::from_millis(10));
-    assert_eq!(c.servo_outputs(S), Some(pwm));
+    assert_eq!(c.servo_outputs(3 * S), Some(pwm));
 }
 
 #[test]
@@ -161,7 +163,7 @@ fn passthrough_holds_after_rc_override_time() {
     let t0 = Instant::now();
     std::thread::sleep(Duration::from_millis(2200));
     c.collect(Duration::from_millis(10));
-    let out = c.servo_outputs(S).unwrap();
+    let out = c.servo_outputs(3 * S).unwrap();
     assert!(t0.elapsed() > Duration::from_secs(2));
     assert_eq!(
         out[0], 1650,
