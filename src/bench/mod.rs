@@ -1,1 +1,3 @@
 //! `bench`: see the architecture table in README.md. (Being written.)
+
+pub mod mpc;

@@ -1,4 +1,167 @@
-//! Configuration for the MPC: raw TOML structs and their validation. (Being written.)
+//! Configuration for the MPC: `config/mpc.toml` → [`MpcSettings`].
+//!
+//! The raw struct mirrors the file (`deny_unknown_fields`: a typo is an error); `resolve` checks
+//! every value with [`MpcSettings::validate`] and reports the offending field with the file it
+//! came from.
+
+use std::path::Path;
+
+use nalgebra::Vector6;
+use serde::Deserialize;
+
+use super::{ConfigError, Document, Origin};
+use crate::control::mpc::{MpcSettings, ObserverSettings, SolverSettings, Variant};
+use crate::model::Integrator;
 
 /// Shipped `config/` documents of this area, embedded in the binary.
-pub const BUILTIN: &[(&str, &str)] = &[];
+pub const BUILTIN: &[(&str, &str)] = &[("mpc.toml", include_str!("../../config/mpc.toml"))];
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMpc {
+    horizon: usize,
+    dt_s: f64,
+    integrator: Integrator,
+    variant: Variant,
+    weights: RawWeights,
+    limits: RawLimits,
+    terminal: RawTerminal,
+    observer: RawObserver,
+    deadline: RawDeadline,
+    solver: RawSolver,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWeights {
+    pose: [f64; 6],
+    velocity: [f64; 6],
+    thrust: f64,
+    thrust_rate: f64,
+    terminal_scale: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLimits {
+    thrust_rate_enabled: bool,
+    thrust_rate_n_per_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTerminal {
+    dare_max_iter: usize,
+    dare_tol: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawObserver {
+    enabled: bool,
+    gain: [f64; 6],
+    max_wrench: [f64; 6],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDeadline {
+    time_budget_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSolver {
+    tol_gap_abs: f64,
+    tol_gap_rel: f64,
+    tol_feas: f64,
+    max_iter: u32,
+    iterative_refinement: bool,
+    static_regularization_constant: f64,
+    equilibrate: bool,
+    accept_almost_solved: bool,
+}
+
+/// Loads `path`, or the embedded `mpc.toml` when `None`.
+pub fn load(path: Option<&Path>) -> Result<MpcSettings, ConfigError> {
+    let doc = Document::load(path, "mpc.toml")?;
+    let raw: RawMpc = doc.parse()?;
+    resolve(raw, &doc.origin)
+}
+
+fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
+    let s = MpcSettings {
+        horizon: raw.horizon,
+        dt_s: raw.dt_s,
+        integrator: raw.integrator,
+        variant: raw.variant,
+        q_pose: Vector6::from(raw.weights.pose),
+        q_velocity: Vector6::from(raw.weights.velocity),
+        r_thrust: raw.weights.thrust,
+        r_thrust_rate: raw.weights.thrust_rate,
+        terminal_scale: raw.weights.terminal_scale,
+        thrust_rate_limit_n_per_s: raw
+            .limits
+            .thrust_rate_enabled
+            .then_some(raw.limits.thrust_rate_n_per_s),
+        dare_max_iter: raw.terminal.dare_max_iter,
+        dare_tol: raw.terminal.dare_tol,
+        observer: ObserverSettings {
+            enabled: raw.observer.enabled,
+            gain: Vector6::from(raw.observer.gain),
+            max_wrench: Vector6::from(raw.observer.max_wrench),
+        },
+        time_budget_s: raw.deadline.time_budget_s,
+        solver: SolverSettings {
+            tol_gap_abs: raw.solver.tol_gap_abs,
+            tol_gap_rel: raw.solver.tol_gap_rel,
+            tol_feas: raw.solver.tol_feas,
+            max_iter: raw.solver.max_iter,
+            iterative_refinement: raw.solver.iterative_refinement,
+            static_regularization_constant: raw.solver.static_regularization_constant,
+            equilibrate: raw.solver.equilibrate,
+            accept_almost_solved: raw.solver.accept_almost_solved,
+        },
+    };
+    s.validate()
+        .map_err(|e| ConfigError::new(origin, e.field, e.message))?;
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_file_equals_the_code_defaults() {
+        assert_eq!(
+            load(None).expect("shipped mpc.toml"),
+            MpcSettings::default()
+        );
+    }
+
+    #[test]
+    fn bad_value_names_field_and_range() {
+        let text = include_str!("../../config/mpc.toml").replace("dt_s = 0.05", "dt_s = -1.0");
+        let dir = std::env::temp_dir().join(format!("rovctl-mpc-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let path = dir.join("mpc.toml");
+        std::fs::write(&path, text).expect("write");
+        let err = load(Some(&path)).expect_err("negative dt");
+        assert_eq!(err.field, "dt_s");
+        assert!(err.message.contains("[0.005, 1]"), "{}", err.message);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn unknown_field_is_an_error() {
+        let text = format!("{}\nhorizn = 3\n", include_str!("../../config/mpc.toml"));
+        let dir = std::env::temp_dir().join(format!("rovctl-mpc-cfg2-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let path = dir.join("mpc.toml");
+        std::fs::write(&path, text).expect("write");
+        let err = load(Some(&path)).expect_err("typo");
+        assert!(err.message.contains("horizn"), "{}", err.message);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

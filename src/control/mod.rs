@@ -3,6 +3,8 @@
 //! feasible thruster forces); both then go through the one actuation chain.
 //! (API contract: shared types here; `reference`, `pid`, `mpc` being written.)
 
+pub mod mpc;
+
 use nalgebra::Vector6;
 
 use crate::actuation::Vector8;

@@ -1,0 +1,1 @@
+//! MPC cycle-time benchmark and QP export (`rovctl bench mpc`). (Being written.)

@@ -1,0 +1,785 @@
+//! Linear-time-varying MPC with real-time iteration (the design note's section 11, done properly).
+//!
+//! Each call of [`Mpc::step`] (once per Δt):
+//!
+//! 1. **Disturbance estimate** (offset-free action). The one-step prediction error of the body
+//!    velocity explains an unmodelled wrench: with ν̂ the new estimate and ν_pred the model's
+//!    prediction from last cycle's estimate and the forces actually applied,
+//!    `d̂ ← sat(d̂ + ℓ ∘ M (ν̂ − ν_pred) / Δt)`  (ℓ ∈ (0, 1] per DOF, |d̂| bounded). It works because
+//!    ∂ν⁺/∂τ ≈ Δt M⁻¹; at a steady state the prediction error is zero, so the model with d̂ reproduces
+//!    the plant and the optimum is the reference itself (no offset from a current or a buoyancy error).
+//!    d̂ enters the prediction model as a constant external wrench: x_{k+1} = F(x_k, B u_k; τ_ext = d̂).
+//! 2. **Linearisation along the shifted previous solution.** The nominal inputs ū_k are last
+//!    solution's u_{k+1} (the last one repeated; on the first cycle the trim forces that hold the
+//!    present attitude, so the vehicle is predicted to stay where it is). The nominal states are the
+//!    model rolled out from x̂ under ū: x̄₀ = x̂, x̄_{k+1} = F(x̄_k, ū_k). Along it
+//!    (A_k, B_k) = `Vehicle::discrete_jacobians` (exact for RK4 or Euler) and the affine residual
+//!    c_k = x̄_{k+1} − A_k x̄_k − B_k ū_k, so x_{k+1} ≈ A_k x_k + B_k u_k + c_k is exact on the
+//!    nominal trajectory.
+//! 3. **One QP** (see [`qp`]) with the thruster forces (or the wrench) as inputs, solved once by
+//!    clarabel on a problem whose sparsity was fixed at start-up. Yaw references are unwrapped
+//!    onto the nominal yaw (within π of it), so the cost never asks for the long way round.
+//!    R weighs each input's distance from the holding input ū^s_k, the minimum-norm forces that
+//!    hold the reference against g(η), drag, d̂ and the reference's acceleration; this keeps the
+//!    reference itself an optimum (R ≈ extra power, no trade-off against a steady-state offset).
+//! 4. **Deadline and fallback.** A solve that is not `Solved` (or `AlmostSolved`, if accepted), is
+//!    late (clarabel's `time_limit` = the budget) or non-finite is discarded; the previous solution
+//!    shifted by its age is used while it lasts (age ≤ N − 1), clipped to the present limits;
+//!    after that the caller must use its fallback controller (PID). Every event is counted in
+//!    [`MpcStats`]; nothing non-finite is ever returned.
+//!
+//! Terminal weight: P from the DARE of the hover linearisation ([`riccati`]), rotated each cycle to
+//! the terminal reference yaw (the hover model is yaw-invariant in heading-frame coordinates).
+
+mod qp;
+mod riccati;
+mod settings;
+mod structure;
+
+use std::path::Path;
+
+use nalgebra::{DMatrix, Vector6};
+
+use crate::actuation::{Matrix6x8, Matrix8x6, ThrustLimits, Vector8};
+use crate::control::{ControlOutput, RefPoint};
+use crate::model::{self, Environment, Matrix12, State, Vehicle};
+
+pub use qp::{QpReport, QpStatus};
+pub use riccati::{DareError, DareSolution};
+pub use settings::{MpcSettings, ObserverSettings, SettingsError, SolverSettings, Variant};
+
+use qp::{LtvQp, QpCost, QpData, QpShape, NX};
+
+/// Why a fresh solution could not be used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailReason {
+    /// Non-finite state estimate, reference or limits, or a reference shorter than N + 1.
+    BadInput,
+    /// The model produced a non-finite nominal trajectory or Jacobian.
+    NonFiniteLinearisation,
+    /// clarabel stopped without a usable solution (status given).
+    NotConverged(QpStatus),
+    /// The solve exceeded the time budget.
+    Late,
+    /// The solution contained non-finite values.
+    NonFiniteSolution,
+}
+
+/// What the caller should apply this cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MpcCommand {
+    /// This cycle's solution.
+    Fresh(ControlOutput),
+    /// The last good solution, `age` cycles old, because this cycle's solve failed.
+    Shifted {
+        output: ControlOutput,
+        age: usize,
+        reason: FailReason,
+    },
+    /// No valid solution: use the fallback controller (PID) this cycle.
+    Fallback(FailReason),
+}
+
+/// One cycle's result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcOutcome {
+    pub command: MpcCommand,
+    /// The QP solve of this cycle (status `NotRun` when it was skipped).
+    pub report: QpReport,
+}
+
+impl MpcOutcome {
+    /// The output to apply, or `None` when the caller must fall back.
+    pub fn output(&self) -> Option<&ControlOutput> {
+        match &self.command {
+            MpcCommand::Fresh(o) | MpcCommand::Shifted { output: o, .. } => Some(o),
+            MpcCommand::Fallback(_) => None,
+        }
+    }
+}
+
+/// Event counters since start-up.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct MpcStats {
+    pub cycles: u64,
+    pub fresh: u64,
+    /// Cycles served from the shifted previous solution.
+    pub shifted: u64,
+    /// Cycles with no valid solution (the caller fell back).
+    pub fallbacks: u64,
+    /// Solves that ended without a usable solution (max_iter, numerical error, infeasible…).
+    pub not_converged: u64,
+    /// Solves over the time budget.
+    pub late: u64,
+    /// Non-finite linearisations or solutions.
+    pub non_finite: u64,
+    pub bad_input: u64,
+    /// Cycles in which the disturbance estimate hit its bound.
+    pub observer_saturated: u64,
+    /// Jacobian entries outside the structural pattern (dropped); zero unless the pattern is wrong.
+    pub pattern_misses: u64,
+}
+
+/// Errors of [`Mpc::new`].
+#[derive(Debug, thiserror::Error)]
+pub enum MpcError {
+    #[error("MPC settings: {0}")]
+    Settings(#[from] SettingsError),
+    #[error("MPC terminal weight: {0}")]
+    Dare(#[from] DareError),
+    #[error("{0}")]
+    Qp(#[from] qp::QpBuildError),
+    #[error("thruster matrix B B^T is singular: the thrusters cannot produce every wrench")]
+    RankDeficient,
+    #[error("the model gives a non-finite hover linearisation")]
+    NonFiniteModel,
+}
+
+/// The QP of the last cycle, unscaled, with clarabel's primal-dual solution: for independent
+/// checks (KKT residuals) and export.
+#[derive(Debug, Clone, Copy)]
+pub struct QpView<'a> {
+    pub p_upper: &'a clarabel::algebra::CscMatrix<f64>,
+    pub q: &'a [f64],
+    pub a: &'a clarabel::algebra::CscMatrix<f64>,
+    pub b: &'a [f64],
+    /// Number of equality rows (zero cone) at the top of A; the rest are inequalities (s ≥ 0).
+    pub n_eq: usize,
+    pub x: &'a [f64],
+    pub z: &'a [f64],
+    pub s: &'a [f64],
+}
+
+/// The real-time-iteration MPC. All buffers are sized at construction; `step` does not allocate.
+pub struct Mpc {
+    settings: MpcSettings,
+    vehicle: Vehicle,
+    b_thr: Matrix6x8,
+    b_pinv: Matrix8x6,
+    /// Shape w of the conservative wrench box: |τ_i| ≤ f_sym·w_i keeps B⁺τ within ±f_sym.
+    wrench_box: Vector6<f64>,
+    nu: usize,
+    qp: LtvQp,
+    dare: DareSolution,
+    // per-cycle buffers
+    x_bar: Vec<State>,
+    u_bar: Vec<f64>,
+    a_k: Vec<Matrix12>,
+    b_k: Vec<f64>,
+    c_k: Vec<State>,
+    x_ref: Vec<State>,
+    u_ref: Vec<f64>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    du: Vec<f64>,
+    u_prev_in: Vec<f64>,
+    // last good solution and its age in cycles
+    u_sol: Vec<f64>,
+    x_sol: Vec<State>,
+    sol_age: Option<usize>,
+    // disturbance observer
+    d_hat: Vector6<f64>,
+    last_x_hat: Option<State>,
+    stats: MpcStats,
+}
+
+impl Mpc {
+    /// Builds the controller: validates the settings, finds the Jacobians' structural pattern,
+    /// solves the DARE at hover, lays out the QP and creates clarabel's solver on the hover problem.
+    pub fn new(
+        vehicle: &Vehicle,
+        b_thr: &Matrix6x8,
+        settings: MpcSettings,
+    ) -> Result<Self, MpcError> {
+        settings.validate()?;
+        let n = settings.horizon;
+        let nu = match settings.variant {
+            settings::Variant::Thrusters => 8,
+            settings::Variant::Wrench => 6,
+        };
+        let bbt = b_thr * b_thr.transpose();
+        let bbt_inv = bbt.try_inverse().ok_or(MpcError::RankDeficient)?;
+        let b_pinv: Matrix8x6 = b_thr.transpose() * bbt_inv;
+        let wrench_box = conservative_box_shape(&b_pinv);
+
+        // Hover: level at the origin, at rest, holding against g(η) with the minimum-norm forces.
+        let env = Environment::default();
+        let x_h = State::zeros();
+        let f0 = vehicle.xdot(&x_h, &Vector6::zeros(), &env);
+        let tau_h: Vector6<f64> = -(vehicle.m * f0.fixed_rows::<6>(0));
+        let (a_h, btau_h) =
+            vehicle.discrete_jacobians(&x_h, &tau_h, &env, settings.dt_s, settings.integrator);
+        let x_h_next = vehicle.step(&x_h, &tau_h, &env, settings.dt_s, settings.integrator);
+        if a_h.iter().chain(btau_h.iter()).any(|v| !v.is_finite()) {
+            return Err(MpcError::NonFiniteModel);
+        }
+        let b_in_h: DMatrix<f64> = match settings.variant {
+            settings::Variant::Thrusters => {
+                let b = btau_h * b_thr;
+                DMatrix::from_column_slice(NX, 8, b.as_slice())
+            }
+            settings::Variant::Wrench => DMatrix::from_column_slice(NX, 6, btau_h.as_slice()),
+        };
+        let (r, r_delta) = match settings.variant {
+            settings::Variant::Thrusters => (
+                DMatrix::identity(8, 8) * settings.r_thrust,
+                DMatrix::identity(8, 8) * settings.r_thrust_rate,
+            ),
+            settings::Variant::Wrench => {
+                // power proxy of the minimum-norm allocation: ‖B⁺τ‖²_R = τᵀ r (BBᵀ)⁻¹ τ
+                let w = DMatrix::from_column_slice(6, 6, bbt_inv.as_slice());
+                (&w * settings.r_thrust, &w * settings.r_thrust_rate)
+            }
+        };
+        let mut q_diag = State::zeros();
+        q_diag
+            .fixed_rows_mut::<6>(0)
+            .copy_from(&settings.q_velocity);
+        q_diag.fixed_rows_mut::<6>(6).copy_from(&settings.q_pose);
+        let q_mat = Matrix12::from_diagonal(&q_diag);
+        let dare = riccati::solve_dare(
+            &a_h,
+            &b_in_h,
+            &q_mat,
+            &r,
+            settings.dare_max_iter,
+            settings.dare_tol,
+        )?;
+
+        let (a_mask, b_mask) = structure::structural_masks(
+            vehicle,
+            b_thr,
+            settings.variant,
+            settings.dt_s,
+            settings.integrator,
+        );
+        let shape = QpShape {
+            horizon: n,
+            nu,
+            rate_rows: settings.thrust_rate_limit_n_per_s.is_some(),
+            a_mask,
+            b_mask,
+        };
+        let cost = QpCost {
+            q_diag,
+            p_terminal: dare.p * settings.terminal_scale,
+            r,
+            r_delta,
+        };
+        let mut data = QpData::new(shape, cost);
+
+        // Fill a representative (hover) problem so clarabel's equilibration sees real numbers.
+        let u_h: Vec<f64> = match settings.variant {
+            settings::Variant::Thrusters => (b_pinv * tau_h).as_slice().to_vec(),
+            settings::Variant::Wrench => tau_h.as_slice().to_vec(),
+        };
+        let c_h = x_h_next - a_h * x_h - btau_h * tau_h;
+        for k in 0..n {
+            data.set_stage(k, &a_h, b_in_h.as_slice(), &c_h, &x_h);
+        }
+        let (lo, hi): (Vec<f64>, Vec<f64>) = match settings.variant {
+            settings::Variant::Thrusters => (vec![-40.0; nu], vec![50.0; nu]),
+            settings::Variant::Wrench => (
+                wrench_box.iter().map(|w| -40.0 * w).collect(),
+                wrench_box.iter().map(|w| 40.0 * w).collect(),
+            ),
+        };
+        let du = vec![settings.thrust_rate_limit_n_per_s.unwrap_or(1e3) * settings.dt_s; nu];
+        data.set_bounds(&lo, &hi, &du, &u_h);
+        let x_ref = vec![State::zeros(); n + 1];
+        let u_ref: Vec<f64> = (0..n).flat_map(|_| u_h.iter().copied()).collect();
+        data.set_tracking(&x_ref, &u_ref, &u_h);
+
+        let clarabel = qp::clarabel_settings(&settings.solver, settings.time_budget_s);
+        let qp = LtvQp::new(data, clarabel)?;
+
+        Ok(Self {
+            vehicle: vehicle.clone(),
+            b_thr: *b_thr,
+            b_pinv,
+            wrench_box,
+            nu,
+            qp,
+            dare,
+            x_bar: vec![State::zeros(); n + 1],
+            u_bar: vec![0.0; n * nu],
+            a_k: vec![Matrix12::zeros(); n],
+            b_k: vec![0.0; n * NX * nu],
+            c_k: vec![State::zeros(); n],
+            x_ref,
+            u_ref,
+            lo,
+            hi,
+            du,
+            u_prev_in: vec![0.0; nu],
+            u_sol: vec![0.0; n * nu],
+            x_sol: vec![State::zeros(); n + 1],
+            sol_age: None,
+            d_hat: Vector6::zeros(),
+            last_x_hat: None,
+            stats: MpcStats::default(),
+            settings,
+        })
+    }
+
+    /// One control cycle. `x_hat`: state estimate; `reference`: N + 1 samples r₀..r_N at Δt
+    /// spacing (r₀ = now); `limits`: T200 limits at the present voltage; `u_prev`: the thruster
+    /// forces applied over the last period (whatever controller produced them).
+    pub fn step(
+        &mut self,
+        x_hat: &State,
+        reference: &[RefPoint],
+        limits: &ThrustLimits,
+        u_prev: &Vector8,
+    ) -> MpcOutcome {
+        self.stats.cycles += 1;
+        if let Some(age) = self.sol_age.as_mut() {
+            *age += 1;
+        }
+        if !self.inputs_ok(x_hat, reference, limits, u_prev) {
+            self.stats.bad_input += 1;
+            self.last_x_hat = None;
+            self.sol_age = None;
+            self.stats.fallbacks += 1;
+            return MpcOutcome {
+                command: MpcCommand::Fallback(FailReason::BadInput),
+                report: not_run(),
+            };
+        }
+        self.update_observer(x_hat, u_prev);
+        self.last_x_hat = Some(*x_hat);
+        self.set_limits(limits, u_prev);
+        self.nominal_inputs(x_hat);
+        if !self.linearise(x_hat) {
+            self.stats.non_finite += 1;
+            return self.recover(FailReason::NonFiniteLinearisation, not_run());
+        }
+        self.references(reference);
+
+        let n = self.settings.horizon;
+        let nb = NX * self.nu;
+        let mut misses = 0;
+        for k in 0..n {
+            misses += self.qp.data.set_stage(
+                k,
+                &self.a_k[k],
+                &self.b_k[k * nb..(k + 1) * nb],
+                &self.c_k[k],
+                x_hat,
+            );
+        }
+        self.stats.pattern_misses += misses as u64;
+        self.qp
+            .data
+            .set_bounds(&self.lo, &self.hi, &self.du, &self.u_prev_in);
+        self.qp.data.set_terminal_yaw(self.x_ref[n][11]);
+        self.qp.mark_p_changed();
+        self.qp
+            .data
+            .set_tracking(&self.x_ref, &self.u_ref, &self.u_prev_in);
+
+        let report = self.qp.solve();
+        let accepted = report.status == QpStatus::Solved
+            || (report.status == QpStatus::AlmostSolved
+                && self.settings.solver.accept_almost_solved);
+        let late =
+            report.status == QpStatus::MaxTime || report.solve_time_s > self.settings.time_budget_s;
+        if late {
+            self.stats.late += 1;
+            return self.recover(FailReason::Late, report);
+        }
+        if !accepted {
+            self.stats.not_converged += 1;
+            return self.recover(FailReason::NotConverged(report.status), report);
+        }
+        let z = self.qp.primal();
+        if z.iter().any(|v| !v.is_finite()) {
+            self.stats.non_finite += 1;
+            return self.recover(FailReason::NonFiniteSolution, report);
+        }
+        // store the solution (u_k and x_k) for the shift
+        for k in 0..n {
+            let ui = self.qp.data.u_index(k);
+            self.u_sol[k * self.nu..(k + 1) * self.nu].copy_from_slice(&z[ui..ui + self.nu]);
+            let xi = self.qp.data.x_index(k + 1);
+            self.x_sol[k + 1] = State::from_column_slice(&z[xi..xi + NX]);
+        }
+        self.x_sol[0] = *x_hat;
+        self.sol_age = Some(0);
+        match self.output_from_stored(0) {
+            Some(out) => {
+                self.stats.fresh += 1;
+                MpcOutcome {
+                    command: MpcCommand::Fresh(out),
+                    report,
+                }
+            }
+            None => {
+                self.stats.non_finite += 1;
+                self.recover(FailReason::NonFiniteSolution, report)
+            }
+        }
+    }
+
+    /// Forgets the stored solution and the disturbance estimate (e.g. after a mode change).
+    pub fn reset(&mut self) {
+        self.sol_age = None;
+        self.last_x_hat = None;
+        self.d_hat = Vector6::zeros();
+    }
+
+    pub fn stats(&self) -> &MpcStats {
+        &self.stats
+    }
+    pub fn settings(&self) -> &MpcSettings {
+        &self.settings
+    }
+    /// Disturbance wrench estimate d̂ (body frame, N and N m).
+    pub fn disturbance_estimate(&self) -> &Vector6<f64> {
+        &self.d_hat
+    }
+    /// The DARE solution at hover (terminal weight before scaling and rotation).
+    pub fn dare(&self) -> &DareSolution {
+        &self.dare
+    }
+    /// Predicted states x₀..x_N of the last good solution (a forecast, never a command).
+    pub fn predicted_states(&self) -> &[State] {
+        &self.x_sol
+    }
+    /// Inputs u₀..u_{N−1} of the last good solution, stage-major (nu = 8 or 6 per stage).
+    pub fn predicted_inputs(&self) -> &[f64] {
+        &self.u_sol
+    }
+    /// Number of QP variables, rows and non-zeros of (P, A): the problem size.
+    pub fn qp_size(&self) -> (usize, usize, usize, usize) {
+        let d = &self.qp.data;
+        (d.a.n, d.a.m, d.p.nzval.len(), d.a.nzval.len())
+    }
+
+    /// The last cycle's QP and solution.
+    pub fn qp_view(&self) -> QpView<'_> {
+        let d = &self.qp.data;
+        QpView {
+            p_upper: &d.p,
+            q: &d.q,
+            a: &d.a,
+            b: &d.b,
+            n_eq: NX * self.settings.horizon,
+            x: self.qp.primal(),
+            z: self.qp.dual(),
+            s: self.qp.slack(),
+        }
+    }
+
+    /// Writes the last cycle's QP with clarabel's own JSON writer.
+    pub fn save_qp_json(&self, path: &Path) -> std::io::Result<()> {
+        self.qp.save_json(path)
+    }
+
+    /// Changes the real-time guards at run time: clarabel's iteration cap and the time budget.
+    /// Allocates (clarabel copies its settings): call between cycles, not inside one. Returns
+    /// false (and changes nothing) for values the settings would reject.
+    pub fn set_guards(&mut self, max_iter: u32, time_budget_s: f64) -> bool {
+        if max_iter == 0 || !(time_budget_s > 0.0 && time_budget_s.is_finite()) {
+            return false;
+        }
+        let ok = self.qp.set_guards(max_iter, time_budget_s);
+        if ok {
+            self.settings.solver.max_iter = max_iter;
+            self.settings.time_budget_s = time_budget_s;
+        }
+        ok
+    }
+
+    // ---- the cycle, piece by piece ----
+
+    fn inputs_ok(
+        &self,
+        x_hat: &State,
+        reference: &[RefPoint],
+        limits: &ThrustLimits,
+        u_prev: &Vector8,
+    ) -> bool {
+        let n = self.settings.horizon;
+        reference.len() > n
+            && x_hat.iter().all(|v| v.is_finite())
+            && u_prev.iter().all(|v| v.is_finite())
+            && reference[..=n]
+                .iter()
+                .all(|r| r.eta.iter().chain(r.nu.iter()).all(|v| v.is_finite()))
+            && limits.max_forward_n.is_finite()
+            && limits.max_reverse_n.is_finite()
+            && limits.max_forward_n > 0.0
+            && limits.max_reverse_n < 0.0
+    }
+
+    fn env(&self) -> Environment {
+        Environment {
+            nu_c: Vector6::zeros(),
+            tau_ext: self.d_hat,
+        }
+    }
+
+    /// d̂ ← sat(d̂ + ℓ ∘ M (ν̂ − ν_pred) / Δt).
+    fn update_observer(&mut self, x_hat: &State, u_prev: &Vector8) {
+        let obs = self.settings.observer;
+        if !obs.enabled {
+            self.d_hat = Vector6::zeros();
+            return;
+        }
+        let Some(prev) = self.last_x_hat else {
+            return;
+        };
+        let tau = self.b_thr * u_prev;
+        let dt = self.settings.dt_s;
+        let pred = self
+            .vehicle
+            .step(&prev, &tau, &self.env(), dt, self.settings.integrator);
+        let e = model::nu(x_hat) - model::nu(&pred);
+        let innovation = self.vehicle.m * e / dt;
+        let mut saturated = false;
+        for i in 0..6 {
+            let d = self.d_hat[i] + obs.gain[i] * innovation[i];
+            let bound = obs.max_wrench[i];
+            let clipped = d.clamp(-bound, bound);
+            saturated |= clipped != d;
+            self.d_hat[i] = if clipped.is_finite() { clipped } else { 0.0 };
+        }
+        if saturated {
+            self.stats.observer_saturated += 1;
+        }
+    }
+
+    /// Box limits, rate limits and u₋₁ in input space.
+    fn set_limits(&mut self, limits: &ThrustLimits, u_prev: &Vector8) {
+        let du_n = self.settings.thrust_rate_limit_n_per_s.unwrap_or(0.0) * self.settings.dt_s;
+        match self.settings.variant {
+            settings::Variant::Thrusters => {
+                for i in 0..8 {
+                    self.lo[i] = limits.max_reverse_n;
+                    self.hi[i] = limits.max_forward_n;
+                    self.du[i] = du_n;
+                    // u_prev outside the present box (voltage sag, another controller) would make
+                    // box ∩ rate empty; the rate limit is taken from its projection onto the box.
+                    self.u_prev_in[i] = u_prev[i].clamp(limits.max_reverse_n, limits.max_forward_n);
+                }
+            }
+            settings::Variant::Wrench => {
+                let f_sym = limits.max_forward_n.min(-limits.max_reverse_n);
+                let tau_prev = self.b_thr * u_prev;
+                for i in 0..6 {
+                    let t = f_sym * self.wrench_box[i];
+                    self.lo[i] = -t;
+                    self.hi[i] = t;
+                    self.du[i] = du_n * self.wrench_box[i];
+                    self.u_prev_in[i] = tau_prev[i].clamp(-t, t);
+                }
+            }
+        }
+    }
+
+    fn tau_of(&self, u: &[f64]) -> Vector6<f64> {
+        match self.settings.variant {
+            settings::Variant::Thrusters => self.b_thr * Vector8::from_column_slice(&u[..8]),
+            settings::Variant::Wrench => Vector6::from_column_slice(&u[..6]),
+        }
+    }
+
+    /// τ with which the model at x has ν̇ = `nu_dot`: τ = M (ν̇ − f_ν(x, 0)).
+    fn holding_wrench(&self, x: &State, nu_dot: &Vector6<f64>) -> Vector6<f64> {
+        let f0 = self.vehicle.xdot(x, &Vector6::zeros(), &self.env());
+        self.vehicle.m * (nu_dot - f0.fixed_rows::<6>(0))
+    }
+
+    fn write_input_of_wrench(&mut self, buf: Buf, k: usize, tau: &Vector6<f64>) {
+        let nu = self.nu;
+        let target = match buf {
+            Buf::Nominal => &mut self.u_bar[k * nu..(k + 1) * nu],
+            Buf::Reference => &mut self.u_ref[k * nu..(k + 1) * nu],
+        };
+        match self.settings.variant {
+            settings::Variant::Thrusters => {
+                target.copy_from_slice((self.b_pinv * tau).as_slice());
+            }
+            settings::Variant::Wrench => target.copy_from_slice(tau.as_slice()),
+        }
+    }
+
+    /// ū_k: the stored solution shifted by its age, or the trim inputs that hold x̂'s attitude.
+    fn nominal_inputs(&mut self, x_hat: &State) {
+        let n = self.settings.horizon;
+        let nu = self.nu;
+        match self.sol_age {
+            Some(age) if age < n => {
+                for k in 0..n {
+                    let src = (k + age).min(n - 1);
+                    for i in 0..nu {
+                        self.u_bar[k * nu + i] = self.u_sol[src * nu + i];
+                    }
+                }
+            }
+            _ => {
+                let mut x_rest = *x_hat;
+                x_rest.fixed_rows_mut::<6>(0).fill(0.0);
+                let tau = self.holding_wrench(&x_rest, &Vector6::zeros());
+                for k in 0..n {
+                    self.write_input_of_wrench(Buf::Nominal, k, &tau);
+                }
+            }
+        }
+    }
+
+    /// Nominal rollout, Jacobians and affine residuals. False when anything is non-finite.
+    fn linearise(&mut self, x_hat: &State) -> bool {
+        let n = self.settings.horizon;
+        let nu = self.nu;
+        let nb = NX * nu;
+        let dt = self.settings.dt_s;
+        let method = self.settings.integrator;
+        let env = self.env();
+        self.x_bar[0] = *x_hat;
+        let mut finite = true;
+        for k in 0..n {
+            let tau = self.tau_of(&self.u_bar[k * nu..(k + 1) * nu]);
+            let x = self.x_bar[k];
+            let (a, b_tau) = self.vehicle.discrete_jacobians(&x, &tau, &env, dt, method);
+            let next = self.vehicle.step(&x, &tau, &env, dt, method);
+            let b_slice = &mut self.b_k[k * nb..(k + 1) * nb];
+            match self.settings.variant {
+                settings::Variant::Thrusters => {
+                    b_slice.copy_from_slice((b_tau * self.b_thr).as_slice());
+                }
+                settings::Variant::Wrench => b_slice.copy_from_slice(b_tau.as_slice()),
+            }
+            let c = next - a * x - b_tau * tau;
+            finite &= a
+                .iter()
+                .chain(b_tau.iter())
+                .chain(c.iter())
+                .all(|v| v.is_finite());
+            self.a_k[k] = a;
+            self.c_k[k] = c;
+            self.x_bar[k + 1] = next;
+        }
+        finite
+    }
+
+    /// State references (angles unwrapped onto the nominal trajectory) and holding inputs.
+    fn references(&mut self, reference: &[RefPoint]) {
+        let n = self.settings.horizon;
+        let dt = self.settings.dt_s;
+        for (k, r) in reference.iter().take(n + 1).enumerate() {
+            let mut eta = r.eta;
+            for i in 3..6 {
+                let nominal = self.x_bar[k][6 + i];
+                eta[i] = nominal + model::wrap_pi(eta[i] - nominal);
+            }
+            self.x_ref[k] = model::state(&r.nu, &eta);
+        }
+        for k in 0..n {
+            let nu_dot = (reference[k + 1].nu - reference[k].nu) / dt;
+            let tau = self.holding_wrench(&self.x_ref[k], &nu_dot);
+            self.write_input_of_wrench(Buf::Reference, k, &tau);
+        }
+    }
+
+    /// Uses the stored solution (shifted by its age) or tells the caller to fall back.
+    fn recover(&mut self, reason: FailReason, report: QpReport) -> MpcOutcome {
+        let n = self.settings.horizon;
+        if let Some(age) = self.sol_age {
+            if age < n {
+                if let Some(out) = self.output_from_stored(age) {
+                    self.stats.shifted += 1;
+                    return MpcOutcome {
+                        command: MpcCommand::Shifted {
+                            output: out,
+                            age,
+                            reason,
+                        },
+                        report,
+                    };
+                }
+            }
+        }
+        self.sol_age = None;
+        self.stats.fallbacks += 1;
+        MpcOutcome {
+            command: MpcCommand::Fallback(reason),
+            report,
+        }
+    }
+
+    /// Stage `k` of the stored solution, clipped to the present box and rate limits, as an output.
+    fn output_from_stored(&self, k: usize) -> Option<ControlOutput> {
+        let nu = self.nu;
+        let mut u = [0.0; 8];
+        let rate = self.settings.thrust_rate_limit_n_per_s.is_some();
+        for (i, ui) in u.iter_mut().enumerate().take(nu) {
+            let mut v = self.u_sol[k * nu + i];
+            if rate {
+                v = v.clamp(
+                    self.u_prev_in[i] - self.du[i],
+                    self.u_prev_in[i] + self.du[i],
+                );
+            }
+            // the box last: never beyond the limits, even by the solver's tolerance
+            *ui = v.clamp(self.lo[i], self.hi[i]);
+        }
+        let out = match self.settings.variant {
+            settings::Variant::Thrusters => {
+                let f = Vector8::from_column_slice(&u);
+                ControlOutput {
+                    tau: self.b_thr * f,
+                    forces_n: Some(f),
+                }
+            }
+            settings::Variant::Wrench => ControlOutput {
+                tau: Vector6::from_column_slice(&u[..6]),
+                forces_n: None,
+            },
+        };
+        let finite = out.tau.iter().all(|v| v.is_finite())
+            && out
+                .forces_n
+                .map_or(true, |f| f.iter().all(|v| v.is_finite()));
+        finite.then_some(out)
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Buf {
+    Nominal,
+    Reference,
+}
+
+fn not_run() -> QpReport {
+    QpReport {
+        status: QpStatus::NotRun,
+        solve_time_s: 0.0,
+        iterations: 0,
+        obj_val: f64::NAN,
+    }
+}
+
+/// Shape w of the largest box |τ_i| ≤ f·w_i (for any symmetric thrust bound f) whose image under
+/// B⁺ stays within ±f: with m_i = max_j |B⁺_ji| (the single-DOF capacity is f/m_i), the box
+/// f·α/m_i is feasible for every thruster j when α = min_j 1 / Σ_i |B⁺_ji|/m_i. Conservative: the
+/// attainable wrench set is a zonotope that contains this box.
+fn conservative_box_shape(b_pinv: &Matrix8x6) -> Vector6<f64> {
+    let m = Vector6::from_fn(|i, _| {
+        (0..8)
+            .map(|j| b_pinv[(j, i)].abs())
+            .fold(0.0_f64, f64::max)
+            .max(1e-12)
+    });
+    let alpha = (0..8)
+        .map(|j| {
+            1.0 / (0..6)
+                .map(|i| b_pinv[(j, i)].abs() / m[i])
+                .sum::<f64>()
+                .max(1e-12)
+        })
+        .fold(f64::INFINITY, f64::min);
+    Vector6::from_fn(|i, _| alpha / m[i])
+}

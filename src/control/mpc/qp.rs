@@ -1,0 +1,688 @@
+//! The linear-time-varying MPC quadratic program in clarabel's standard form
+//!
+//! ```text
+//! minimise ½ zᵀ P z + qᵀ z   subject to   A z + s = b,   s ∈ {0}^(12N) × R₊^m
+//! ```
+//!
+//! in the sparse ("multiple shooting") form: the decision vector z stacks, stage by stage,
+//! z = [u₀ x₁ u₁ x₂ … u_{N−1} x_N], inputs u_k ∈ R^nu (nu = 8 thruster forces or 6 wrench
+//! components) and states x_k ∈ R¹² (x₀ = x̂ is data, not a variable). Rows of A, in cone order:
+//!
+//! ```text
+//! dynamics   x_{k+1} − A_k x_k − B_k u_k = c_k          (zero cone; k = 0 moves A₀ x̂ into b)
+//! box         u_k ≤ u_max,  −u_k ≤ −u_min                (nonnegative cone)
+//! rate        u_k − u_{k−1} ≤ Δ,  −(u_k − u_{k−1}) ≤ Δ   (nonnegative cone; u₋₁ = u_prev, optional)
+//! ```
+//!
+//! and the cost J = Σ_{k=1}^{N−1} ‖x_k − r_k‖²_Q + ‖x_N − r_N‖²_P + Σ_{k=0}^{N−1} ‖u_k − ū^s_k‖²_R
+//! + ‖u_k − u_{k−1}‖²_{R_Δ}, so P = 2·(Hessian blocks) and q = −2·(weighted references).
+//!
+//! The sparsity of P and A is fixed here once. A_k and B_k use the structural pattern of the model's
+//! Jacobians (every entry that is non-zero at some state, found by the caller), so the pattern never
+//! changes while their numbers do; each cycle only the numbers are overwritten and handed to
+//! clarabel's `update_P/q/A/b`, which keep the symbolic factorisation. Nothing here allocates after
+//! construction.
+
+use std::fs::File;
+use std::path::Path;
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSolver, IPSolver, SolverJSONReadWrite, SolverStatus, SupportedConeT,
+};
+use nalgebra::{DMatrix, Matrix3};
+
+use crate::model::{Matrix12, State};
+
+/// State dimension.
+pub const NX: usize = 12;
+
+/// The fixed structure of the problem: horizon, input size, which optional rows exist, and the
+/// structural patterns of A_k (12×12) and B_k (12×nu).
+#[derive(Debug, Clone)]
+pub struct QpShape {
+    pub horizon: usize,
+    pub nu: usize,
+    pub rate_rows: bool,
+    /// Column-major structural mask of A_k (index r + 12 c).
+    pub a_mask: [bool; NX * NX],
+    /// Column-major structural mask of B_k (index r + 12 c), length 12·nu.
+    pub b_mask: Vec<bool>,
+}
+
+/// Constant cost data: Q (diagonal, state order [ν; η]), terminal P at yaw 0 (rotated per cycle),
+/// R and R_Δ (nu×nu).
+#[derive(Debug, Clone)]
+pub struct QpCost {
+    pub q_diag: State,
+    pub p_terminal: Matrix12,
+    pub r: DMatrix<f64>,
+    pub r_delta: DMatrix<f64>,
+}
+
+/// Outcome of one solve, mapped from clarabel's status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QpStatus {
+    Solved,
+    AlmostSolved,
+    MaxIterations,
+    MaxTime,
+    Infeasible,
+    NumericalError,
+    InsufficientProgress,
+    /// clarabel refused the data update (cannot happen with a fixed pattern; kept for safety).
+    UpdateRejected,
+    /// The solve was not run (bad input or a non-finite linearisation).
+    NotRun,
+}
+
+impl QpStatus {
+    fn from_clarabel(s: SolverStatus) -> Self {
+        match s {
+            SolverStatus::Solved => Self::Solved,
+            SolverStatus::AlmostSolved => Self::AlmostSolved,
+            SolverStatus::MaxIterations => Self::MaxIterations,
+            SolverStatus::MaxTime => Self::MaxTime,
+            SolverStatus::PrimalInfeasible
+            | SolverStatus::DualInfeasible
+            | SolverStatus::AlmostPrimalInfeasible
+            | SolverStatus::AlmostDualInfeasible => Self::Infeasible,
+            SolverStatus::NumericalError => Self::NumericalError,
+            SolverStatus::InsufficientProgress => Self::InsufficientProgress,
+            SolverStatus::Unsolved | SolverStatus::CallbackTerminated => Self::NotRun,
+        }
+    }
+
+    /// The name written to `solution.json` (clarabel's own spelling).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Solved => "Solved",
+            Self::AlmostSolved => "AlmostSolved",
+            Self::MaxIterations => "MaxIterations",
+            Self::MaxTime => "MaxTime",
+            Self::Infeasible => "Infeasible",
+            Self::NumericalError => "NumericalError",
+            Self::InsufficientProgress => "InsufficientProgress",
+            Self::UpdateRejected => "UpdateRejected",
+            Self::NotRun => "NotRun",
+        }
+    }
+}
+
+/// What a solve reports besides the solution vector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QpReport {
+    pub status: QpStatus,
+    /// clarabel's own solve time (s).
+    pub solve_time_s: f64,
+    pub iterations: u32,
+    pub obj_val: f64,
+}
+
+/// Builds a CSC matrix column by column; rows must be pushed in ascending order within a column.
+struct CscBuilder {
+    m: usize,
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    nzval: Vec<f64>,
+}
+
+impl CscBuilder {
+    fn new(m: usize) -> Self {
+        Self {
+            m,
+            colptr: vec![0],
+            rowval: Vec::new(),
+            nzval: Vec::new(),
+        }
+    }
+    /// Pushes (row, value) into the current column and returns its slot in `nzval`.
+    fn push(&mut self, row: usize, value: f64) -> usize {
+        let col_start = self.colptr.last().copied().unwrap_or(0);
+        debug_assert!(row < self.m);
+        debug_assert!(self.rowval.len() == col_start || self.rowval.last() < Some(&row));
+        self.rowval.push(row);
+        self.nzval.push(value);
+        self.nzval.len() - 1
+    }
+    fn end_column(&mut self) {
+        self.colptr.push(self.rowval.len());
+    }
+    fn finish(self) -> CscMatrix<f64> {
+        let n = self.colptr.len() - 1;
+        CscMatrix::new(self.m, n, self.colptr, self.rowval, self.nzval)
+    }
+}
+
+/// The problem data (P, q, A, b, cones) with its index maps. Unscaled: this is the problem as
+/// stated, kept beside clarabel's equilibrated copy for export and independent checks.
+#[derive(Debug, Clone)]
+pub struct QpData {
+    pub shape: QpShape,
+    pub p: CscMatrix<f64>,
+    pub q: Vec<f64>,
+    pub a: CscMatrix<f64>,
+    pub b: Vec<f64>,
+    pub cones: Vec<SupportedConeT<f64>>,
+    cost: QpCost,
+    /// Structural (row, col) entries of A_k / B_k, column-major order.
+    a_entries: Vec<(usize, usize)>,
+    b_entries: Vec<(usize, usize)>,
+    /// slots in A.nzval: `a_slots[k · |a_entries| + e]` for stages k ≥ 1 (stage 0 unused).
+    a_slots: Vec<usize>,
+    b_slots: Vec<usize>,
+    /// slots of the terminal block in P.nzval, upper triangle column-major (78 entries).
+    p_terminal_slots: Vec<usize>,
+    /// The terminal weight as last written (for reporting).
+    p_terminal_now: Matrix12,
+}
+
+impl QpData {
+    /// Index of u_k in z.
+    pub fn u_index(&self, k: usize) -> usize {
+        k * (self.shape.nu + NX)
+    }
+    /// Index of x_k (k = 1..N) in z.
+    pub fn x_index(&self, k: usize) -> usize {
+        (k - 1) * (self.shape.nu + NX) + self.shape.nu
+    }
+    fn rows_per_stage_ineq(&self) -> usize {
+        ineq_rows_per_stage(&self.shape)
+    }
+    fn ineq_base(&self, k: usize) -> usize {
+        NX * self.shape.horizon + k * self.rows_per_stage_ineq()
+    }
+
+    /// Lays out P, A and the cones once; numbers are zero until the `set_*` calls fill them.
+    pub fn new(shape: QpShape, cost: QpCost) -> Self {
+        let n = shape.horizon;
+        let nu = shape.nu;
+        let a_entries: Vec<(usize, usize)> = (0..NX)
+            .flat_map(|c| (0..NX).map(move |r| (r, c)))
+            .filter(|&(r, c)| shape.a_mask[r + NX * c])
+            .collect();
+        let b_entries: Vec<(usize, usize)> = (0..nu)
+            .flat_map(|c| (0..NX).map(move |r| (r, c)))
+            .filter(|&(r, c)| shape.b_mask[r + NX * c])
+            .collect();
+        let nineq = ineq_rows_per_stage(&shape);
+        let m = NX * n + nineq * n;
+        let n_var = n * (nu + NX);
+        let u_index = |k: usize| k * (nu + NX);
+        let x_index = |k: usize| (k - 1) * (nu + NX) + nu;
+        let ineq_base = |k: usize| NX * n + k * nineq;
+
+        // ---- A ----
+        let mut a_slots = vec![usize::MAX; n * a_entries.len()];
+        let mut b_slots = vec![usize::MAX; n * b_entries.len()];
+        let mut ab = CscBuilder::new(m);
+        for k in 0..n {
+            for i in 0..nu {
+                // column u_{k,i}
+                for (e, &(r, c)) in b_entries.iter().enumerate() {
+                    if c == i {
+                        b_slots[k * b_entries.len() + e] = ab.push(NX * k + r, 0.0);
+                    }
+                }
+                let base = ineq_base(k);
+                ab.push(base + i, 1.0);
+                ab.push(base + nu + i, -1.0);
+                if shape.rate_rows {
+                    ab.push(base + 2 * nu + i, 1.0);
+                    ab.push(base + 3 * nu + i, -1.0);
+                    if k + 1 < n {
+                        let next = ineq_base(k + 1);
+                        ab.push(next + 2 * nu + i, -1.0);
+                        ab.push(next + 3 * nu + i, 1.0);
+                    }
+                }
+                ab.end_column();
+            }
+            for j in 0..NX {
+                // column x_{k+1, j}
+                ab.push(NX * k + j, 1.0);
+                if k + 1 < n {
+                    for (e, &(r, c)) in a_entries.iter().enumerate() {
+                        if c == j {
+                            a_slots[(k + 1) * a_entries.len() + e] = ab.push(NX * (k + 1) + r, 0.0);
+                        }
+                    }
+                }
+                ab.end_column();
+            }
+        }
+        let a = ab.finish();
+        debug_assert_eq!(a.n, n_var);
+
+        // ---- P (upper triangle) ----
+        let mut pb = CscBuilder::new(n_var);
+        let mut p_terminal_slots = Vec::with_capacity(NX * (NX + 1) / 2);
+        for k in 0..n {
+            let delta_terms = if k + 1 < n { 2.0 } else { 1.0 };
+            for i in 0..nu {
+                if k >= 1 {
+                    for ip in 0..nu {
+                        let rd = cost.r_delta[(ip, i)];
+                        if rd != 0.0 {
+                            pb.push(u_index(k - 1) + ip, -2.0 * rd);
+                        }
+                    }
+                }
+                for ip in 0..=i {
+                    let v = 2.0 * cost.r[(ip, i)] + delta_terms * 2.0 * cost.r_delta[(ip, i)];
+                    if v != 0.0 || ip == i {
+                        pb.push(u_index(k) + ip, v);
+                    }
+                }
+                pb.end_column();
+            }
+            for j in 0..NX {
+                let xk = k + 1;
+                if xk < n {
+                    pb.push(x_index(xk) + j, 2.0 * cost.q_diag[j]);
+                } else {
+                    for jp in 0..=j {
+                        p_terminal_slots.push(pb.push(x_index(xk) + jp, 0.0));
+                    }
+                }
+                pb.end_column();
+            }
+        }
+        let p = pb.finish();
+
+        let mut cones = vec![SupportedConeT::ZeroConeT(NX * n)];
+        cones.push(SupportedConeT::NonnegativeConeT(nineq * n));
+
+        let mut data = Self {
+            shape,
+            p,
+            q: vec![0.0; n_var],
+            a,
+            b: vec![0.0; m],
+            cones,
+            p_terminal_now: cost.p_terminal,
+            cost,
+            a_entries,
+            b_entries,
+            a_slots,
+            b_slots,
+            p_terminal_slots,
+        };
+        data.set_terminal_yaw(0.0);
+        data
+    }
+
+    /// Writes stage k's dynamics x_{k+1} = A_k x_k + B_k u_k + c_k. `b_k` is 12×nu column-major.
+    /// For k = 0, x₀ = `x0` is data: A₀ x₀ + c₀ goes to b. Returns how many non-zero entries fell
+    /// outside the structural pattern (and were dropped): zero unless the pattern is wrong.
+    pub fn set_stage(
+        &mut self,
+        k: usize,
+        a_k: &Matrix12,
+        b_k: &[f64],
+        c_k: &State,
+        x0: &State,
+    ) -> usize {
+        let mut misses = 0;
+        let scale = 1e-12 * (1.0 + a_k.amax());
+        if k == 0 {
+            let rhs = a_k * x0 + c_k;
+            self.b[..NX].copy_from_slice(rhs.as_slice());
+        } else {
+            let len = self.a_entries.len();
+            for (e, &(r, c)) in self.a_entries.iter().enumerate() {
+                self.a.nzval[self.a_slots[k * len + e]] = -a_k[(r, c)];
+            }
+            for (idx, &v) in a_k.iter().enumerate() {
+                if !self.shape.a_mask[idx] && v.abs() > scale {
+                    misses += 1;
+                }
+            }
+            self.b[NX * k..NX * (k + 1)].copy_from_slice(c_k.as_slice());
+        }
+        let len = self.b_entries.len();
+        for (e, &(r, c)) in self.b_entries.iter().enumerate() {
+            self.a.nzval[self.b_slots[k * len + e]] = -b_k[r + NX * c];
+        }
+        let bscale = 1e-12 * (1.0 + b_k.iter().fold(0.0_f64, |m, v| m.max(v.abs())));
+        for (idx, &v) in b_k.iter().enumerate() {
+            if !self.shape.b_mask[idx] && v.abs() > bscale {
+                misses += 1;
+            }
+        }
+        misses
+    }
+
+    /// Box limits `lo ≤ u_k ≤ hi`, rate limit |u_k − u_{k−1}| ≤ `du` and u₋₁ = `u_prev`.
+    pub fn set_bounds(&mut self, lo: &[f64], hi: &[f64], du: &[f64], u_prev: &[f64]) {
+        let nu = self.shape.nu;
+        for k in 0..self.shape.horizon {
+            let base = self.ineq_base(k);
+            for i in 0..nu {
+                self.b[base + i] = hi[i];
+                self.b[base + nu + i] = -lo[i];
+                if self.shape.rate_rows {
+                    let prev = if k == 0 { u_prev[i] } else { 0.0 };
+                    self.b[base + 2 * nu + i] = du[i] + prev;
+                    self.b[base + 3 * nu + i] = du[i] - prev;
+                }
+            }
+        }
+    }
+
+    /// The linear cost: state references r_k (k = 1..N, `x_ref[k]`), input references ū^s_k
+    /// (`u_ref`, N×nu stage-major) and u_prev for the first Δu term.
+    pub fn set_tracking(&mut self, x_ref: &[State], u_ref: &[f64], u_prev: &[f64]) {
+        let n = self.shape.horizon;
+        let nu = self.shape.nu;
+        for k in 0..n {
+            let ui = self.u_index(k);
+            for i in 0..nu {
+                let mut g = 0.0;
+                for ip in 0..nu {
+                    g -= 2.0 * self.cost.r[(i, ip)] * u_ref[k * nu + ip];
+                    if k == 0 {
+                        g -= 2.0 * self.cost.r_delta[(i, ip)] * u_prev[ip];
+                    }
+                }
+                self.q[ui + i] = g;
+            }
+            let xk = k + 1;
+            let xi = self.x_index(xk);
+            if xk < n {
+                for (j, (qd, r)) in self.cost.q_diag.iter().zip(x_ref[xk].iter()).enumerate() {
+                    self.q[xi + j] = -2.0 * qd * r;
+                }
+            } else {
+                let g = -2.0 * (self.p_terminal_now * x_ref[xk]);
+                self.q[xi..xi + NX].copy_from_slice(g.as_slice());
+            }
+        }
+    }
+
+    /// Rotates the terminal weight to yaw ψ: the hover linearisation is yaw-invariant in the
+    /// coordinates (ν, R_z(ψ)ᵀ[x y], z, φ, θ, ψ), so P(ψ) = Tᵀ P(0) T with T rotating the
+    /// horizontal position error into the heading frame. Call before `set_tracking`.
+    pub fn set_terminal_yaw(&mut self, psi_rad: f64) {
+        let rz = Matrix3::new(
+            psi_rad.cos(),
+            -psi_rad.sin(),
+            0.0,
+            psi_rad.sin(),
+            psi_rad.cos(),
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let mut t = Matrix12::identity();
+        t.fixed_view_mut::<3, 3>(6, 6).copy_from(&rz.transpose());
+        let p = t.transpose() * self.cost.p_terminal * t;
+        let p = 0.5 * (p + p.transpose());
+        let mut s = 0;
+        for j in 0..NX {
+            for jp in 0..=j {
+                self.p.nzval[self.p_terminal_slots[s]] = 2.0 * p[(jp, j)];
+                s += 1;
+            }
+        }
+        self.p_terminal_now = p;
+    }
+}
+
+fn ineq_rows_per_stage(shape: &QpShape) -> usize {
+    if shape.rate_rows {
+        4 * shape.nu
+    } else {
+        2 * shape.nu
+    }
+}
+
+/// Clarabel settings for the real-time problem: presolve off (data updates need the original
+/// structure), quiet, the configured tolerances and guards.
+pub fn clarabel_settings(
+    solver: &super::settings::SolverSettings,
+    time_limit_s: f64,
+) -> DefaultSettings<f64> {
+    DefaultSettings::<f64> {
+        verbose: false,
+        presolve_enable: false,
+        input_sparse_dropzeros: false,
+        max_iter: solver.max_iter,
+        time_limit: time_limit_s,
+        tol_gap_abs: solver.tol_gap_abs,
+        tol_gap_rel: solver.tol_gap_rel,
+        tol_feas: solver.tol_feas,
+        iterative_refinement_enable: solver.iterative_refinement,
+        static_regularization_constant: solver.static_regularization_constant,
+        equilibrate_enable: solver.equilibrate,
+        direct_solve_method: "qdldl".to_owned(),
+        ..Default::default()
+    }
+}
+
+/// The QP and its clarabel solver, built once.
+pub struct LtvQp {
+    pub data: QpData,
+    solver: DefaultSolver<f64>,
+    /// Set when the numbers changed and clarabel has not seen them yet.
+    dirty_p: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum QpBuildError {
+    #[error("clarabel rejected the MPC problem: {0}")]
+    Solver(#[from] clarabel::solver::SolverError),
+}
+
+impl LtvQp {
+    /// Creates the solver from filled-in data (its equilibration is computed from these numbers,
+    /// so pass a representative problem, e.g. the hover linearisation).
+    pub fn new(data: QpData, settings: DefaultSettings<f64>) -> Result<Self, QpBuildError> {
+        let solver = DefaultSolver::new(&data.p, &data.q, &data.a, &data.b, &data.cones, settings)?;
+        Ok(Self {
+            data,
+            solver,
+            dirty_p: false,
+        })
+    }
+
+    /// Marks the terminal weight as changed (after `data.set_terminal_yaw`).
+    pub fn mark_p_changed(&mut self) {
+        self.dirty_p = true;
+    }
+
+    /// Hands the current numbers to clarabel and solves once.
+    pub fn solve(&mut self) -> QpReport {
+        let mut ok = true;
+        if self.dirty_p {
+            ok &= self.solver.update_P(&self.data.p.nzval).is_ok();
+            self.dirty_p = false;
+        }
+        ok &= self.solver.update_A(&self.data.a.nzval).is_ok();
+        ok &= self.solver.update_q(&self.data.q).is_ok();
+        ok &= self.solver.update_b(&self.data.b).is_ok();
+        if !ok {
+            return QpReport {
+                status: QpStatus::UpdateRejected,
+                solve_time_s: 0.0,
+                iterations: 0,
+                obj_val: f64::NAN,
+            };
+        }
+        self.solver.solve();
+        let sol = &self.solver.solution;
+        QpReport {
+            status: QpStatus::from_clarabel(sol.status),
+            solve_time_s: sol.solve_time,
+            iterations: sol.iterations,
+            obj_val: sol.obj_val,
+        }
+    }
+
+    /// Primal solution z of the last solve.
+    pub fn primal(&self) -> &[f64] {
+        &self.solver.solution.x
+    }
+    /// Dual solution (one per row of A) of the last solve.
+    pub fn dual(&self) -> &[f64] {
+        &self.solver.solution.z
+    }
+    /// Slacks s = b − A z of the last solve.
+    pub fn slack(&self) -> &[f64] {
+        &self.solver.solution.s
+    }
+
+    /// Writes the problem as clarabel's JSON (loadable by clarabel's other front ends).
+    pub fn save_json(&self, path: &Path) -> std::io::Result<()> {
+        let mut f = File::create(path)?;
+        self.solver.save_to_file(&mut f)
+    }
+
+    /// Replaces the real-time guards (iteration cap, time limit). Allocates: not for the cycle.
+    pub fn set_guards(&mut self, max_iter: u32, time_limit_s: f64) -> bool {
+        let mut s = self.solver.settings().clone();
+        s.max_iter = max_iter;
+        s.time_limit = time_limit_s;
+        self.solver.update_settings(s).is_ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::mpc::settings::SolverSettings;
+
+    /// A synthetic LTV system: a 12-state chain of damped double integrators driven by nu inputs.
+    fn synthetic(nu: usize, horizon: usize, rate: bool) -> (LtvQp, Vec<Matrix12>, Vec<f64>) {
+        let dt = 0.05;
+        let mut a_mask = [false; NX * NX];
+        let mut a_list = Vec::new();
+        for k in 0..horizon {
+            let mut a = Matrix12::identity();
+            for i in 0..6 {
+                a[(i, i)] = 1.0 - dt * (0.5 + 0.1 * i as f64 + 0.01 * k as f64);
+                a[(6 + i, i)] = dt;
+            }
+            a[(6, 1)] = 0.01 * k as f64; // time-varying coupling
+            a_list.push(a);
+        }
+        for a in &a_list {
+            for (idx, v) in a.iter().enumerate() {
+                if *v != 0.0 {
+                    a_mask[idx] = true;
+                }
+            }
+        }
+        a_mask[6 + NX] = true; // (6,1) is zero at k = 0: structural nonetheless
+        let mut b = vec![0.0; NX * nu];
+        for c in 0..nu {
+            for r in 0..6 {
+                b[r + NX * c] = dt * (((r * 7 + c * 3) % 5) as f64 - 2.0) * 0.1;
+            }
+        }
+        let b_mask: Vec<bool> = b.iter().map(|v| *v != 0.0).collect();
+        let shape = QpShape {
+            horizon,
+            nu,
+            rate_rows: rate,
+            a_mask,
+            b_mask,
+        };
+        let mut q_diag = State::from_element(1.0);
+        for i in 6..12 {
+            q_diag[i] = 10.0;
+        }
+        let cost = QpCost {
+            q_diag,
+            p_terminal: Matrix12::identity() * 50.0,
+            r: DMatrix::identity(nu, nu) * 0.01,
+            r_delta: DMatrix::identity(nu, nu) * 0.1,
+        };
+        let mut data = QpData::new(shape, cost);
+        let x0 = State::from_fn(|i, _| if i >= 6 { 1.0 } else { 0.0 });
+        for (k, a) in a_list.iter().enumerate() {
+            data.set_stage(k, a, &b, &State::zeros(), &x0);
+        }
+        let lo = vec![-2.0; nu];
+        let hi = vec![3.0; nu];
+        let du = vec![0.5; nu];
+        let u_prev = vec![0.0; nu];
+        data.set_bounds(&lo, &hi, &du, &u_prev);
+        let x_ref = vec![State::zeros(); horizon + 1];
+        data.set_tracking(&x_ref, &vec![0.0; horizon * nu], &u_prev);
+        let qp =
+            LtvQp::new(data, clarabel_settings(&SolverSettings::default(), 1.0)).expect("build");
+        (qp, a_list, b)
+    }
+
+    fn spmv(m: &CscMatrix<f64>, x: &[f64], y: &mut [f64], transpose: bool) {
+        for c in 0..m.n {
+            for idx in m.colptr[c]..m.colptr[c + 1] {
+                let r = m.rowval[idx];
+                if transpose {
+                    y[c] += m.nzval[idx] * x[r];
+                } else {
+                    y[r] += m.nzval[idx] * x[c];
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn synthetic_qp_solution_satisfies_dynamics_bounds_and_kkt() {
+        for &(nu, rate) in &[(8, true), (6, false)] {
+            let (mut qp, a_list, b) = synthetic(nu, 10, rate);
+            let rep = qp.solve();
+            assert_eq!(rep.status, QpStatus::Solved);
+            let z = qp.primal().to_vec();
+            let d = &qp.data;
+            // dynamics, recomputed from the stage matrices (not from A)
+            let mut x = State::from_fn(|i, _| if i >= 6 { 1.0 } else { 0.0 });
+            for (k, a) in a_list.iter().enumerate() {
+                let u = &z[d.u_index(k)..d.u_index(k) + nu];
+                let bu = State::from_fn(|r, _| (0..nu).map(|c| b[r + NX * c] * u[c]).sum());
+                let next = a * x + bu;
+                let xv = State::from_column_slice(&z[d.x_index(k + 1)..d.x_index(k + 1) + NX]);
+                assert!((next - xv).amax() < 1e-6, "dynamics stage {k}");
+                for &ui in u {
+                    assert!((-2.0 - 1e-6..=3.0 + 1e-6).contains(&ui));
+                }
+                x = xv;
+            }
+            // KKT stationarity P z + q + Aᵀ y = 0 with P symmetric from its upper triangle
+            let mut g = d.q.clone();
+            let mut pz = vec![0.0; z.len()];
+            spmv(&d.p, &z, &mut pz, false);
+            let mut pz_t = vec![0.0; z.len()];
+            spmv(&d.p, &z, &mut pz_t, true);
+            for c in 0..d.p.n {
+                for idx in d.p.colptr[c]..d.p.colptr[c + 1] {
+                    if d.p.rowval[idx] == c {
+                        pz_t[c] -= d.p.nzval[idx] * z[c];
+                    }
+                }
+            }
+            let mut aty = vec![0.0; z.len()];
+            spmv(&d.a, qp.dual(), &mut aty, true);
+            let mut worst: f64 = 0.0;
+            for i in 0..z.len() {
+                g[i] += pz[i] + pz_t[i] + aty[i];
+                worst = worst.max(g[i].abs());
+            }
+            assert!(worst < 1e-5, "stationarity residual {worst}");
+        }
+    }
+
+    #[test]
+    fn pattern_miss_is_reported() {
+        let (mut qp, a_list, b) = synthetic(8, 5, true);
+        let mut a = a_list[1];
+        a[(11, 0)] = 0.3; // outside the structural pattern
+        let misses = qp
+            .data
+            .set_stage(1, &a, &b, &State::zeros(), &State::zeros());
+        assert_eq!(misses, 1);
+    }
+}

@@ -1,0 +1,222 @@
+//! Settings of the MPC: a plain struct with defaults and a validation step, in the manner of
+//! Clarabel's `DefaultSettings`. `config::mpc` fills it from `config/mpc.toml`; the defaults here and
+//! the shipped file agree (a test checks it), so code that builds an `MpcSettings` by hand gets the
+//! shipped tuning.
+
+use nalgebra::Vector6;
+
+use crate::model::Integrator;
+
+/// What the QP's input variables are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// The eight thruster forces per stage (N): box limits are the T200 limits at the present
+    /// voltage, exactly; the MPC hands feasible forces to the actuation chain.
+    Thrusters,
+    /// The body wrench τ per stage (the design note's variant): box limits are a conservative inner
+    /// box of the attainable wrench set; the actuation chain allocates τ₀.
+    Wrench,
+}
+
+/// Interior-point settings handed to clarabel (names follow `clarabel::solver::DefaultSettings`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolverSettings {
+    pub tol_gap_abs: f64,
+    pub tol_gap_rel: f64,
+    pub tol_feas: f64,
+    /// Iteration cap: a real-time guard (a non-converged solve is a failed solve).
+    pub max_iter: u32,
+    /// Iterative refinement of each KKT solve; off is ~2× faster here at the same accuracy.
+    pub iterative_refinement: bool,
+    /// Static regularisation of the KKT matrix.
+    pub static_regularization_constant: f64,
+    /// Ruiz equilibration, computed once from the hover QP at start-up.
+    pub equilibrate: bool,
+    /// Accept clarabel's `AlmostSolved` (reduced accuracy) as a valid solution.
+    pub accept_almost_solved: bool,
+}
+
+/// Offset-free action: the disturbance wrench observer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObserverSettings {
+    pub enabled: bool,
+    /// Per-DOF gain ℓ ∈ (0, 1] of d̂ ← d̂ + ℓ ∘ M (ν_meas − ν_pred) / Δt; ℓ = 1 is dead-beat,
+    /// smaller values average the velocity noise over ≈ Δt/ℓ seconds.
+    pub gain: Vector6<f64>,
+    /// Bound |d̂_i| ≤ max (N, N m): the estimate can never ask for more than this.
+    pub max_wrench: Vector6<f64>,
+}
+
+/// Everything the MPC needs besides the vehicle, the thruster matrix and the per-cycle data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MpcSettings {
+    /// Prediction horizon N (stages).
+    pub horizon: usize,
+    /// Prediction step Δt (s). `Mpc::step` must be called once every Δt (the shift and the observer
+    /// assume it).
+    pub dt_s: f64,
+    pub integrator: Integrator,
+    pub variant: Variant,
+    /// Q on the pose error [x y z φ θ ψ] (1/m², 1/rad²).
+    pub q_pose: Vector6<f64>,
+    /// Q on the velocity error [u v w p q r] (s²/m², s²/rad²).
+    pub q_velocity: Vector6<f64>,
+    /// R on each thruster force above the holding force (1/N²) (a proxy for electrical power).
+    pub r_thrust: f64,
+    /// R_Δ on each thruster's change per step (1/N²).
+    pub r_thrust_rate: f64,
+    /// Scale on the DARE terminal weight P (1 = the infinite-horizon LQR cost-to-go).
+    pub terminal_scale: f64,
+    /// Thrust slew limit per thruster (N/s); `None` drops the Δu rows from the QP.
+    pub thrust_rate_limit_n_per_s: Option<f64>,
+    /// DARE iteration cap and convergence tolerance (relative, max-norm of the update).
+    pub dare_max_iter: usize,
+    pub dare_tol: f64,
+    pub observer: ObserverSettings,
+    /// Time budget of one solve (s): clarabel's `time_limit`; a late solve is a failed solve.
+    pub time_budget_s: f64,
+    pub solver: SolverSettings,
+}
+
+impl Default for SolverSettings {
+    fn default() -> Self {
+        Self {
+            tol_gap_abs: 1e-6,
+            tol_gap_rel: 1e-6,
+            tol_feas: 1e-6,
+            max_iter: 50,
+            iterative_refinement: false,
+            static_regularization_constant: 1e-8,
+            equilibrate: true,
+            accept_almost_solved: true,
+        }
+    }
+}
+
+impl Default for ObserverSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            gain: Vector6::from_element(0.2),
+            max_wrench: Vector6::new(60.0, 60.0, 60.0, 10.0, 10.0, 10.0),
+        }
+    }
+}
+
+impl Default for MpcSettings {
+    fn default() -> Self {
+        Self {
+            horizon: 20,
+            dt_s: 0.05,
+            integrator: Integrator::Rk4,
+            variant: Variant::Thrusters,
+            q_pose: Vector6::new(100.0, 100.0, 100.0, 50.0, 50.0, 50.0),
+            q_velocity: Vector6::new(5.0, 5.0, 5.0, 1.0, 1.0, 1.0),
+            r_thrust: 1e-3,
+            r_thrust_rate: 1e-2,
+            terminal_scale: 1.0,
+            thrust_rate_limit_n_per_s: Some(400.0),
+            dare_max_iter: 20_000,
+            dare_tol: 1e-10,
+            observer: ObserverSettings::default(),
+            time_budget_s: 0.010,
+            solver: SolverSettings::default(),
+        }
+    }
+}
+
+/// A setting outside its allowed range: the field (dotted path as in `mpc.toml`) and the rule.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct SettingsError {
+    pub field: &'static str,
+    pub message: String,
+}
+
+fn check(
+    field: &'static str,
+    value: f64,
+    lo: f64,
+    hi: f64,
+    unit: &str,
+) -> Result<(), SettingsError> {
+    if value.is_finite() && value >= lo && value <= hi {
+        Ok(())
+    } else {
+        Err(SettingsError {
+            field,
+            message: format!("{value} is outside the allowed range [{lo}, {hi}] {unit}"),
+        })
+    }
+}
+
+fn check6(
+    field: &'static str,
+    v: &Vector6<f64>,
+    lo: f64,
+    hi: f64,
+    unit: &str,
+) -> Result<(), SettingsError> {
+    v.iter().try_for_each(|&x| check(field, x, lo, hi, unit))
+}
+
+impl MpcSettings {
+    /// Checks every value against its allowed range.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        check("horizon", self.horizon as f64, 2.0, 200.0, "stages")?;
+        check("dt_s", self.dt_s, 0.005, 1.0, "s")?;
+        check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
+        check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;
+        // Positions and yaw are pure integrators: without weight on them the DARE has no
+        // stabilising solution that holds pose.
+        if self
+            .q_pose
+            .iter()
+            .take(3)
+            .chain([self.q_pose[5]].iter())
+            .any(|&w| w <= 0.0)
+        {
+            return Err(SettingsError {
+                field: "weights.pose",
+                message: "x, y, z and yaw weights must be > 0 (they are integrators)".into(),
+            });
+        }
+        check("weights.thrust", self.r_thrust, 1e-9, 1e6, "1/N^2")?;
+        check("weights.thrust_rate", self.r_thrust_rate, 0.0, 1e6, "1/N^2")?;
+        check("weights.terminal_scale", self.terminal_scale, 0.0, 1e4, "")?;
+        if let Some(rate) = self.thrust_rate_limit_n_per_s {
+            check("limits.thrust_rate_n_per_s", rate, 1.0, 1e5, "N/s")?;
+        }
+        check(
+            "terminal.dare_max_iter",
+            self.dare_max_iter as f64,
+            10.0,
+            1e7,
+            "",
+        )?;
+        check("terminal.dare_tol", self.dare_tol, 1e-15, 1e-3, "")?;
+        check6("observer.gain", &self.observer.gain, 0.0, 1.0, "")?;
+        check6(
+            "observer.max_wrench",
+            &self.observer.max_wrench,
+            0.0,
+            1e4,
+            "N or N m",
+        )?;
+        check("deadline.time_budget_s", self.time_budget_s, 1e-6, 1.0, "s")?;
+        let s = &self.solver;
+        check("solver.tol_gap_abs", s.tol_gap_abs, 1e-12, 1e-2, "")?;
+        check("solver.tol_gap_rel", s.tol_gap_rel, 1e-12, 1e-2, "")?;
+        check("solver.tol_feas", s.tol_feas, 1e-12, 1e-2, "")?;
+        check("solver.max_iter", s.max_iter as f64, 1.0, 1000.0, "")?;
+        check(
+            "solver.static_regularization_constant",
+            s.static_regularization_constant,
+            0.0,
+            1e-3,
+            "",
+        )?;
+        Ok(())
+    }
+}
