@@ -1,1 +1,319 @@
-//! MPC cycle-time benchmark and QP export (`rovctl bench mpc`). (Being written.)
+//! MPC cycle-time benchmark and QP export (`rovctl bench mpc`).
+//!
+//! [`timing`] runs the MPC in a representative closed loop against the model (same vehicle
+//! parameters, a 0.2 m/s current the controller does not know, a moving reference: a 3 m circle
+//! at 0.4 m/s with the yaw tangent to it, so ψ crosses ±π every lap, and a ±0.5 m depth wave) and
+//! times each whole `Mpc::step` (observer, linearisation along the shifted solution, QP update,
+//! solve) with a monotonic clock. The clock lives here, in the benchmark, not in the controller.
+//!
+//! [`export_qp`] runs the same loop into its first transient (thrust limits active) and writes that
+//! cycle's QP with clarabel's own JSON writer, plus `<path>.solution.json`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use nalgebra::{Vector3, Vector6};
+
+use crate::actuation::{self, Matrix6x8, ThrustLimits, Vector8};
+use crate::config;
+use crate::control::mpc::{Mpc, MpcSettings, QpReport, QpStatus};
+use crate::control::RefPoint;
+use crate::model::{self, Environment, Integrator, State, Vehicle};
+
+/// What [`timing`] runs.
+#[derive(Debug, Clone)]
+pub struct TimingOptions {
+    /// Timed cycles per horizon (≥ 1000 for stable percentiles).
+    pub cycles: usize,
+    pub horizons: Vec<usize>,
+    /// Battery voltage for the T200 limits (V).
+    pub voltage_v: f64,
+    /// MPC settings file (`None`: the embedded `mpc.toml`); the horizon is overridden per run.
+    pub mpc_config: Option<PathBuf>,
+    /// Vehicle file for controller and plant (`None`: the embedded default).
+    pub vehicle: Option<PathBuf>,
+    /// Thruster file (`None`: the embedded `thrusters.toml`).
+    pub actuation: Option<PathBuf>,
+}
+
+impl Default for TimingOptions {
+    fn default() -> Self {
+        Self {
+            cycles: 1000,
+            horizons: vec![10, 20, 40],
+            voltage_v: 16.0,
+            mpc_config: None,
+            vehicle: None,
+            actuation: None,
+        }
+    }
+}
+
+/// Cycle time of one horizon.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TimingResult {
+    pub horizon: usize,
+    pub median_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    pub iterations_median: f64,
+}
+
+/// `{"results": [...]}` as printed by `rovctl bench mpc --json`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TimingReport {
+    pub results: Vec<TimingResult>,
+}
+
+/// The closed loop both entry points run.
+struct Loop {
+    plant: Vehicle,
+    mpc: Mpc,
+    b_thr: Matrix6x8,
+    limits: ThrustLimits,
+    x: State,
+    u_prev: Vector8,
+    reference: Vec<RefPoint>,
+    t_s: f64,
+    current_ned: Vector3<f64>,
+    fallbacks: u64,
+    last_report: QpReport,
+}
+
+/// Plant RK4 sub-steps per control period.
+const PLANT_SUBSTEPS: usize = 5;
+const CIRCLE_RADIUS_M: f64 = 3.0;
+const CIRCLE_SPEED_M_S: f64 = 0.4;
+const DEPTH_M: f64 = 2.0;
+const DEPTH_WAVE_M: f64 = 0.5;
+const CURRENT_NORTH_M_S: f64 = 0.2;
+
+impl Loop {
+    fn new(
+        settings: MpcSettings,
+        vehicle: &Vehicle,
+        b_thr: &Matrix6x8,
+        limits: ThrustLimits,
+    ) -> anyhow::Result<Self> {
+        let n = settings.horizon;
+        let mpc = Mpc::new(vehicle, b_thr, settings).context("building the MPC")?;
+        let mut x = State::zeros();
+        // start 1 m inside the circle and 1 m above the path, facing north
+        x[6] = CIRCLE_RADIUS_M - 1.0;
+        x[8] = DEPTH_M - 1.0;
+        Ok(Self {
+            plant: vehicle.clone(),
+            mpc,
+            b_thr: *b_thr,
+            limits,
+            x,
+            u_prev: Vector8::zeros(),
+            reference: vec![RefPoint::default(); n + 1],
+            t_s: 0.0,
+            current_ned: Vector3::new(CURRENT_NORTH_M_S, 0.0, 0.0),
+            fallbacks: 0,
+            last_report: QpReport {
+                status: QpStatus::NotRun,
+                solve_time_s: 0.0,
+                iterations: 0,
+                obj_val: f64::NAN,
+            },
+        })
+    }
+
+    /// Circle about the origin (NED: x north, y east), yaw tangent to it, depth wave at twice the
+    /// lap frequency; ν_ref is the body velocity of a level vehicle on the path.
+    fn fill_reference(&mut self) {
+        let dt = self.mpc.settings().dt_s;
+        let omega = CIRCLE_SPEED_M_S / CIRCLE_RADIUS_M;
+        for (k, r) in self.reference.iter_mut().enumerate() {
+            let t = self.t_s + k as f64 * dt;
+            let a = omega * t;
+            let psi = a + std::f64::consts::FRAC_PI_2;
+            let z = DEPTH_M + DEPTH_WAVE_M * (2.0 * a).sin();
+            let z_dot = DEPTH_WAVE_M * 2.0 * omega * (2.0 * a).cos();
+            r.eta = Vector6::new(
+                CIRCLE_RADIUS_M * a.cos(),
+                CIRCLE_RADIUS_M * a.sin(),
+                z,
+                0.0,
+                0.0,
+                model::wrap_pi(psi),
+            );
+            r.nu = Vector6::new(CIRCLE_SPEED_M_S, 0.0, z_dot, 0.0, 0.0, omega);
+        }
+    }
+
+    /// The controller's part of a period (what the benchmark times).
+    fn control(&mut self) {
+        let mut x_hat = self.x;
+        x_hat[11] = model::wrap_pi(x_hat[11]); // an estimator reports a wrapped yaw
+        let outcome = self
+            .mpc
+            .step(&x_hat, &self.reference, &self.limits, &self.u_prev);
+        self.last_report = outcome.report;
+        match outcome.output() {
+            Some(out) => {
+                self.u_prev = match out.forces_n {
+                    Some(f) => f,
+                    None => self.pinv_forces(&out.tau),
+                }
+            }
+            // a stand-in for the PID fallback: hold the last forces
+            None => self.fallbacks += 1,
+        }
+    }
+
+    /// The wrench variant's box is conservative, so B⁺τ is within the limits (clipped for safety).
+    fn pinv_forces(&self, tau: &Vector6<f64>) -> Vector8 {
+        let b = self.b_thr;
+        let f = (b * b.transpose())
+            .try_inverse()
+            .map(|inv| b.transpose() * inv * tau)
+            .unwrap_or_else(Vector8::zeros);
+        f.map(|v| v.clamp(self.limits.max_reverse_n, self.limits.max_forward_n))
+    }
+
+    /// The plant over one period, with a current in NED the controller does not know.
+    fn advance_plant(&mut self) {
+        let dt = self.mpc.settings().dt_s;
+        let h = dt / PLANT_SUBSTEPS as f64;
+        let tau = self.b_thr * self.u_prev;
+        for _ in 0..PLANT_SUBSTEPS {
+            let env = Environment {
+                nu_c: model::current_body(&model::eta(&self.x), &self.current_ned),
+                tau_ext: Vector6::zeros(),
+            };
+            self.x = self.plant.step(&self.x, &tau, &env, h, Integrator::Rk4);
+        }
+        self.t_s += dt;
+    }
+
+    fn cycle(&mut self) {
+        self.fill_reference();
+        self.control();
+        self.advance_plant();
+    }
+}
+
+struct Setup {
+    vehicle: Vehicle,
+    b_thr: Matrix6x8,
+    limits: ThrustLimits,
+    settings: MpcSettings,
+}
+
+fn setup(
+    mpc_config: Option<&Path>,
+    vehicle: Option<&Path>,
+    actuation_cfg: Option<&Path>,
+    voltage_v: f64,
+) -> anyhow::Result<Setup> {
+    let params = config::vehicle::load(vehicle)?;
+    let vehicle = Vehicle::new(params).context("vehicle parameters")?;
+    let act = config::actuation::load(actuation_cfg)?;
+    let b_thr = actuation::thruster_matrix(&act.geometry);
+    let limits = act.curves.limits(voltage_v);
+    let settings = config::mpc::load(mpc_config)?;
+    Ok(Setup {
+        vehicle,
+        b_thr,
+        limits,
+        settings,
+    })
+}
+
+/// Times `opts.cycles` closed-loop cycles for each horizon: the whole `Mpc::step` (observer,
+/// linearisation, QP update, solve).
+pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
+    anyhow::ensure!(opts.cycles >= 1, "cycles must be at least 1");
+    let s = setup(
+        opts.mpc_config.as_deref(),
+        opts.vehicle.as_deref(),
+        opts.actuation.as_deref(),
+        opts.voltage_v,
+    )?;
+    let mut results = Vec::with_capacity(opts.horizons.len());
+    for &horizon in &opts.horizons {
+        let mut settings = s.settings.clone();
+        settings.horizon = horizon;
+        let mut lp = Loop::new(settings, &s.vehicle, &s.b_thr, s.limits)?;
+        let mut times_ms = Vec::with_capacity(opts.cycles);
+        let mut iterations = Vec::with_capacity(opts.cycles);
+        for _ in 0..opts.cycles {
+            lp.fill_reference();
+            let start = Instant::now();
+            lp.control();
+            times_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            iterations.push(f64::from(lp.last_report.iterations));
+            lp.advance_plant();
+        }
+        let stats = lp.mpc.stats();
+        if stats.fresh < stats.cycles {
+            tracing::warn!(
+                horizon,
+                cycles = stats.cycles,
+                fresh = stats.fresh,
+                shifted = stats.shifted,
+                fallbacks = stats.fallbacks,
+                "not every MPC cycle produced a fresh solution"
+            );
+        }
+        results.push(TimingResult {
+            horizon,
+            median_ms: percentile(&mut times_ms, 50.0),
+            p99_ms: percentile(&mut times_ms, 99.0),
+            max_ms: times_ms.iter().copied().fold(0.0, f64::max),
+            iterations_median: percentile(&mut iterations, 50.0),
+        });
+    }
+    Ok(results)
+}
+
+/// Writes one cycle's QP (clarabel JSON, `SolverJSONReadWrite::save_to_file`) to `path` and
+/// `<path>.solution.json` beside it: `{"x", "obj_val", "status"}` plus the duals `"z"` and slacks
+/// `"s"` for KKT checks.
+pub fn export_qp(path: &Path) -> anyhow::Result<()> {
+    let s = setup(None, None, None, 16.0)?;
+    let mut lp = Loop::new(s.settings, &s.vehicle, &s.b_thr, s.limits)?;
+    // a few cycles into the start-up transient, where thrust limits are active
+    for _ in 0..10 {
+        lp.cycle();
+    }
+    lp.fill_reference();
+    lp.control();
+    let report = lp.last_report;
+    lp.mpc
+        .save_qp_json(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    let view = lp.mpc.qp_view();
+    let solution = serde_json::json!({
+        "x": view.x,
+        "obj_val": report.obj_val,
+        "status": report.status.as_str(),
+        "z": view.z,
+        "s": view.s,
+    });
+    let sol_path = solution_path(path);
+    std::fs::write(&sol_path, serde_json::to_string(&solution)?)
+        .with_context(|| format!("writing {}", sol_path.display()))?;
+    Ok(())
+}
+
+/// `<path>.solution.json`.
+pub fn solution_path(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(".solution.json");
+    PathBuf::from(s)
+}
+
+/// Nearest-rank percentile (sorts `v`).
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let rank = ((p / 100.0) * v.len() as f64).ceil() as usize;
+    v[rank.clamp(1, v.len()) - 1]
+}
