@@ -46,6 +46,7 @@ struct RawWeights {
 struct RawLimits {
     thrust_rate_enabled: bool,
     thrust_rate_n_per_s: f64,
+    rate_stages: usize,
 }
 
 #[derive(Debug, Deserialize)]
@@ -104,6 +105,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
             .limits
             .thrust_rate_enabled
             .then_some(raw.limits.thrust_rate_n_per_s),
+        rate_stages: raw.limits.rate_stages,
         dare_max_iter: raw.terminal.dare_max_iter,
         dare_tol: raw.terminal.dare_tol,
         observer: ObserverSettings {

@@ -257,6 +257,7 @@ impl Mpc {
         let shape = QpShape {
             horizon: n,
             nu,
+            delta_stages: settings.rate_stages,
             rate_rows: settings.thrust_rate_limit_n_per_s.is_some(),
             a_mask,
             b_mask,
@@ -455,6 +456,16 @@ impl Mpc {
     pub fn qp_size(&self) -> (usize, usize, usize, usize) {
         let d = &self.qp.data;
         (d.a.n, d.a.m, d.p.nzval.len(), d.a.nzval.len())
+    }
+
+    /// The input box of the last cycle (N for thrusters, N and N m for the wrench variant).
+    pub fn input_bounds(&self) -> (&[f64], &[f64]) {
+        (&self.lo, &self.hi)
+    }
+
+    /// Non-zeros of clarabel's KKT matrix and of its LDLᵀ factor.
+    pub fn kkt_nnz(&self) -> (usize, usize) {
+        self.qp.kkt_nnz()
     }
 
     /// The last cycle's QP and solution.

@@ -43,6 +43,9 @@ pub const NX: usize = 12;
 pub struct QpShape {
     pub horizon: usize,
     pub nu: usize,
+    /// Stages k < `delta_stages` carry the Δu terms (u_k − u_{k−1}, u₋₁ = u_prev): the R_Δ cost
+    /// and, with `rate_rows`, the rate limit rows.
+    pub delta_stages: usize,
     pub rate_rows: bool,
     /// Column-major structural mask of A_k (index r + 12 c).
     pub a_mask: [bool; NX * NX],
@@ -187,11 +190,11 @@ impl QpData {
     pub fn x_index(&self, k: usize) -> usize {
         (k - 1) * (self.shape.nu + NX) + self.shape.nu
     }
-    fn rows_per_stage_ineq(&self) -> usize {
-        ineq_rows_per_stage(&self.shape)
+    fn box_base(&self, k: usize) -> usize {
+        NX * self.shape.horizon + 2 * self.shape.nu * k
     }
-    fn ineq_base(&self, k: usize) -> usize {
-        NX * self.shape.horizon + k * self.rows_per_stage_ineq()
+    fn rate_base(&self, k: usize) -> usize {
+        NX * self.shape.horizon + 2 * self.shape.nu * (self.shape.horizon + k)
     }
 
     /// Lays out P, A and the cones once; numbers are zero until the `set_*` calls fill them.
@@ -206,12 +209,15 @@ impl QpData {
             .flat_map(|c| (0..NX).map(move |r| (r, c)))
             .filter(|&(r, c)| shape.b_mask[r + NX * c])
             .collect();
-        let nineq = ineq_rows_per_stage(&shape);
-        let m = NX * n + nineq * n;
+        let nd = shape.delta_stages.min(n);
+        let n_rate = if shape.rate_rows { 2 * nu * nd } else { 0 };
+        let nineq = 2 * nu * n + n_rate;
+        let m = NX * n + nineq;
         let n_var = n * (nu + NX);
         let u_index = |k: usize| k * (nu + NX);
         let x_index = |k: usize| (k - 1) * (nu + NX) + nu;
-        let ineq_base = |k: usize| NX * n + k * nineq;
+        let box_base = |k: usize| NX * n + 2 * nu * k;
+        let rate_base = |k: usize| NX * n + 2 * nu * (n + k);
 
         // ---- A ----
         let mut a_slots = vec![usize::MAX; n * a_entries.len()];
@@ -225,16 +231,16 @@ impl QpData {
                         b_slots[k * b_entries.len() + e] = ab.push(NX * k + r, 0.0);
                     }
                 }
-                let base = ineq_base(k);
-                ab.push(base + i, 1.0);
-                ab.push(base + nu + i, -1.0);
+                ab.push(box_base(k) + i, 1.0);
+                ab.push(box_base(k) + nu + i, -1.0);
                 if shape.rate_rows {
-                    ab.push(base + 2 * nu + i, 1.0);
-                    ab.push(base + 3 * nu + i, -1.0);
-                    if k + 1 < n {
-                        let next = ineq_base(k + 1);
-                        ab.push(next + 2 * nu + i, -1.0);
-                        ab.push(next + 3 * nu + i, 1.0);
+                    if k < nd {
+                        ab.push(rate_base(k) + i, 1.0);
+                        ab.push(rate_base(k) + nu + i, -1.0);
+                    }
+                    if k + 1 < nd {
+                        ab.push(rate_base(k + 1) + i, -1.0);
+                        ab.push(rate_base(k + 1) + nu + i, 1.0);
                     }
                 }
                 ab.end_column();
@@ -259,9 +265,10 @@ impl QpData {
         let mut pb = CscBuilder::new(n_var);
         let mut p_terminal_slots = Vec::with_capacity(NX * (NX + 1) / 2);
         for k in 0..n {
-            let delta_terms = if k + 1 < n { 2.0 } else { 1.0 };
+            // Δu terms touching u_k: its own (k < nd) and the next stage's (k + 1 < nd)
+            let delta_terms = f64::from(u8::from(k < nd)) + f64::from(u8::from(k + 1 < nd));
             for i in 0..nu {
-                if k >= 1 {
+                if k >= 1 && k < nd {
                     for ip in 0..nu {
                         let rd = cost.r_delta[(ip, i)];
                         if rd != 0.0 {
@@ -291,8 +298,10 @@ impl QpData {
         }
         let p = pb.finish();
 
-        let mut cones = vec![SupportedConeT::ZeroConeT(NX * n)];
-        cones.push(SupportedConeT::NonnegativeConeT(nineq * n));
+        let cones = vec![
+            SupportedConeT::ZeroConeT(NX * n),
+            SupportedConeT::NonnegativeConeT(nineq),
+        ];
 
         let mut data = Self {
             shape,
@@ -358,14 +367,19 @@ impl QpData {
     pub fn set_bounds(&mut self, lo: &[f64], hi: &[f64], du: &[f64], u_prev: &[f64]) {
         let nu = self.shape.nu;
         for k in 0..self.shape.horizon {
-            let base = self.ineq_base(k);
+            let base = self.box_base(k);
             for i in 0..nu {
                 self.b[base + i] = hi[i];
                 self.b[base + nu + i] = -lo[i];
-                if self.shape.rate_rows {
+            }
+        }
+        if self.shape.rate_rows {
+            for k in 0..self.shape.delta_stages.min(self.shape.horizon) {
+                let base = self.rate_base(k);
+                for i in 0..nu {
                     let prev = if k == 0 { u_prev[i] } else { 0.0 };
-                    self.b[base + 2 * nu + i] = du[i] + prev;
-                    self.b[base + 3 * nu + i] = du[i] - prev;
+                    self.b[base + i] = du[i] + prev;
+                    self.b[base + nu + i] = du[i] - prev;
                 }
             }
         }
@@ -382,7 +396,7 @@ impl QpData {
                 let mut g = 0.0;
                 for ip in 0..nu {
                     g -= 2.0 * self.cost.r[(i, ip)] * u_ref[k * nu + ip];
-                    if k == 0 {
+                    if k == 0 && self.shape.delta_stages > 0 {
                         g -= 2.0 * self.cost.r_delta[(i, ip)] * u_prev[ip];
                     }
                 }
@@ -428,14 +442,6 @@ impl QpData {
             }
         }
         self.p_terminal_now = p;
-    }
-}
-
-fn ineq_rows_per_stage(shape: &QpShape) -> usize {
-    if shape.rate_rows {
-        4 * shape.nu
-    } else {
-        2 * shape.nu
     }
 }
 
@@ -534,6 +540,12 @@ impl LtvQp {
         &self.solver.solution.s
     }
 
+    /// Non-zeros of the KKT matrix and of its LDLᵀ factor (the per-iteration cost driver).
+    pub fn kkt_nnz(&self) -> (usize, usize) {
+        let info = &self.solver.info.linsolver;
+        (info.nnzA, info.nnzL)
+    }
+
     /// Writes the problem as clarabel's JSON (loadable by clarabel's other front ends).
     pub fn save_json(&self, path: &Path) -> std::io::Result<()> {
         let mut f = File::create(path)?;
@@ -586,6 +598,7 @@ mod tests {
         let shape = QpShape {
             horizon,
             nu,
+            delta_stages: horizon,
             rate_rows: rate,
             a_mask,
             b_mask,

@@ -70,6 +70,10 @@ pub struct MpcSettings {
     pub terminal_scale: f64,
     /// Thrust slew limit per thruster (N/s); `None` drops the Δu rows from the QP.
     pub thrust_rate_limit_n_per_s: Option<f64>,
+    /// How many leading stages carry the Δu terms (R_Δ cost and slew rows), 1..=N. Stage 0 is
+    /// u₀ − u_prev, the step actually applied, so the applied sequence always respects the slew
+    /// limit; coupling every stage to the next widens the KKT fronts (see `bench mpc`).
+    pub rate_stages: usize,
     /// DARE iteration cap and convergence tolerance (relative, max-norm of the update).
     pub dare_max_iter: usize,
     pub dare_tol: f64,
@@ -82,9 +86,9 @@ pub struct MpcSettings {
 impl Default for SolverSettings {
     fn default() -> Self {
         Self {
-            tol_gap_abs: 1e-6,
-            tol_gap_rel: 1e-6,
-            tol_feas: 1e-6,
+            tol_gap_abs: 1e-5,
+            tol_gap_rel: 1e-5,
+            tol_feas: 1e-5,
             max_iter: 50,
             iterative_refinement: false,
             static_regularization_constant: 1e-8,
@@ -111,12 +115,13 @@ impl Default for MpcSettings {
             dt_s: 0.05,
             integrator: Integrator::Rk4,
             variant: Variant::Thrusters,
-            q_pose: Vector6::new(100.0, 100.0, 100.0, 50.0, 50.0, 50.0),
-            q_velocity: Vector6::new(5.0, 5.0, 5.0, 1.0, 1.0, 1.0),
+            q_pose: Vector6::new(100.0, 100.0, 100.0, 1000.0, 1000.0, 100.0),
+            q_velocity: Vector6::new(5.0, 5.0, 5.0, 5.0, 5.0, 1.0),
             r_thrust: 1e-3,
             r_thrust_rate: 1e-2,
             terminal_scale: 1.0,
             thrust_rate_limit_n_per_s: Some(400.0),
+            rate_stages: 5,
             dare_max_iter: 20_000,
             dare_tol: 1e-10,
             observer: ObserverSettings::default(),

@@ -1,0 +1,499 @@
+//! Closed-loop and QP-level tests of the real-time-iteration MPC (not timed).
+//!
+//! The plant is the model itself (`Vehicle::step`, RK4 in 10 ms sub-steps) with the shipped vehicle
+//! and thruster files; thrust limits come from the T200 tables at the stated voltage.
+
+use std::f64::consts::{FRAC_PI_2, PI};
+
+use nalgebra::{Vector3, Vector6};
+use rovctl::actuation::{thruster_matrix, Matrix6x8, ThrustLimits, Vector8};
+use rovctl::config;
+use rovctl::control::mpc::{
+    FailReason, Mpc, MpcCommand, MpcOutcome, MpcSettings, QpStatus, Variant,
+};
+use rovctl::control::{ControlOutput, RefPoint};
+use rovctl::model::{self, Environment, Integrator, State, Vehicle};
+
+struct Rig {
+    vehicle: Vehicle,
+    b: Matrix6x8,
+    curves: rovctl::actuation::T200Curves,
+}
+
+fn rig() -> Rig {
+    let vehicle = Vehicle::new(config::vehicle::load(None).expect("vehicle file")).expect("vehicle");
+    let act = config::actuation::load(None).expect("thruster file");
+    Rig {
+        vehicle,
+        b: thruster_matrix(&act.geometry),
+        curves: act.curves,
+    }
+}
+
+/// The shipped settings with a generous time budget: these tests are not timed, and a loaded
+/// machine must not turn them into deadline tests (the deadline path has its own test).
+fn settings() -> MpcSettings {
+    let mut s = config::mpc::load(None).expect("shipped mpc.toml");
+    s.time_budget_s = 1.0;
+    s
+}
+
+/// A constant setpoint as N + 1 reference samples.
+fn hold(n: usize, x_m: f64, y_m: f64, z_m: f64, yaw_rad: f64) -> Vec<RefPoint> {
+    vec![
+        RefPoint {
+            eta: Vector6::new(x_m, y_m, z_m, 0.0, 0.0, yaw_rad),
+            nu: Vector6::zeros(),
+        };
+        n + 1
+    ]
+}
+
+/// Advances the plant by one control period under `forces` (N).
+fn plant_step(rig: &Rig, x: &State, forces: &Vector8, env: &Environment, dt_s: f64) -> State {
+    let tau = rig.b * forces;
+    let mut x = *x;
+    for _ in 0..5 {
+        x = rig.vehicle.step(&x, &tau, env, dt_s / 5.0, Integrator::Rk4);
+    }
+    x
+}
+
+/// Forces a controller output asks for (the wrench variant leaves allocation to the chain; the
+/// minimum-norm allocation is exact inside its conservative box).
+fn forces_of(rig: &Rig, out: &ControlOutput) -> Vector8 {
+    out.forces_n.unwrap_or_else(|| {
+        let bbt = rig.b * rig.b.transpose();
+        rig.b.transpose() * bbt.try_inverse().expect("rank 6") * out.tau
+    })
+}
+
+struct Run {
+    x: State,
+    forces: Vec<Vector8>,
+    outcomes: Vec<MpcOutcome>,
+}
+
+fn closed_loop(
+    rig: &Rig,
+    mpc: &mut Mpc,
+    x0: State,
+    reference: &[RefPoint],
+    limits: &ThrustLimits,
+    env: &Environment,
+    cycles: usize,
+) -> Run {
+    let dt = mpc.settings().dt_s;
+    let mut x = x0;
+    let mut u = Vector8::zeros();
+    let mut forces = Vec::with_capacity(cycles);
+    let mut outcomes = Vec::with_capacity(cycles);
+    for _ in 0..cycles {
+        let mut x_hat = x;
+        x_hat[11] = model::wrap_pi(x_hat[11]);
+        let o = mpc.step(&x_hat, reference, limits, &u);
+        if let Some(out) = o.output() {
+            u = forces_of(rig, out);
+        }
+        forces.push(u);
+        outcomes.push(o);
+        x = plant_step(rig, &x, &u, env, dt);
+    }
+    Run {
+        x,
+        forces,
+        outcomes,
+    }
+}
+
+fn pos_err(x: &State, r: &RefPoint) -> f64 {
+    (model::eta(x).fixed_rows::<3>(0) - r.eta.fixed_rows::<3>(0)).norm()
+}
+
+#[test]
+fn drives_the_model_to_a_coupled_setpoint() {
+    // 2 m in x and z and a 90° turn at once; the model is exact, so the steady state is the setpoint.
+    let rig = rig();
+    let s = settings();
+    let n = s.horizon;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+    let limits = rig.curves.limits(16.0);
+    let r = hold(n, 2.0, 0.0, 2.0, FRAC_PI_2);
+    let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &Environment::default(), 400);
+    assert!(pos_err(&run.x, &r[0]) < 0.01, "position error {}", pos_err(&run.x, &r[0]));
+    assert!(model::wrap_pi(run.x[11] - FRAC_PI_2).abs() < 0.01, "yaw {}", run.x[11]);
+    assert!(run.x[9].abs() < 0.01 && run.x[10].abs() < 0.01, "roll/pitch not level");
+    assert!(model::nu(&run.x).norm() < 0.01, "still moving: {}", model::nu(&run.x));
+    // it got there within 10 s (200 cycles) to 5 cm
+    let x_at_10s = {
+        let mut m2 = Mpc::new(&rig.vehicle, &rig.b, settings()).expect("mpc");
+        closed_loop(&rig, &mut m2, State::zeros(), &r, &limits, &Environment::default(), 200).x
+    };
+    assert!(pos_err(&x_at_10s, &r[0]) < 0.05, "slow: {}", pos_err(&x_at_10s, &r[0]));
+    assert_eq!(mpc.stats().fallbacks, 0);
+    assert_eq!(mpc.stats().pattern_misses, 0, "structural pattern missed an entry");
+}
+
+#[test]
+fn never_commands_beyond_the_thruster_limits() {
+    // A demand far beyond the thrusters (10 m, half a turn) at a sagging 12 V battery.
+    let rig = rig();
+    let s = settings();
+    let n = s.horizon;
+    let rate = s.thrust_rate_limit_n_per_s.expect("rate limit on") * s.dt_s;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+    let limits = rig.curves.limits(12.0);
+    let nominal = rig.curves.limits(16.0);
+    assert!(limits.max_forward_n < nominal.max_forward_n - 5.0, "12 V must be weaker");
+    assert!(limits.max_forward_n + limits.max_reverse_n > 5.0, "T200 limits are asymmetric");
+    let r = hold(n, 10.0, -6.0, 4.0, PI);
+    let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &Environment::default(), 160);
+    let mut prev = Vector8::zeros();
+    let (mut hit_fwd, mut hit_rev) = (false, false);
+    for f in &run.forces {
+        for i in 0..8 {
+            assert!(f[i].is_finite());
+            assert!(f[i] <= limits.max_forward_n, "{} > {}", f[i], limits.max_forward_n);
+            assert!(f[i] >= limits.max_reverse_n, "{} < {}", f[i], limits.max_reverse_n);
+            assert!((f[i] - prev[i]).abs() <= rate + 1e-9, "slew {}", f[i] - prev[i]);
+            hit_fwd |= f[i] > limits.max_forward_n - 0.5;
+            hit_rev |= f[i] < limits.max_reverse_n + 0.5;
+        }
+        prev = *f;
+    }
+    assert!(hit_fwd && hit_rev, "the demand should saturate both the forward and the reverse limit");
+    assert_eq!(mpc.stats().fallbacks, 0);
+}
+
+/// ‖v‖∞
+fn amax(v: &[f64]) -> f64 {
+    v.iter().fold(0.0_f64, |m, x| m.max(x.abs()))
+}
+
+/// y += M x (or Mᵀ x) for a CSC matrix given by its arrays.
+fn csc_mul(
+    colptr: &[usize],
+    rowval: &[usize],
+    nzval: &[f64],
+    x: &[f64],
+    y: &mut [f64],
+    transpose: bool,
+) {
+    for c in 0..colptr.len() - 1 {
+        for idx in colptr[c]..colptr[c + 1] {
+            let r = rowval[idx];
+            if transpose {
+                y[c] += nzval[idx] * x[r];
+            } else {
+                y[r] += nzval[idx] * x[c];
+            }
+        }
+    }
+}
+
+/// KKT residuals of min ½xᵀPx + qᵀx s.t. Ax + s = b, s ∈ {0}^n_eq × R₊: (stationarity, primal,
+/// complementarity, worst cone violation), each relative to the data's scale.
+#[allow(clippy::too_many_arguments)]
+fn kkt_residuals(
+    p: (&[usize], &[usize], &[f64]),
+    q: &[f64],
+    a: (&[usize], &[usize], &[f64]),
+    b: &[f64],
+    n_eq: usize,
+    x: &[f64],
+    z: &[f64],
+    s: &[f64],
+) -> (f64, f64, f64, f64) {
+    let n = q.len();
+    // P is stored as its upper triangle: P x = U x + Uᵀ x − diag(U) x
+    let mut px = vec![0.0; n];
+    csc_mul(p.0, p.1, p.2, x, &mut px, false);
+    csc_mul(p.0, p.1, p.2, x, &mut px, true);
+    for c in 0..n {
+        for idx in p.0[c]..p.0[c + 1] {
+            if p.1[idx] == c {
+                px[c] -= p.2[idx] * x[c];
+            }
+        }
+    }
+    let mut aty = vec![0.0; n];
+    csc_mul(a.0, a.1, a.2, z, &mut aty, true);
+    let stat: Vec<f64> = (0..n).map(|i| px[i] + q[i] + aty[i]).collect();
+    let mut ax = vec![0.0; b.len()];
+    csc_mul(a.0, a.1, a.2, x, &mut ax, false);
+    let prim: Vec<f64> = (0..b.len()).map(|i| ax[i] + s[i] - b[i]).collect();
+    let mut cone: f64 = 0.0;
+    let mut comp: f64 = 0.0;
+    for i in 0..b.len() {
+        if i < n_eq {
+            cone = cone.max(s[i].abs());
+        } else {
+            cone = cone.max((-s[i]).max(0.0)).max((-z[i]).max(0.0));
+            comp = comp.max((s[i] * z[i]).abs());
+        }
+    }
+    let scale_d = 1.0 + amax(q).max(amax(&px)).max(amax(&aty));
+    let scale_p = 1.0 + amax(b).max(amax(&ax));
+    (
+        amax(&stat) / scale_d,
+        amax(&prim) / scale_p,
+        comp / scale_d,
+        cone / scale_p,
+    )
+}
+
+#[test]
+fn qp_solution_satisfies_its_constraints_and_kkt() {
+    let rig = rig();
+    let s = settings();
+    let n = s.horizon;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+    let limits = rig.curves.limits(14.0);
+    let r = hold(n, 6.0, 3.0, 2.0, -2.5);
+    // a few cycles into the move, limits active
+    let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &Environment::default(), 8);
+    let last = run.outcomes.last().expect("ran");
+    assert_eq!(last.report.status, QpStatus::Solved);
+    let v = mpc.qp_view();
+    let (stat, prim, comp, cone) = kkt_residuals(
+        (&v.p_upper.colptr, &v.p_upper.rowval, &v.p_upper.nzval),
+        v.q,
+        (&v.a.colptr, &v.a.rowval, &v.a.nzval),
+        v.b,
+        v.n_eq,
+        v.x,
+        v.z,
+        v.s,
+    );
+    assert!(stat < 1e-5, "stationarity {stat:e}");
+    assert!(prim < 1e-5, "primal residual {prim:e}");
+    assert!(comp < 1e-5, "complementarity {comp:e}");
+    assert!(cone < 1e-9, "cone violation {cone:e}");
+    // some inequality is active (else the test would not exercise the box)
+    let active = (v.n_eq..v.b.len()).filter(|&i| v.s[i] < 1e-4 && v.z[i] > 1e-4).count();
+    assert!(active > 0, "no active constraint");
+    // the forces of every stage are within the limits up to the solver tolerance
+    let (lo, hi) = mpc.input_bounds();
+    let u = mpc.predicted_inputs();
+    for (k, uk) in u.chunks(8).enumerate() {
+        for i in 0..8 {
+            assert!(uk[i] <= hi[i] + 1e-4 && uk[i] >= lo[i] - 1e-4, "stage {k} thruster {i}");
+        }
+    }
+    // the predicted first state agrees with the nonlinear model under u₀ and d̂ (the linearisation is
+    // exact along the nominal trajectory, and u₀ is near the nominal input)
+    // x₀ of the stored prediction is the estimate the last QP was built from
+    let x_hat = mpc.predicted_states()[0];
+    let u0 = Vector8::from_column_slice(&u[..8]);
+    let env = Environment {
+        nu_c: Vector6::zeros(),
+        tau_ext: *mpc.disturbance_estimate(),
+    };
+    let x1 = rig
+        .vehicle
+        .step(&x_hat, &(rig.b * u0), &env, mpc.settings().dt_s, mpc.settings().integrator);
+    let x1_qp = mpc.predicted_states()[1];
+    assert!((x1 - x1_qp).amax() < 1e-3, "x1 mismatch {:.4?} vs {:.4?} u0 {:.2?}", x1.as_slice(), x1_qp.as_slice(), u0.as_slice());
+}
+
+#[test]
+fn offset_free_under_a_constant_disturbance_only_with_the_observer() {
+    // An unmodelled constant wrench (tether pull, buoyancy error): the plant's τ_ext.
+    let rig = rig();
+    let tau_ext = Vector6::new(12.0, -8.0, -6.0, 0.0, 0.0, 1.5);
+    let env = Environment {
+        nu_c: Vector6::zeros(),
+        tau_ext,
+    };
+    let limits = rig.curves.limits(16.0);
+    let mut offsets = Vec::new();
+    for enabled in [true, false] {
+        let mut s = settings();
+        s.observer.enabled = enabled;
+        let n = s.horizon;
+        let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+        let r = hold(n, 1.0, 1.0, 1.0, 0.3);
+        let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &env, 600);
+        let e = pos_err(&run.x, &r[0]);
+        let e_yaw = model::wrap_pi(run.x[11] - 0.3).abs();
+        if enabled {
+            assert!(e < 1e-3, "offset with the observer {e}");
+            assert!(e_yaw < 1e-3, "yaw offset with the observer {e_yaw}");
+            // with an exact model the estimate converges to the true disturbance
+            let d = mpc.disturbance_estimate();
+            assert!((d - tau_ext).amax() < 0.05, "d̂ = {d}, τ_ext = {tau_ext}");
+        }
+        offsets.push(e);
+    }
+    assert!(offsets[1] > 0.02, "a 12 N unmodelled force should leave an offset: {}", offsets[1]);
+    assert!(offsets[1] > 50.0 * offsets[0]);
+}
+
+#[test]
+fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
+    let rig = rig();
+    let s = settings();
+    let n = s.horizon;
+    let budget = s.time_budget_s;
+    let max_iter = s.solver.max_iter;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+    let limits = rig.curves.limits(16.0);
+    let r = hold(n, 2.0, 0.0, 1.0, 0.0);
+    let env = Environment::default();
+    let mut x = State::zeros();
+    let mut u = Vector8::zeros();
+    let mut step = |mpc: &mut Mpc, x: &mut State, u: &mut Vector8| {
+        let o = mpc.step(x, &r, &limits, u);
+        if let Some(out) = o.output() {
+            assert!(out.tau.iter().all(|v| v.is_finite()));
+            *u = out.forces_n.expect("thruster variant");
+            assert!(u.iter().all(|v| v.is_finite()));
+        }
+        *x = plant_step(&rig, x, u, &env, 0.05);
+        o
+    };
+    for _ in 0..5 {
+        assert!(matches!(step(&mut mpc, &mut x, &mut u).command, MpcCommand::Fresh(_)));
+    }
+    assert!(mpc.set_guards(1, budget));
+    let before = *mpc.stats();
+    for age in 1..n {
+        let o = step(&mut mpc, &mut x, &mut u);
+        match o.command {
+            MpcCommand::Shifted { age: a, reason, .. } => {
+                assert_eq!(a, age);
+                assert_eq!(reason, FailReason::NotConverged(QpStatus::MaxIterations));
+            }
+            other => panic!("cycle {age}: expected the shifted solution, got {other:?}"),
+        }
+    }
+    let o = step(&mut mpc, &mut x, &mut u);
+    assert!(matches!(o.command, MpcCommand::Fallback(FailReason::NotConverged(_))));
+    assert!(o.output().is_none());
+    let st = mpc.stats();
+    assert_eq!(st.shifted - before.shifted, (n - 1) as u64);
+    assert_eq!(st.fallbacks - before.fallbacks, 1);
+    assert_eq!(st.not_converged - before.not_converged, n as u64);
+
+    // a late solve is a failed solve too
+    assert!(mpc.set_guards(max_iter, budget));
+    assert!(matches!(step(&mut mpc, &mut x, &mut u).command, MpcCommand::Fresh(_)));
+    assert!(mpc.set_guards(max_iter, 1e-9));
+    let o = step(&mut mpc, &mut x, &mut u);
+    assert!(matches!(o.command, MpcCommand::Shifted { reason: FailReason::Late, .. }), "{o:?}");
+    assert!(mpc.set_guards(max_iter, budget));
+
+    // non-finite input: fallback, no panic, and the next good cycle recovers
+    let mut bad = x;
+    bad[3] = f64::NAN;
+    let o = mpc.step(&bad, &r, &limits, &u);
+    assert!(matches!(o.command, MpcCommand::Fallback(FailReason::BadInput)));
+    let short = &r[..n];
+    let o = mpc.step(&x, short, &limits, &u);
+    assert!(matches!(o.command, MpcCommand::Fallback(FailReason::BadInput)));
+    assert!(matches!(step(&mut mpc, &mut x, &mut u).command, MpcCommand::Fresh(_)));
+}
+
+#[test]
+fn yaw_takes_the_short_way_across_pi() {
+    // from ψ = +175° to −175°: 10° through ±180°, not 350° through 0
+    let rig = rig();
+    let s = settings();
+    let n = s.horizon;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+    let limits = rig.curves.limits(16.0);
+    let target = (-175.0_f64).to_radians();
+    let r = hold(n, 0.0, 0.0, 0.0, target);
+    let mut x0 = State::zeros();
+    x0[11] = 175.0_f64.to_radians();
+    let dt = mpc.settings().dt_s;
+    let mut x = x0;
+    let mut u = Vector8::zeros();
+    for _ in 0..200 {
+        let mut x_hat = x;
+        x_hat[11] = model::wrap_pi(x_hat[11]);
+        let o = mpc.step(&x_hat, &r, &limits, &u);
+        u = o.output().and_then(|o| o.forces_n).expect("fresh");
+        x = plant_step(&rig, &x, &u, &Environment::default(), dt);
+        // unwrapped yaw stays between 175° and 185°(+small overshoot): never heads for 0
+        assert!(x[11] > 170.0_f64.to_radians(), "turned the long way: {}", x[11].to_degrees());
+    }
+    assert!(model::wrap_pi(x[11] - target).abs() < 0.005);
+}
+
+#[test]
+fn wrench_variant_holds_its_conservative_box_and_reaches_the_setpoint() {
+    let rig = rig();
+    let mut s = settings();
+    s.variant = Variant::Wrench;
+    let n = s.horizon;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+    let limits = rig.curves.limits(16.0);
+    let r = hold(n, 2.0, -1.0, 1.0, 1.0);
+    let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &Environment::default(), 500);
+    assert!(pos_err(&run.x, &r[0]) < 0.01, "{}", pos_err(&run.x, &r[0]));
+    let (lo, hi) = mpc.input_bounds();
+    for o in &run.outcomes {
+        let out = o.output().expect("no fallback");
+        assert!(out.forces_n.is_none(), "the wrench variant leaves allocation to the chain");
+        for i in 0..6 {
+            assert!(out.tau[i] >= lo[i] && out.tau[i] <= hi[i]);
+        }
+    }
+    // the box is an inner box: its minimum-norm allocation never exceeds the thrust limits
+    for f in &run.forces {
+        let f_sym = limits.max_forward_n.min(-limits.max_reverse_n);
+        assert!(f.amax() <= f_sym + 1e-9, "{}", f.amax());
+    }
+}
+
+#[test]
+fn terminal_weight_is_the_validated_dare_solution() {
+    let rig = rig();
+    let mpc = Mpc::new(&rig.vehicle, &rig.b, settings()).expect("mpc");
+    let d = mpc.dare();
+    assert!(d.relative_residual < 1e-8, "{}", d.relative_residual);
+    assert!(d.closed_loop_radius < 1.0);
+    assert!(d.p.cholesky().is_some());
+    assert!((d.p - d.p.transpose()).amax() < 1e-9 * d.p.amax());
+}
+
+#[test]
+fn bad_settings_are_rejected_with_the_field() {
+    let rig = rig();
+    let mut s = settings();
+    s.horizon = 1;
+    let err = Mpc::new(&rig.vehicle, &rig.b, s).err().expect("horizon 1");
+    assert!(err.to_string().contains("horizon"), "{err}");
+    let mut s = settings();
+    s.q_pose[5] = 0.0;
+    let err = Mpc::new(&rig.vehicle, &rig.b, s).err().expect("no yaw weight");
+    assert!(err.to_string().contains("weights.pose"), "{err}");
+}
+
+#[test]
+fn station_keeping_in_a_current() {
+    // 0.3 m/s current the controller does not know: the disturbance estimate absorbs the drag.
+    let rig = rig();
+    let s = settings();
+    let n = s.horizon;
+    let dt = s.dt_s;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+    let limits = rig.curves.limits(16.0);
+    let r = hold(n, 0.0, 0.0, 2.0, 0.7);
+    let mut x = State::zeros();
+    x[8] = 2.0;
+    x[11] = 0.7;
+    let mut u = Vector8::zeros();
+    let v_c = Vector3::new(0.3, 0.0, 0.0);
+    for _ in 0..600 {
+        let o = mpc.step(&x, &r, &limits, &u);
+        u = o.output().and_then(|o| o.forces_n).expect("fresh");
+        let env = Environment {
+            nu_c: model::current_body(&model::eta(&x), &v_c),
+            tau_ext: Vector6::zeros(),
+        };
+        x = plant_step(&rig, &x, &u, &env, dt);
+    }
+    assert!(pos_err(&x, &r[0]) < 0.005, "{}", pos_err(&x, &r[0]));
+}
