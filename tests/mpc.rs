@@ -21,7 +21,8 @@ struct Rig {
 }
 
 fn rig() -> Rig {
-    let vehicle = Vehicle::new(config::vehicle::load(None).expect("vehicle file")).expect("vehicle");
+    let vehicle =
+        Vehicle::new(config::vehicle::load(None).expect("vehicle file")).expect("vehicle");
     let act = config::actuation::load(None).expect("thruster file");
     Rig {
         vehicle,
@@ -119,19 +120,59 @@ fn drives_the_model_to_a_coupled_setpoint() {
     let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
     let limits = rig.curves.limits(16.0);
     let r = hold(n, 2.0, 0.0, 2.0, FRAC_PI_2);
-    let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &Environment::default(), 400);
-    assert!(pos_err(&run.x, &r[0]) < 0.01, "position error {}", pos_err(&run.x, &r[0]));
-    assert!(model::wrap_pi(run.x[11] - FRAC_PI_2).abs() < 0.01, "yaw {}", run.x[11]);
-    assert!(run.x[9].abs() < 0.01 && run.x[10].abs() < 0.01, "roll/pitch not level");
-    assert!(model::nu(&run.x).norm() < 0.01, "still moving: {}", model::nu(&run.x));
+    let run = closed_loop(
+        &rig,
+        &mut mpc,
+        State::zeros(),
+        &r,
+        &limits,
+        &Environment::default(),
+        400,
+    );
+    assert!(
+        pos_err(&run.x, &r[0]) < 0.01,
+        "position error {}",
+        pos_err(&run.x, &r[0])
+    );
+    assert!(
+        model::wrap_pi(run.x[11] - FRAC_PI_2).abs() < 0.01,
+        "yaw {}",
+        run.x[11]
+    );
+    assert!(
+        run.x[9].abs() < 0.01 && run.x[10].abs() < 0.01,
+        "roll/pitch not level"
+    );
+    assert!(
+        model::nu(&run.x).norm() < 0.01,
+        "still moving: {}",
+        model::nu(&run.x)
+    );
     // it got there within 10 s (200 cycles) to 5 cm
     let x_at_10s = {
         let mut m2 = Mpc::new(&rig.vehicle, &rig.b, settings()).expect("mpc");
-        closed_loop(&rig, &mut m2, State::zeros(), &r, &limits, &Environment::default(), 200).x
+        closed_loop(
+            &rig,
+            &mut m2,
+            State::zeros(),
+            &r,
+            &limits,
+            &Environment::default(),
+            200,
+        )
+        .x
     };
-    assert!(pos_err(&x_at_10s, &r[0]) < 0.05, "slow: {}", pos_err(&x_at_10s, &r[0]));
+    assert!(
+        pos_err(&x_at_10s, &r[0]) < 0.05,
+        "slow: {}",
+        pos_err(&x_at_10s, &r[0])
+    );
     assert_eq!(mpc.stats().fallbacks, 0);
-    assert_eq!(mpc.stats().pattern_misses, 0, "structural pattern missed an entry");
+    assert_eq!(
+        mpc.stats().pattern_misses,
+        0,
+        "structural pattern missed an entry"
+    );
 }
 
 #[test]
@@ -144,24 +185,55 @@ fn never_commands_beyond_the_thruster_limits() {
     let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
     let limits = rig.curves.limits(12.0);
     let nominal = rig.curves.limits(16.0);
-    assert!(limits.max_forward_n < nominal.max_forward_n - 5.0, "12 V must be weaker");
-    assert!(limits.max_forward_n + limits.max_reverse_n > 5.0, "T200 limits are asymmetric");
+    assert!(
+        limits.max_forward_n < nominal.max_forward_n - 5.0,
+        "12 V must be weaker"
+    );
+    assert!(
+        limits.max_forward_n + limits.max_reverse_n > 5.0,
+        "T200 limits are asymmetric"
+    );
     let r = hold(n, 10.0, -6.0, 4.0, PI);
-    let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &Environment::default(), 160);
+    let run = closed_loop(
+        &rig,
+        &mut mpc,
+        State::zeros(),
+        &r,
+        &limits,
+        &Environment::default(),
+        160,
+    );
     let mut prev = Vector8::zeros();
     let (mut hit_fwd, mut hit_rev) = (false, false);
     for f in &run.forces {
         for i in 0..8 {
             assert!(f[i].is_finite());
-            assert!(f[i] <= limits.max_forward_n, "{} > {}", f[i], limits.max_forward_n);
-            assert!(f[i] >= limits.max_reverse_n, "{} < {}", f[i], limits.max_reverse_n);
-            assert!((f[i] - prev[i]).abs() <= rate + 1e-9, "slew {}", f[i] - prev[i]);
+            assert!(
+                f[i] <= limits.max_forward_n,
+                "{} > {}",
+                f[i],
+                limits.max_forward_n
+            );
+            assert!(
+                f[i] >= limits.max_reverse_n,
+                "{} < {}",
+                f[i],
+                limits.max_reverse_n
+            );
+            assert!(
+                (f[i] - prev[i]).abs() <= rate + 1e-9,
+                "slew {}",
+                f[i] - prev[i]
+            );
             hit_fwd |= f[i] > limits.max_forward_n - 0.5;
             hit_rev |= f[i] < limits.max_reverse_n + 0.5;
         }
         prev = *f;
     }
-    assert!(hit_fwd && hit_rev, "the demand should saturate both the forward and the reverse limit");
+    assert!(
+        hit_fwd && hit_rev,
+        "the demand should saturate both the forward and the reverse limit"
+    );
     assert_eq!(mpc.stats().fallbacks, 0);
 }
 
@@ -251,7 +323,15 @@ fn qp_solution_satisfies_its_constraints_and_kkt() {
     let limits = rig.curves.limits(14.0);
     let r = hold(n, 6.0, 3.0, 2.0, -2.5);
     // a few cycles into the move, limits active
-    let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &Environment::default(), 8);
+    let run = closed_loop(
+        &rig,
+        &mut mpc,
+        State::zeros(),
+        &r,
+        &limits,
+        &Environment::default(),
+        8,
+    );
     let last = run.outcomes.last().expect("ran");
     assert_eq!(last.report.status, QpStatus::Solved);
     let v = mpc.qp_view();
@@ -269,31 +349,63 @@ fn qp_solution_satisfies_its_constraints_and_kkt() {
     assert!(prim < 1e-5, "primal residual {prim:e}");
     assert!(comp < 1e-5, "complementarity {comp:e}");
     assert!(cone < 1e-9, "cone violation {cone:e}");
-    // some inequality is active (else the test would not exercise the box)
-    let active = (v.n_eq..v.b.len()).filter(|&i| v.s[i] < 1e-4 && v.z[i] > 1e-4).count();
+    // some inequality is active, within 0.01 N of its bound with a clearly positive multiplier
+    // (else the test would not exercise the box)
+    let active = (v.n_eq..v.b.len())
+        .filter(|&i| v.s[i] < 1e-2 && v.z[i] > 1e-3)
+        .count();
     assert!(active > 0, "no active constraint");
-    // the forces of every stage are within the limits up to the solver tolerance
+    // the forces of every stage are within the limits up to the solver's feasibility tolerance
+    // (tol_feas relative to the data's scale); the applied forces are clipped exactly
+    let tol = mpc.settings().solver.tol_feas * (1.0 + amax(v.b));
     let (lo, hi) = mpc.input_bounds();
     let u = mpc.predicted_inputs();
     for (k, uk) in u.chunks(8).enumerate() {
         for i in 0..8 {
-            assert!(uk[i] <= hi[i] + 1e-4 && uk[i] >= lo[i] - 1e-4, "stage {k} thruster {i}");
+            assert!(
+                uk[i] <= hi[i] + tol && uk[i] >= lo[i] - tol,
+                "stage {k} thruster {i}: {} not in [{}, {}] ± {tol:e}",
+                uk[i],
+                lo[i],
+                hi[i]
+            );
         }
     }
-    // the predicted first state agrees with the nonlinear model under u₀ and d̂ (the linearisation is
-    // exact along the nominal trajectory, and u₀ is near the nominal input)
-    // x₀ of the stored prediction is the estimate the last QP was built from
+    // Once the plan has settled, the nominal trajectory (the shifted plan rolled out through the
+    // nonlinear model) and the QP's plan coincide, so the QP's x₁ must match the nonlinear model
+    // under u₀ and d̂ to solver accuracy: this checks A_k, B_k and the affine residuals c_k.
+    let run = closed_loop(
+        &rig,
+        &mut mpc,
+        run.x,
+        &r,
+        &limits,
+        &Environment::default(),
+        300,
+    );
+    assert!(matches!(
+        run.outcomes.last().map(|o| o.command),
+        Some(MpcCommand::Fresh(_))
+    ));
     let x_hat = mpc.predicted_states()[0];
-    let u0 = Vector8::from_column_slice(&u[..8]);
+    let u0 = Vector8::from_column_slice(&mpc.predicted_inputs()[..8]);
     let env = Environment {
         nu_c: Vector6::zeros(),
         tau_ext: *mpc.disturbance_estimate(),
     };
-    let x1 = rig
-        .vehicle
-        .step(&x_hat, &(rig.b * u0), &env, mpc.settings().dt_s, mpc.settings().integrator);
+    let x1 = rig.vehicle.step(
+        &x_hat,
+        &(rig.b * u0),
+        &env,
+        mpc.settings().dt_s,
+        mpc.settings().integrator,
+    );
     let x1_qp = mpc.predicted_states()[1];
-    assert!((x1 - x1_qp).amax() < 1e-3, "x1 mismatch {:.4?} vs {:.4?} u0 {:.2?}", x1.as_slice(), x1_qp.as_slice(), u0.as_slice());
+    assert!(
+        (x1 - x1_qp).amax() < 1e-6,
+        "x1 mismatch {:e}",
+        (x1 - x1_qp).amax()
+    );
 }
 
 #[test]
@@ -325,7 +437,11 @@ fn offset_free_under_a_constant_disturbance_only_with_the_observer() {
         }
         offsets.push(e);
     }
-    assert!(offsets[1] > 0.02, "a 12 N unmodelled force should leave an offset: {}", offsets[1]);
+    assert!(
+        offsets[1] > 0.02,
+        "a 12 N unmodelled force should leave an offset: {}",
+        offsets[1]
+    );
     assert!(offsets[1] > 50.0 * offsets[0]);
 }
 
@@ -342,7 +458,7 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
     let env = Environment::default();
     let mut x = State::zeros();
     let mut u = Vector8::zeros();
-    let mut step = |mpc: &mut Mpc, x: &mut State, u: &mut Vector8| {
+    let step = |mpc: &mut Mpc, x: &mut State, u: &mut Vector8| {
         let o = mpc.step(x, &r, &limits, u);
         if let Some(out) = o.output() {
             assert!(out.tau.iter().all(|v| v.is_finite()));
@@ -353,7 +469,10 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
         o
     };
     for _ in 0..5 {
-        assert!(matches!(step(&mut mpc, &mut x, &mut u).command, MpcCommand::Fresh(_)));
+        assert!(matches!(
+            step(&mut mpc, &mut x, &mut u).command,
+            MpcCommand::Fresh(_)
+        ));
     }
     assert!(mpc.set_guards(1, budget));
     let before = *mpc.stats();
@@ -368,7 +487,10 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
         }
     }
     let o = step(&mut mpc, &mut x, &mut u);
-    assert!(matches!(o.command, MpcCommand::Fallback(FailReason::NotConverged(_))));
+    assert!(matches!(
+        o.command,
+        MpcCommand::Fallback(FailReason::NotConverged(_))
+    ));
     assert!(o.output().is_none());
     let st = mpc.stats();
     assert_eq!(st.shifted - before.shifted, (n - 1) as u64);
@@ -377,21 +499,42 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
 
     // a late solve is a failed solve too
     assert!(mpc.set_guards(max_iter, budget));
-    assert!(matches!(step(&mut mpc, &mut x, &mut u).command, MpcCommand::Fresh(_)));
+    assert!(matches!(
+        step(&mut mpc, &mut x, &mut u).command,
+        MpcCommand::Fresh(_)
+    ));
     assert!(mpc.set_guards(max_iter, 1e-9));
     let o = step(&mut mpc, &mut x, &mut u);
-    assert!(matches!(o.command, MpcCommand::Shifted { reason: FailReason::Late, .. }), "{o:?}");
+    assert!(
+        matches!(
+            o.command,
+            MpcCommand::Shifted {
+                reason: FailReason::Late,
+                ..
+            }
+        ),
+        "{o:?}"
+    );
     assert!(mpc.set_guards(max_iter, budget));
 
     // non-finite input: fallback, no panic, and the next good cycle recovers
     let mut bad = x;
     bad[3] = f64::NAN;
     let o = mpc.step(&bad, &r, &limits, &u);
-    assert!(matches!(o.command, MpcCommand::Fallback(FailReason::BadInput)));
+    assert!(matches!(
+        o.command,
+        MpcCommand::Fallback(FailReason::BadInput)
+    ));
     let short = &r[..n];
     let o = mpc.step(&x, short, &limits, &u);
-    assert!(matches!(o.command, MpcCommand::Fallback(FailReason::BadInput)));
-    assert!(matches!(step(&mut mpc, &mut x, &mut u).command, MpcCommand::Fresh(_)));
+    assert!(matches!(
+        o.command,
+        MpcCommand::Fallback(FailReason::BadInput)
+    ));
+    assert!(matches!(
+        step(&mut mpc, &mut x, &mut u).command,
+        MpcCommand::Fresh(_)
+    ));
 }
 
 #[test]
@@ -416,7 +559,11 @@ fn yaw_takes_the_short_way_across_pi() {
         u = o.output().and_then(|o| o.forces_n).expect("fresh");
         x = plant_step(&rig, &x, &u, &Environment::default(), dt);
         // unwrapped yaw stays between 175° and 185°(+small overshoot): never heads for 0
-        assert!(x[11] > 170.0_f64.to_radians(), "turned the long way: {}", x[11].to_degrees());
+        assert!(
+            x[11] > 170.0_f64.to_radians(),
+            "turned the long way: {}",
+            x[11].to_degrees()
+        );
     }
     assert!(model::wrap_pi(x[11] - target).abs() < 0.005);
 }
@@ -430,12 +577,23 @@ fn wrench_variant_holds_its_conservative_box_and_reaches_the_setpoint() {
     let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
     let limits = rig.curves.limits(16.0);
     let r = hold(n, 2.0, -1.0, 1.0, 1.0);
-    let run = closed_loop(&rig, &mut mpc, State::zeros(), &r, &limits, &Environment::default(), 500);
+    let run = closed_loop(
+        &rig,
+        &mut mpc,
+        State::zeros(),
+        &r,
+        &limits,
+        &Environment::default(),
+        500,
+    );
     assert!(pos_err(&run.x, &r[0]) < 0.01, "{}", pos_err(&run.x, &r[0]));
     let (lo, hi) = mpc.input_bounds();
     for o in &run.outcomes {
         let out = o.output().expect("no fallback");
-        assert!(out.forces_n.is_none(), "the wrench variant leaves allocation to the chain");
+        assert!(
+            out.forces_n.is_none(),
+            "the wrench variant leaves allocation to the chain"
+        );
         for i in 0..6 {
             assert!(out.tau[i] >= lo[i] && out.tau[i] <= hi[i]);
         }
@@ -467,7 +625,9 @@ fn bad_settings_are_rejected_with_the_field() {
     assert!(err.to_string().contains("horizon"), "{err}");
     let mut s = settings();
     s.q_pose[5] = 0.0;
-    let err = Mpc::new(&rig.vehicle, &rig.b, s).err().expect("no yaw weight");
+    let err = Mpc::new(&rig.vehicle, &rig.b, s)
+        .err()
+        .expect("no yaw weight");
     assert!(err.to_string().contains("weights.pose"), "{err}");
 }
 
