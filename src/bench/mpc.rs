@@ -275,7 +275,9 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
 /// `<path>.solution.json` beside it: `{"x", "obj_val", "status"}` plus the duals `"z"` and slacks
 /// `"s"` for KKT checks.
 pub fn export_qp(path: &Path) -> anyhow::Result<()> {
-    let s = setup(None, None, None, 16.0)?;
+    let mut s = setup(None, None, None, 16.0)?;
+    // the export is about the problem, not the clock: a loaded machine must not make it a late solve
+    s.settings.time_budget_s = 1.0;
     let mut lp = Loop::new(s.settings, &s.vehicle, &s.b_thr, s.limits)?;
     // a few cycles into the start-up transient, where thrust limits are active
     for _ in 0..10 {
