@@ -174,8 +174,6 @@ pub struct Mpc {
     hi: Vec<f64>,
     du: Vec<f64>,
     u_prev_in: Vec<f64>,
-    /// e_k = ū^s_k − ū^s_{k−1} (stage-major).
-    e_buf: Vec<f64>,
     // last good solution and its age in cycles
     u_sol: Vec<f64>,
     x_sol: Vec<State>,
@@ -277,8 +275,10 @@ impl Mpc {
             settings::Variant::Thrusters => (b_pinv * tau_h).as_slice().to_vec(),
             settings::Variant::Wrench => tau_h.as_slice().to_vec(),
         };
-        // reference = hover, holding input = u_h: d = c + B u_h = x⁺ − A x_h, e = 0
-        let d_h = x_h_next - a_h * x_h;
+        let c_h = x_h_next - a_h * x_h - btau_h * tau_h;
+        for k in 0..n {
+            data.set_stage(k, &a_h, b_in_h.as_slice(), &c_h, &x_h);
+        }
         let (lo, hi): (Vec<f64>, Vec<f64>) = match settings.variant {
             settings::Variant::Thrusters => (vec![-40.0; nu], vec![50.0; nu]),
             settings::Variant::Wrench => (
@@ -287,16 +287,10 @@ impl Mpc {
             ),
         };
         let du = vec![settings.thrust_rate_limit_n_per_s.unwrap_or(1e3) * settings.dt_s; nu];
-        let lo_d: Vec<f64> = lo.iter().zip(&u_h).map(|(l, u)| l - u).collect();
-        let hi_d: Vec<f64> = hi.iter().zip(&u_h).map(|(h, u)| h - u).collect();
-        for k in 0..n {
-            data.set_stage(k, &a_h, b_in_h.as_slice(), &d_h);
-            data.set_box(k, &lo_d, &hi_d);
-            data.set_rate(k, &du, &du);
-        }
-        data.set_delta_offsets(&vec![0.0; n * nu]);
+        data.set_bounds(&lo, &hi, &du, &u_h);
         let x_ref = vec![State::zeros(); n + 1];
         let u_ref: Vec<f64> = (0..n).flat_map(|_| u_h.iter().copied()).collect();
+        data.set_tracking(&x_ref, &u_ref, &u_h);
 
         let clarabel = qp::clarabel_settings(&settings.solver, settings.time_budget_s);
         let qp = LtvQp::new(data, clarabel)?;
@@ -320,7 +314,6 @@ impl Mpc {
             hi,
             du,
             u_prev_in: vec![0.0; nu],
-            e_buf: vec![0.0; n * nu],
             u_sol: vec![0.0; n * nu],
             x_sol: vec![State::zeros(); n + 1],
             sol_age: None,
@@ -365,8 +358,27 @@ impl Mpc {
         }
         self.references(reference);
 
-        let misses = self.load_qp(x_hat);
+        let n = self.settings.horizon;
+        let nb = NX * self.nu;
+        let mut misses = 0;
+        for k in 0..n {
+            misses += self.qp.data.set_stage(
+                k,
+                &self.a_k[k],
+                &self.b_k[k * nb..(k + 1) * nb],
+                &self.c_k[k],
+                x_hat,
+            );
+        }
         self.stats.pattern_misses += misses as u64;
+        self.qp
+            .data
+            .set_bounds(&self.lo, &self.hi, &self.du, &self.u_prev_in);
+        self.qp.data.set_terminal_yaw(self.x_ref[n][11]);
+        self.qp.mark_p_changed();
+        self.qp
+            .data
+            .set_tracking(&self.x_ref, &self.u_ref, &self.u_prev_in);
 
         let report = self.qp.solve();
         let accepted = report.status == QpStatus::Solved
@@ -387,16 +399,12 @@ impl Mpc {
             self.stats.non_finite += 1;
             return self.recover(FailReason::NonFiniteSolution, report);
         }
-        // store the solution in absolute terms (u = δu + ū^s, x = δx + r) for the shift
-        let n = self.settings.horizon;
-        let nu = self.nu;
+        // store the solution (u_k and x_k) for the shift
         for k in 0..n {
             let ui = self.qp.data.u_index(k);
-            for i in 0..nu {
-                self.u_sol[k * nu + i] = z[ui + i] + self.u_ref[k * nu + i];
-            }
+            self.u_sol[k * self.nu..(k + 1) * self.nu].copy_from_slice(&z[ui..ui + self.nu]);
             let xi = self.qp.data.x_index(k + 1);
-            self.x_sol[k + 1] = State::from_column_slice(&z[xi..xi + NX]) + self.x_ref[k + 1];
+            self.x_sol[k + 1] = State::from_column_slice(&z[xi..xi + NX]);
         }
         self.x_sol[0] = *x_hat;
         self.sol_age = Some(0);
@@ -685,54 +693,6 @@ impl Mpc {
             let tau = self.holding_wrench(&self.x_ref[k], &nu_dot);
             self.write_input_of_wrench(Buf::Reference, k, &tau);
         }
-    }
-
-    /// Writes this cycle's numbers into the deviation-form QP (see [`qp`]): with r_k the aligned
-    /// references and ū^s_k the holding inputs,
-    /// d_k = c_k + A_k r_k + B_k ū^s_k − r_{k+1} (d₀ also takes A₀ (x̂ − r₀)), the box shifted by
-    /// ū^s_k, the rate rows shifted by e_k = ū^s_k − ū^s_{k−1} (ū^s₋₁ = u_prev). Returns the pattern
-    /// misses.
-    fn load_qp(&mut self, x_hat: &State) -> usize {
-        let n = self.settings.horizon;
-        let nu = self.nu;
-        let nb = NX * nu;
-        let mut misses = 0;
-        let mut lo = [0.0; 8];
-        let mut hi = [0.0; 8];
-        let mut up = [0.0; 8];
-        let mut down = [0.0; 8];
-        for k in 0..n {
-            let a = &self.a_k[k];
-            let b = &self.b_k[k * nb..(k + 1) * nb];
-            let us = &self.u_ref[k * nu..(k + 1) * nu];
-            let from = if k == 0 { *x_hat } else { self.x_ref[k] };
-            let mut d = self.c_k[k] + a * from - self.x_ref[k + 1];
-            for (c, &u) in us.iter().enumerate() {
-                for r in 0..NX {
-                    d[r] += b[r + NX * c] * u;
-                }
-            }
-            misses += self.qp.data.set_stage(k, a, b, &d);
-            for i in 0..nu {
-                lo[i] = self.lo[i] - us[i];
-                hi[i] = self.hi[i] - us[i];
-                let prev = if k == 0 {
-                    self.u_prev_in[i]
-                } else {
-                    self.u_ref[(k - 1) * nu + i]
-                };
-                let e = us[i] - prev;
-                self.e_buf[k * nu + i] = e;
-                up[i] = self.du[i] - e;
-                down[i] = self.du[i] + e;
-            }
-            self.qp.data.set_box(k, &lo[..nu], &hi[..nu]);
-            self.qp.data.set_rate(k, &up[..nu], &down[..nu]);
-        }
-        self.qp.data.set_delta_offsets(&self.e_buf);
-        self.qp.data.set_terminal_yaw(self.x_ref[n][11]);
-        self.qp.mark_p_changed();
-        misses
     }
 
     /// Uses the stored solution (shifted by its age) or tells the caller to fall back.
