@@ -462,6 +462,7 @@ pub fn clarabel_settings(
         presolve_enable: false,
         input_sparse_dropzeros: false,
         max_iter: solver.max_iter,
+        max_step_fraction: solver.max_step_fraction,
         time_limit: time_limit_s,
         tol_gap_abs: solver.tol_gap_abs,
         tol_gap_rel: solver.tol_gap_rel,

@@ -27,6 +27,8 @@ pub struct SolverSettings {
     pub tol_feas: f64,
     /// Iteration cap: a real-time guard (a non-converged solve is a failed solve).
     pub max_iter: u32,
+    /// Largest fraction of the step to the cone boundary an interior-point step may take.
+    pub max_step_fraction: f64,
     /// Iterative refinement of each KKT solve; off is ~2× faster here at the same accuracy.
     pub iterative_refinement: bool,
     /// Static regularisation of the KKT matrix.
@@ -90,6 +92,7 @@ impl Default for SolverSettings {
             tol_gap_rel: 1e-5,
             tol_feas: 1e-5,
             max_iter: 50,
+            max_step_fraction: 0.995,
             iterative_refinement: false,
             static_regularization_constant: 1e-8,
             equilibrate: true,
@@ -215,6 +218,13 @@ impl MpcSettings {
         check("solver.tol_gap_rel", s.tol_gap_rel, 1e-12, 1e-2, "")?;
         check("solver.tol_feas", s.tol_feas, 1e-12, 1e-2, "")?;
         check("solver.max_iter", s.max_iter as f64, 1.0, 1000.0, "")?;
+        check(
+            "solver.max_step_fraction",
+            s.max_step_fraction,
+            0.5,
+            0.9999,
+            "",
+        )?;
         check(
             "solver.static_regularization_constant",
             s.static_regularization_constant,
