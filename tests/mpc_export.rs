@@ -160,13 +160,8 @@ fn exported_qp_reloads_resolves_and_satisfies_kkt() {
     );
     // and its first-stage thruster forces agree to 0.5 N: 1 % of the T200's range, and over one
     // 50 ms period on the ~30 kg of vehicle and added mass a speed change below 1 mm/s
-    for i in 0..8 {
-        assert!(
-            (x[i] - solver.solution.x[i]).abs() < 0.5,
-            "u0[{i}] {} vs {}",
-            x[i],
-            solver.solution.x[i]
-        );
+    for (i, (ours, exact)) in x.iter().zip(&solver.solution.x).take(8).enumerate() {
+        assert!((ours - exact).abs() < 0.5, "u0[{i}] {ours} vs {exact}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -358,27 +358,7 @@ impl Mpc {
         }
         self.references(reference);
 
-        let n = self.settings.horizon;
-        let nb = NX * self.nu;
-        let mut misses = 0;
-        for k in 0..n {
-            misses += self.qp.data.set_stage(
-                k,
-                &self.a_k[k],
-                &self.b_k[k * nb..(k + 1) * nb],
-                &self.c_k[k],
-                x_hat,
-            );
-        }
-        self.stats.pattern_misses += misses as u64;
-        self.qp
-            .data
-            .set_bounds(&self.lo, &self.hi, &self.du, &self.u_prev_in);
-        self.qp.data.set_terminal_yaw(self.x_ref[n][11]);
-        self.qp.mark_p_changed();
-        self.qp
-            .data
-            .set_tracking(&self.x_ref, &self.u_ref, &self.u_prev_in);
+        self.load_qp(x_hat);
 
         let report = self.qp.solve();
         let accepted = report.status == QpStatus::Solved
@@ -400,6 +380,7 @@ impl Mpc {
             return self.recover(FailReason::NonFiniteSolution, report);
         }
         // store the solution (u_k and x_k) for the shift
+        let n = self.settings.horizon;
         for k in 0..n {
             let ui = self.qp.data.u_index(k);
             self.u_sol[k * self.nu..(k + 1) * self.nu].copy_from_slice(&z[ui..ui + self.nu]);
@@ -693,6 +674,32 @@ impl Mpc {
             let tau = self.holding_wrench(&self.x_ref[k], &nu_dot);
             self.write_input_of_wrench(Buf::Reference, k, &tau);
         }
+    }
+
+    /// Writes this cycle's numbers into the fixed-pattern QP: stage dynamics, limits, the terminal
+    /// weight rotated to the terminal reference yaw, the linear cost.
+    fn load_qp(&mut self, x_hat: &State) {
+        let n = self.settings.horizon;
+        let nb = NX * self.nu;
+        let mut misses = 0;
+        for k in 0..n {
+            misses += self.qp.data.set_stage(
+                k,
+                &self.a_k[k],
+                &self.b_k[k * nb..(k + 1) * nb],
+                &self.c_k[k],
+                x_hat,
+            );
+        }
+        self.stats.pattern_misses += misses as u64;
+        self.qp
+            .data
+            .set_bounds(&self.lo, &self.hi, &self.du, &self.u_prev_in);
+        self.qp.data.set_terminal_yaw(self.x_ref[n][11]);
+        self.qp.mark_p_changed();
+        self.qp
+            .data
+            .set_tracking(&self.x_ref, &self.u_ref, &self.u_prev_in);
     }
 
     /// Uses the stored solution (shifted by its age) or tells the caller to fall back.
