@@ -23,7 +23,8 @@
 //!    hold the reference against g(η), drag, d̂ and the reference's acceleration; this keeps the
 //!    reference itself an optimum (R ≈ extra power, no trade-off against a steady-state offset).
 //! 4. **Deadline and fallback.** A solve that is not `Solved` (or `AlmostSolved`, if accepted), is
-//!    late (clarabel's `time_limit` = the budget) or non-finite is discarded; the previous solution
+//!    late (stopped at the time budget by a monotonic clock, see [`qp::LtvQp`]) or non-finite is
+//!    discarded; the previous solution
 //!    shifted by its age is used while it lasts (age ≤ N − 1), clipped to the present limits;
 //!    after that the caller must use its fallback controller (PID). Every event is counted in
 //!    [`MpcStats`]; nothing non-finite is ever returned.
@@ -292,8 +293,8 @@ impl Mpc {
         let u_ref: Vec<f64> = (0..n).flat_map(|_| u_h.iter().copied()).collect();
         data.set_tracking(&x_ref, &u_ref, &u_h);
 
-        let clarabel = qp::clarabel_settings(&settings.solver, settings.time_budget_s);
-        let qp = LtvQp::new(data, clarabel)?;
+        let clarabel = qp::clarabel_settings(&settings.solver);
+        let qp = LtvQp::new(data, clarabel, settings.time_budget_s)?;
 
         Ok(Self {
             vehicle: vehicle.clone(),

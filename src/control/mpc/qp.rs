@@ -31,10 +31,14 @@
 
 use std::fs::File;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSolver, IPSolver, SolverJSONReadWrite, SolverStatus, SupportedConeT,
+    DefaultInfo, DefaultSettings, DefaultSolver, IPSolver, SolverJSONReadWrite, SolverStatus,
+    SupportedConeT,
 };
 use nalgebra::{DMatrix, Matrix3};
 
@@ -99,7 +103,9 @@ impl QpStatus {
             | SolverStatus::AlmostDualInfeasible => Self::Infeasible,
             SolverStatus::NumericalError => Self::NumericalError,
             SolverStatus::InsufficientProgress => Self::InsufficientProgress,
-            SolverStatus::Unsolved | SolverStatus::CallbackTerminated => Self::NotRun,
+            // the only termination callback installed is the deadline
+            SolverStatus::CallbackTerminated => Self::MaxTime,
+            SolverStatus::Unsolved => Self::NotRun,
         }
     }
 
@@ -123,7 +129,7 @@ impl QpStatus {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QpReport {
     pub status: QpStatus,
-    /// clarabel's own solve time (s).
+    /// Duration of the solve call on the deadline's monotonic clock (s).
     pub solve_time_s: f64,
     pub iterations: u32,
     pub obj_val: f64,
@@ -452,18 +458,14 @@ impl QpData {
 }
 
 /// Clarabel settings for the real-time problem: presolve off (data updates need the original
-/// structure), quiet, the configured tolerances and guards.
-pub fn clarabel_settings(
-    solver: &super::settings::SolverSettings,
-    time_limit_s: f64,
-) -> DefaultSettings<f64> {
+/// structure), quiet, the configured tolerances and iteration cap. No `time_limit`: see [`LtvQp`].
+pub fn clarabel_settings(solver: &super::settings::SolverSettings) -> DefaultSettings<f64> {
     DefaultSettings::<f64> {
         verbose: false,
         presolve_enable: false,
         input_sparse_dropzeros: false,
         max_iter: solver.max_iter,
         max_step_fraction: solver.max_step_fraction,
-        time_limit: time_limit_s,
         tol_gap_abs: solver.tol_gap_abs,
         tol_gap_rel: solver.tol_gap_rel,
         tol_feas: solver.tol_feas,
@@ -476,11 +478,29 @@ pub fn clarabel_settings(
 }
 
 /// The QP and its clarabel solver, built once.
+///
+/// The time budget is enforced through clarabel's termination callback against a monotonic clock
+/// started at each solve, not through clarabel's `time_limit`: clarabel 0.11 counts the solver's
+/// one-time set-up into every solve's time ("includes setup"), so a solver whose construction took
+/// longer than the budget would time out every cycle.
 pub struct LtvQp {
     pub data: QpData,
     solver: DefaultSolver<f64>,
     /// Set when the numbers changed and clarabel has not seen them yet.
     dirty_p: bool,
+    clock_origin: Instant,
+    /// Deadline of the running solve, in ns since `clock_origin` (read by the callback).
+    deadline_ns: Arc<AtomicU64>,
+    budget_ns: u64,
+}
+
+fn nanos_since(origin: Instant) -> u64 {
+    u64::try_from(origin.elapsed().as_nanos()).unwrap_or(u64::MAX)
+}
+
+fn budget_ns(budget_s: f64) -> u64 {
+    // validated finite and positive by the settings; saturate rather than wrap
+    (budget_s * 1e9).clamp(1.0, u64::MAX as f64) as u64
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -492,12 +512,26 @@ pub enum QpBuildError {
 impl LtvQp {
     /// Creates the solver from filled-in data (its equilibration is computed from these numbers,
     /// so pass a representative problem, e.g. the hover linearisation).
-    pub fn new(data: QpData, settings: DefaultSettings<f64>) -> Result<Self, QpBuildError> {
-        let solver = DefaultSolver::new(&data.p, &data.q, &data.a, &data.b, &data.cones, settings)?;
+    pub fn new(
+        data: QpData,
+        settings: DefaultSettings<f64>,
+        time_budget_s: f64,
+    ) -> Result<Self, QpBuildError> {
+        let mut solver =
+            DefaultSolver::new(&data.p, &data.q, &data.a, &data.b, &data.cones, settings)?;
+        let clock_origin = Instant::now();
+        let deadline_ns = Arc::new(AtomicU64::new(u64::MAX));
+        let deadline = Arc::clone(&deadline_ns);
+        solver.set_termination_callback(move |_: &DefaultInfo<f64>| {
+            nanos_since(clock_origin) >= deadline.load(Ordering::Relaxed)
+        });
         Ok(Self {
             data,
             solver,
             dirty_p: false,
+            clock_origin,
+            deadline_ns,
+            budget_ns: budget_ns(time_budget_s),
         })
     }
 
@@ -524,11 +558,15 @@ impl LtvQp {
                 obj_val: f64::NAN,
             };
         }
+        let start = nanos_since(self.clock_origin);
+        self.deadline_ns
+            .store(start.saturating_add(self.budget_ns), Ordering::Relaxed);
         self.solver.solve();
+        let elapsed_ns = nanos_since(self.clock_origin).saturating_sub(start);
         let sol = &self.solver.solution;
         QpReport {
             status: QpStatus::from_clarabel(sol.status),
-            solve_time_s: sol.solve_time,
+            solve_time_s: elapsed_ns as f64 * 1e-9,
             iterations: sol.iterations,
             obj_val: sol.obj_val,
         }
@@ -559,12 +597,15 @@ impl LtvQp {
         self.solver.save_to_file(&mut f)
     }
 
-    /// Replaces the real-time guards (iteration cap, time limit). Allocates: not for the cycle.
-    pub fn set_guards(&mut self, max_iter: u32, time_limit_s: f64) -> bool {
+    /// Replaces the real-time guards (iteration cap, time budget). Allocates: not for the cycle.
+    pub fn set_guards(&mut self, max_iter: u32, time_budget_s: f64) -> bool {
         let mut s = self.solver.settings().clone();
         s.max_iter = max_iter;
-        s.time_limit = time_limit_s;
-        self.solver.update_settings(s).is_ok()
+        let ok = self.solver.update_settings(s).is_ok();
+        if ok {
+            self.budget_ns = budget_ns(time_budget_s);
+        }
+        ok
     }
 }
 
@@ -633,7 +674,7 @@ mod tests {
         let x_ref = vec![State::zeros(); horizon + 1];
         data.set_tracking(&x_ref, &vec![0.0; horizon * nu], &u_prev);
         let qp =
-            LtvQp::new(data, clarabel_settings(&SolverSettings::default(), 1.0)).expect("build");
+            LtvQp::new(data, clarabel_settings(&SolverSettings::default()), 1.0).expect("build");
         (qp, a_list, b)
     }
 

@@ -80,7 +80,7 @@ pub struct MpcSettings {
     pub dare_max_iter: usize,
     pub dare_tol: f64,
     pub observer: ObserverSettings,
-    /// Time budget of one solve (s): clarabel's `time_limit`; a late solve is a failed solve.
+    /// Time budget of one solve (s), on a monotonic clock; a late solve is a failed solve.
     pub time_budget_s: f64,
     pub solver: SolverSettings,
 }
