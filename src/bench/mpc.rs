@@ -238,6 +238,7 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
     for &horizon in &opts.horizons {
         let mut settings = s.settings.clone();
         settings.horizon = horizon;
+        settings.rate_stages = settings.rate_stages.min(horizon);
         let mut lp = Loop::new(settings, &s.vehicle, &s.b_thr, s.limits)?;
         let mut times_ms = Vec::with_capacity(opts.cycles);
         let mut iterations = Vec::with_capacity(opts.cycles);
