@@ -16,20 +16,19 @@
 //!    (A_k, B_k) = `Vehicle::discrete_jacobians` (exact for RK4 or Euler) and the affine residual
 //!    c_k = x̄_{k+1} − A_k x̄_k − B_k ū_k, so x_{k+1} ≈ A_k x_k + B_k u_k + c_k is exact on the
 //!    nominal trajectory.
-//! 3. **One QP** (see [`qp`]) with the thruster forces (or the wrench) as inputs, solved once by
+//! 3. **One QP** (module `qp`) with the thruster forces (or the wrench) as inputs, solved once by
 //!    clarabel on a problem whose sparsity was fixed at start-up. Yaw references are unwrapped
 //!    onto the nominal yaw (within π of it), so the cost never asks for the long way round.
 //!    R weighs each input's distance from the holding input ū^s_k, the minimum-norm forces that
 //!    hold the reference against g(η), drag, d̂ and the reference's acceleration; this keeps the
 //!    reference itself an optimum (R ≈ extra power, no trade-off against a steady-state offset).
 //! 4. **Deadline and fallback.** A solve that is not `Solved` (or `AlmostSolved`, if accepted), is
-//!    late (stopped at the time budget by a monotonic clock, see [`qp::LtvQp`]) or non-finite is
-//!    discarded; the previous solution
-//!    shifted by its age is used while it lasts (age ≤ N − 1), clipped to the present limits;
-//!    after that the caller must use its fallback controller (PID). Every event is counted in
-//!    [`MpcStats`]; nothing non-finite is ever returned.
+//!    late (stopped at the time budget by a monotonic clock, `qp::LtvQp`) or non-finite is
+//!    discarded; the previous solution shifted by its age is used while it lasts (age ≤ N − 1),
+//!    clipped to the present limits; after that the caller must use its fallback controller (PID).
+//!    Every event is counted in [`MpcStats`]; nothing non-finite is ever returned.
 //!
-//! Terminal weight: P from the DARE of the hover linearisation ([`riccati`]), rotated each cycle to
+//! Terminal weight: P from the DARE of the hover linearisation (module `riccati`), rotated each cycle to
 //! the terminal reference yaw (the hover model is yaw-invariant in heading-frame coordinates).
 
 mod qp;
