@@ -657,3 +657,32 @@ fn station_keeping_in_a_current() {
     }
     assert!(pos_err(&x, &r[0]) < 0.005, "{}", pos_err(&x, &r[0]));
 }
+
+#[test]
+fn reaches_the_setpoint_on_a_plant_with_the_other_parameter_set() {
+    // Controller designed on set A (von Benzon 2022), plant integrating set B (Wu 2018): mass,
+    // damping (8× in surge), buoyancy and r_G all differ. The disturbance estimate absorbs the
+    // mismatch at the steady state, so the offset must vanish.
+    let rig = rig();
+    let plant =
+        Vehicle::new(config::vehicle::load_builtin("bluerov2-heavy-wu2018").expect("set B"))
+            .expect("set B vehicle");
+    let s = settings();
+    let n = s.horizon;
+    let dt = s.dt_s;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+    let limits = rig.curves.limits(16.0);
+    let r = hold(n, 2.0, 0.0, 2.0, FRAC_PI_2);
+    let mut x = State::zeros();
+    let mut u = Vector8::zeros();
+    for _ in 0..600 {
+        let o = mpc.step(&x, &r, &limits, &u);
+        u = o.output().and_then(|o| o.forces_n).expect("fresh");
+        let tau = rig.b * u;
+        for _ in 0..5 {
+            x = plant.step(&x, &tau, &Environment::default(), dt / 5.0, Integrator::Rk4);
+        }
+    }
+    assert!(pos_err(&x, &r[0]) < 0.005, "offset {}", pos_err(&x, &r[0]));
+    assert!(model::wrap_pi(x[11] - FRAC_PI_2).abs() < 0.005);
+}
