@@ -8,6 +8,19 @@
 //!
 //! [`export_qp`] runs the same loop into its first transient (thrust limits active) and writes that
 //! cycle's QP with clarabel's own JSON writer, plus `<path>.solution.json`.
+//!
+//! What the structure and settings work bought (N = 20, CPU time per cycle of this loop on the
+//! shared 2-core development machine, so relative figures; clarabel's LDLᵀ factorisation is ~50 % of
+//! the cycle and its triangular solves ~17 %, the model's linearisation ~7 %):
+//! - one solver built once, `update_P/q/A/b` per cycle (presolve off): no ~1 ms set-up per cycle;
+//! - iterative refinement off: ~30 % faster at the same u₀;
+//! - A_k, B_k on their structural pattern instead of dense blocks: −12 % (RK4), −19 % (Euler);
+//! - Δu terms (R_Δ and slew rows) on the first 5 stages instead of all 20: −20 % (every Δu row couples
+//!   one stage's inputs to the next and widens the factorisation's fronts from ~12 to ~20);
+//! - tolerance 1e-5 instead of 1e-6, `max_step_fraction` 0.995: ~3 instead of ~5 iterations, u₀
+//!   within 0.06 N (mean) of a 1e-10 re-solve;
+//! - Euler instead of RK4 would save another ~20 % but is less robust to model mismatch (see
+//!   `config/mpc.toml`); dense condensing was not pursued (measured 5× slower in the crate notes).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
