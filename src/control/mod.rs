@@ -7,6 +7,7 @@
 //! - [`pid`]: the PID bank with allocation-driven anti-windup.
 
 pub mod gains;
+pub mod mpc;
 pub mod pid;
 pub mod reference;
 
