@@ -12,6 +12,7 @@
 
 pub mod closed_loop;
 pub mod metrics;
+pub mod mpc;
 #[cfg(feature = "plots")]
 pub mod plot;
 pub mod progress;
