@@ -149,7 +149,7 @@ impl Default for RawControl {
     fn default() -> Self {
         Self {
             rate_hz: 20.0,
-            controller: ControllerKind::Mpc,
+            controller: ControllerKind::Pid,
         }
     }
 }

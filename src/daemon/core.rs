@@ -599,10 +599,11 @@ impl Core {
         outcome: Result<Option<&TargetNed>, &Refusal>,
     ) {
         let reply = operator::reply(input, outcome);
+        // The text first: a client returns on the COMMAND_ACK and shows the text it has by then.
+        self.say_to(dest, reply.severity, &reply.text);
         if let Some(ack) = reply.ack {
             self.send(dest, ack);
         }
-        self.say_to(dest, reply.severity, &reply.text);
         if let Ok(Some(t)) = outcome {
             if let Ok(msg) = status::position_target(self.time_boot_ms_now(), t) {
                 self.send(dest, msg);

@@ -12,9 +12,11 @@
 //! | [`stats`] | loop timing windows (p50 / p99 / max) without allocation |
 //! | [`run`] | the async driver: start-up, the loop, shutdown, `rovctl neutral` |
 
-// `control`, `core`, `run` and `stack` (in this directory) build on `control::pid`, `control::mpc` and
-// their config loaders; they join the build when those land on main.
+pub mod control;
+pub mod core;
 pub mod params;
+pub mod run;
+pub mod stack;
 pub mod state_file;
 pub mod stats;
 pub mod supervisor;
