@@ -220,6 +220,33 @@ pub async fn run(
     };
     let gcs_sysid = params::gcs_sysid(&session).await?;
     let autopilot_link = session.link().clone();
+    // Everything that can still fail without touching the vehicle comes before the first change.
+    let operator_link = match &cfg.link.operator {
+        Some(address) => {
+            let key = match &cfg.link.signing_key_file {
+                Some(p) => Some(SigningKey::from_file(p)?),
+                None => None,
+            };
+            let addr = LinkAddress::parse(address)?;
+            let link = Link::open(
+                &addr,
+                &connect_options(&cfg, key.as_ref(), key.is_some(), 1),
+            )
+            .await?;
+            tracing::info!("operator endpoint {addr}");
+            Some(Arc::new(link))
+        }
+        None => None,
+    };
+    let controllers = Controllers::new(stack, cfg.controller, 1.0 / cfg.rate_hz);
+    let core = Core::new(
+        cfg.clone(),
+        controllers,
+        session.autopilot(),
+        gcs_sysid,
+        0.0,
+    )?;
+
     let saved = params::save_originals(&session, &cfg.state_file, &cfg.link.autopilot, gcs_sysid)
         .await
         .map_err(RunError::Startup)?;
@@ -273,23 +300,6 @@ pub async fn run(
         Duration::from_secs_f64(cfg.link.stream_reassert_s),
     );
 
-    let operator_link = match &cfg.link.operator {
-        Some(address) => {
-            let key = match &cfg.link.signing_key_file {
-                Some(p) => Some(SigningKey::from_file(p)?),
-                None => None,
-            };
-            let addr = LinkAddress::parse(address)?;
-            let link = Link::open(
-                &addr,
-                &connect_options(&cfg, key.as_ref(), key.is_some(), 1),
-            )
-            .await?;
-            tracing::info!("operator endpoint {addr}");
-            Some(Arc::new(link))
-        }
-        None => None,
-    };
     let (tlog, csv) = recorders(&cfg);
     let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
     let ctx = Arc::new(Ctx {
@@ -304,15 +314,6 @@ pub async fn run(
         session: session.clone(),
         cfg: cfg.clone(),
     });
-    let controllers = Controllers::new(stack, cfg.controller, 1.0 / cfg.rate_hz);
-    let core = Core::new(
-        cfg.clone(),
-        controllers,
-        session.autopilot(),
-        gcs_sysid,
-        0.0,
-    )?;
-
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
     tracing::info!(
         "running: {} Hz, controller {}, autopilot {}, operator {}",
