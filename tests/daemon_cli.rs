@@ -98,6 +98,7 @@ fn bad_config_is_exit_2_naming_the_field_and_nothing_is_sent() {
         .unwrap();
     assert_eq!(ok.status.code(), Some(0));
     assert!(String::from_utf8_lossy(&ok.stdout).contains(": ok ("));
+    cleanup(&dir);
 }
 
 #[test]
@@ -138,6 +139,7 @@ fn no_autopilot_heartbeat_is_exit_1_with_a_clear_error() {
             f.msg
         );
     }
+    cleanup(&dir);
 }
 
 #[test]
@@ -147,6 +149,7 @@ fn neutral_without_a_state_file_has_nothing_to_do() {
     let (code, log) = run_neutral(&files, free_udp_port());
     assert_eq!(code, 0, "{log}");
     assert!(log.contains("nothing to restore"), "{log}");
+    cleanup(&dir);
 }
 
 /// A daemon killed without restoring leaves its output functions and the state file; the next start
@@ -193,4 +196,5 @@ fn a_crashed_daemons_state_file_is_restored_first() {
         [33.0, 34.0, 35.0, 36.0, 37.0, 38.0, 39.0, 40.0]
     );
     assert!(!files.state.exists());
+    cleanup(&dir);
 }

@@ -549,6 +549,7 @@ fn signing_refuses_unsigned_bad_and_replayed() {
         key_file.display()
     );
     let s = Scenario::start("signing", &config, &[]);
+    let _key_dir = KeyDir(dir);
     let signer = std::sync::Arc::new(rovctl::link::signing::Signer::new(
         rovctl::link::SigningKey::from_bytes(key),
         0,
@@ -625,6 +626,15 @@ fn signing_refuses_unsigned_bad_and_replayed() {
         .peer
         .wait_text(mark, ROVCTL, "controller mpc", secs(3.0))
         .is_some());
+}
+
+/// Removes the key's directory at the end of the test.
+struct KeyDir(std::path::PathBuf);
+
+impl Drop for KeyDir {
+    fn drop(&mut self) {
+        cleanup(&self.0);
+    }
 }
 
 fn servo8(d: &SERVO_OUTPUT_RAW_DATA) -> [u16; 8] {

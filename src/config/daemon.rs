@@ -720,6 +720,26 @@ pub fn resolve(
     raw.estimate
         .validate()
         .map_err(|message| ConfigError::new(o, "estimate", message))?;
+    // The estimate stops vouching for attitude and depth after the estimator's timeouts; the failsafe
+    // must not wait longer than that, or a stale source would look like a broken estimate.
+    for (field, timeout_s) in [
+        (
+            "estimate.attitude_timeout_s",
+            raw.estimate.attitude_timeout_s,
+        ),
+        ("estimate.depth_timeout_s", raw.estimate.depth_timeout_s),
+    ] {
+        if failsafe.telemetry_max_age_s > timeout_s {
+            return Err(ConfigError::new(
+                o,
+                "failsafe.telemetry_max_age_s",
+                format!(
+                    "{} s is longer than {field} = {timeout_s} s; make it at most that",
+                    failsafe.telemetry_max_age_s
+                ),
+            ));
+        }
+    }
     let t = &raw.telemetry;
     let telemetry = TelemetryConfig {
         dir: non_empty(&t.dir).map(|d| base.join(d)),
@@ -858,6 +878,15 @@ mod tests {
         let err = parse("[streams]\nservo_output_raw_hz = 0.0\n").unwrap_err();
         assert_eq!(err.field, "streams.servo_output_raw_hz");
         assert!(parse("[streams]\nbattery_status_hz = 0.0\n").is_ok());
+    }
+
+    #[test]
+    fn failsafe_age_within_the_estimator_timeouts() {
+        let err = parse("[failsafe]\ntelemetry_max_age_s = 0.8\n").unwrap_err();
+        assert_eq!(err.field, "failsafe.telemetry_max_age_s");
+        assert!(err.message.contains("estimate.attitude_timeout_s"), "{err}");
+        let ok = "[failsafe]\ntelemetry_max_age_s = 0.8\n[estimate]\nattitude_timeout_s = 1.0\ndepth_timeout_s = 0.8\n";
+        assert!(parse(ok).is_ok());
     }
 
     #[test]

@@ -623,6 +623,9 @@ async fn shutdown(ctx: &Ctx) -> Result<(), String> {
     restored
 }
 
+/// Longest wait for the autopilot's heartbeat in `rovctl neutral` (s).
+pub const NEUTRAL_HEARTBEAT_WAIT_S: f64 = 10.0;
+
 /// `rovctl neutral`: neutral and the originals back from the state file of a daemon that died.
 pub async fn neutral(
     cfg: &DaemonConfig,
@@ -639,6 +642,10 @@ pub async fn neutral(
         return Ok(false);
     };
     let address = autopilot.unwrap_or(&saved.autopilot).to_owned();
+    // systemd runs this as ExecStopPost inside TimeoutStopSec (20 s): wait at most 10 s for the autopilot.
+    let mut cfg = cfg.clone();
+    cfg.link.heartbeat_wait_s = cfg.link.heartbeat_wait_s.min(NEUTRAL_HEARTBEAT_WAIT_S);
+    let cfg = &cfg;
     let session = connect(cfg, &address).await?;
     let gcs_sysid = match params::gcs_sysid(&session).await {
         Ok(id) => id,

@@ -968,8 +968,22 @@ impl Scenario {
 impl Drop for Scenario {
     fn drop(&mut self) {
         if std::thread::panicking() {
-            eprintln!("=== scenario {} ===\n{}", self.name, self.dump());
+            eprintln!(
+                "=== scenario {} (files kept in {}) ===\n{}",
+                self.name,
+                self.files.dir.display(),
+                self.dump()
+            );
+        } else {
+            cleanup(&self.files.dir);
         }
+    }
+}
+
+/// Removes a scratch directory (kept when the test failed, for its logs and recordings).
+pub fn cleanup(dir: &Path) {
+    if !std::thread::panicking() {
+        let _ = std::fs::remove_dir_all(dir);
     }
 }
 
