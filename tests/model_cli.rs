@@ -572,3 +572,15 @@ fn bad_vehicle_file_is_exit_2() {
         &["unexpected_key"],
     );
 }
+
+/// A water current is irrotational: an angular part in `nu_c` is bad input, not silently used.
+#[test]
+fn xdot_refuses_an_angular_current() {
+    let line =
+        r#"{"eta":[0,0,1,0,0,0],"nu":[0,0,0,0,0,0],"tau":[0,0,0,0,0,0],"nu_c":[0,0,0,0,0,0.5]}"#;
+    bad_input(
+        &["model", "xdot"],
+        Some(line),
+        &["stdin line 1", "nu_c[3..6]"],
+    );
+}

@@ -231,9 +231,15 @@ fn xdot_line(vehicle: &Vehicle, line: &str) -> Result<String, String> {
         Some(_) => vector6(
             &fields,
             "nu_c",
-            "body-frame current [u, v, w (m/s), p, q, r (rad/s)]",
+            "body-frame current [u, v, w (m/s), 0, 0, 0]",
         )?,
     };
+    if nu_c.fixed_rows::<3>(3).iter().any(|w| *w != 0.0) {
+        return Err(
+            "nu_c[3..6]: must be 0 (a water current is irrotational: only its linear part [u, v, w] enters)"
+                .into(),
+        );
+    }
     let env = Environment {
         nu_c,
         tau_ext: Vector6::zeros(),

@@ -20,6 +20,12 @@ use super::{
     eta, nu, Environment, Matrix12, Matrix12x6, ModelError, State, Vehicle, VehicleParams,
 };
 
+/// The current as the model takes it: irrotational (Fossen 2011, §8.3), so only its linear part
+/// [v_c; 0] enters ν_r; an angular part in [`Environment::nu_c`] is ignored, as documented there.
+fn irrotational(nu_c: &Vector6<f64>) -> Vector6<f64> {
+    Vector6::new(nu_c[0], nu_c[1], nu_c[2], 0.0, 0.0, 0.0)
+}
+
 /// Relative tolerance for the symmetry of the inertia and added-mass matrices.
 const SYMMETRY_RTOL: f64 = 1e-9;
 
@@ -60,7 +66,7 @@ impl Vehicle {
         env: &Environment,
     ) -> Vector6<f64> {
         let p = &self.params;
-        let nu_r = nu - env.nu_c;
+        let nu_r = nu - irrotational(&env.nu_c);
         tau + env.tau_ext
             - kinetics::coriolis_wrench(&self.m_rb, nu)
             - kinetics::coriolis_wrench(&self.m_a, &nu_r)
@@ -110,7 +116,7 @@ impl Vehicle {
     pub fn state_jacobian(&self, x: &State, env: &Environment) -> Matrix12 {
         let (nu, eta) = (nu(x), eta(x));
         let p = &self.params;
-        let nu_r = nu - env.nu_c;
+        let nu_r = nu - irrotational(&env.nu_c);
 
         // ∂(net wrench)/∂ν, negated terms first.
         let mut dw_dnu = -(kinetics::coriolis_jacobian(&self.m_rb, &nu)
