@@ -68,10 +68,10 @@ pub struct VehicleParams {
 /// Everything outside the vehicle that enters f(x, τ), held constant over one step.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Environment {
-    /// Current velocity ν_c in the body frame (m/s, rad/s) of a current constant in NED: compute it with
-    /// [`current_body`] from the present η at every step. Its angular part is the water's rotation, zero
-    /// for the irrotational current `current_body` gives; all six components enter ν_r = ν − ν_c, and
-    /// only the linear part has the body-frame rate ν̇_c = [ν_c1 × ω; 0].
+    /// Current velocity ν_c = [v_c; 0] in the body frame (m/s) of a current constant in NED: compute it
+    /// with [`current_body`] from the present η at every step. A water current is irrotational (Fossen
+    /// 2011, §8.3): only the linear part enters ν_r = ν − ν_c and has the body-frame rate
+    /// ν̇_c = [ν_c1 × ω; 0]; an angular part is ignored (the command line refuses one).
     pub nu_c: Vector6<f64>,
     /// External wrench τ_ext (tether, contact, modelling error) in the body frame (N, N m).
     pub tau_ext: Vector6<f64>,
