@@ -18,6 +18,7 @@ fn inputs(plant: Option<&str>) -> BenchInputs {
         actuation: config::actuation::load(None).unwrap().build().unwrap(),
         control: config::control::load(None).unwrap(),
         bench: config::bench::load(None).unwrap(),
+        mpc: config::mpc::load(None).unwrap(),
     }
 }
 
@@ -34,6 +35,7 @@ fn options(
         seed: 7,
         jobs: 2,
         progress: false,
+        extra: Vec::new(),
     }
 }
 
@@ -76,8 +78,9 @@ fn every_run_reports_every_field() {
         ] {
             assert!(r.get(key).is_some(), "{key} missing in {r}");
         }
-        // A PID has no solve time; step scenarios report overshoot, the others do not.
-        assert!(r["solve_ms_median"].is_null());
+        // Only the MPC has solve times; step scenarios report overshoot, the others do not.
+        let is_mpc = r["controller"].as_str().unwrap().starts_with("mpc");
+        assert_eq!(r["solve_ms_median"].is_null(), !is_mpc, "{r}");
         let step = ["coupled-step", "saturation"].contains(&r["scenario"].as_str().unwrap());
         assert_eq!(r["overshoot_pct"].is_null(), !step, "{r}");
         assert!(r["energy_j"].as_f64().unwrap() > 0.0);
@@ -92,7 +95,11 @@ fn every_run_reports_every_field() {
 fn table_2_drifts_in_a_current_where_the_placed_gains_hold() {
     let runs = bench::run(
         &inputs(None),
-        &options(&[ScenarioName::StationKeeping], &ControllerName::ALL, None),
+        &options(
+            &[ScenarioName::StationKeeping],
+            &[ControllerName::PidDesignNote, ControllerName::Pid],
+            None,
+        ),
     )
     .unwrap();
     let weak = &find(

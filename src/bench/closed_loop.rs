@@ -7,8 +7,13 @@
 //! published curve (dead band included); each thruster then reaches that force with a first-order lag.
 //! The plant has its own vehicle parameters (possibly another set than the controller's) and a constant
 //! current fixed in NED.
+//!
+//! The MPC's solve time is the wall time of its whole cycle (`Mpc::step`: linearise, update the QP,
+//! solve); a cycle without a usable MPC solution (not even the shifted previous one) is served by the PID
+//! and counted as a fallback.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
 
 use nalgebra::Vector6;
 use rand::rngs::StdRng;
@@ -19,12 +24,47 @@ use super::metrics::Trace;
 use super::scenario::Scenario;
 use crate::actuation::{Actuation, ThrustLimits, Vector8, N_THRUSTERS};
 use crate::config::bench::{NoiseSettings, PlantSettings};
+use crate::control::mpc::Mpc;
 use crate::control::pid::Pid;
+use crate::control::RefPoint;
 use crate::model::{self, Environment, Integrator, State, Vehicle};
 
 /// The controller of one run.
 pub enum Controller {
     Pid(Box<Pid>),
+    /// The MPC with the PID it falls back to and its preallocated reference horizon.
+    Mpc {
+        mpc: Box<Mpc>,
+        fallback: Box<Pid>,
+        horizon: Vec<RefPoint>,
+    },
+}
+
+impl Controller {
+    /// An MPC controller with `fallback` as its PID; the horizon buffer holds N + 1 samples.
+    pub fn mpc(mpc: Mpc, fallback: Pid) -> Self {
+        let n = mpc.settings().horizon;
+        Controller::Mpc {
+            mpc: Box::new(mpc),
+            fallback: Box::new(fallback),
+            horizon: vec![RefPoint::default(); n + 1],
+        }
+    }
+}
+
+/// τ_des through the allocation, the PID's integrator updated with what the thrusters gave.
+fn pid_forces(
+    pid: &mut Pid,
+    x_hat: &State,
+    r: &RefPoint,
+    a: &Actuation,
+    limits: &ThrustLimits,
+    dt_s: f64,
+) -> Vector8 {
+    let out = pid.output(x_hat, r);
+    let alloc = a.allocator.allocate(&out.tau, limits);
+    pid.advance(&alloc, dt_s);
+    alloc.forces_n
 }
 
 /// Everything one run needs.
@@ -70,19 +110,37 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
     let mut trace = Trace::with_capacity(n);
     let mut x = model::state(&Vector6::zeros(), &sc.start_eta());
     let mut f_delivered = Vector8::zeros();
+    let mut u_prev = Vector8::zeros();
     for k in 0..n {
         let t = k as f64 * dt_c;
         let x_hat = sensor.measure(&x);
         let r = reference.sample(t);
         let forces = match controller {
-            Controller::Pid(pid) => {
-                let out = pid.output(&x_hat, &r);
-                let alloc = inp.actuation.allocator.allocate(&out.tau, &limits);
-                pid.advance(&alloc, dt_c);
-                alloc.forces_n
+            Controller::Pid(pid) => pid_forces(pid, &x_hat, &r, inp.actuation, &limits, dt_c),
+            Controller::Mpc {
+                mpc,
+                fallback,
+                horizon,
+            } => {
+                reference.sample_horizon(t, mpc.settings().dt_s, horizon);
+                let started = Instant::now();
+                let outcome = mpc.step(&x_hat, horizon, &limits, &u_prev);
+                trace.solve_ms.push(started.elapsed().as_secs_f64() * 1e3);
+                match outcome.output() {
+                    Some(out) => match out.forces_n {
+                        Some(f) => f,
+                        // The wrench variant: its τ goes through the same allocation as the PID's.
+                        None => inp.actuation.allocator.allocate(&out.tau, &limits).forces_n,
+                    },
+                    None => {
+                        trace.fallbacks += 1;
+                        pid_forces(fallback, &x_hat, &r, inp.actuation, &limits, dt_c)
+                    }
+                }
             }
         };
         let forces = sanitize(&forces, &limits);
+        u_prev = forces;
         let pwm = inp.actuation.pwm_for_forces(&forces, v_batt);
         let mut f_target = Vector8::zeros();
         let mut power_w = 0.0;

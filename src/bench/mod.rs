@@ -7,8 +7,11 @@
 //! report prints them as a table or JSON and draws PNG plots (feature `plots`).
 //!
 //! Controllers: `pid-design-note` (the design note's Table 2 gains, no feed-forward), `pid` (gains by
-//! pole placement on the controller's model, feed-forward on) and `mpc`. Runs are independent and are
-//! spread over worker threads; each scenario uses the same noise sequence for every controller.
+//! pole placement on the controller's model, feed-forward on), `mpc` (falls back to `pid`) and
+//! `mpc-no-observer` (the MPC with its disturbance estimate off; by default only in station keeping, to
+//! show what offset-free buys). Runs are independent and are spread over worker threads; each scenario
+//! uses the same noise sequence for every controller. The MPC's deadline is wall-clock time, so a busy
+//! machine shows up as late solves and fallbacks.
 
 pub mod closed_loop;
 pub mod metrics;
@@ -28,6 +31,7 @@ use anyhow::Context;
 use crate::actuation::Actuation;
 use crate::config::bench::BenchConfig;
 use crate::config::control::ControlConfig;
+use crate::control::mpc::{Mpc, MpcSettings};
 use crate::control::pid::{Pid, PresetName};
 use crate::model::Vehicle;
 use closed_loop::{Controller, RunInputs};
@@ -42,15 +46,26 @@ pub enum ControllerName {
     PidDesignNote,
     /// PID with pole-placement gains and feed-forward.
     Pid,
+    /// Real-time-iteration MPC (falls back to `pid`).
+    Mpc,
+    /// The MPC with its disturbance estimate switched off (shows what offset-free buys).
+    MpcNoObserver,
 }
 
 impl ControllerName {
-    pub const ALL: [ControllerName; 2] = [ControllerName::PidDesignNote, ControllerName::Pid];
+    /// The controllers of a default run.
+    pub const ALL: [ControllerName; 3] = [
+        ControllerName::PidDesignNote,
+        ControllerName::Pid,
+        ControllerName::Mpc,
+    ];
 
     pub fn as_str(&self) -> &'static str {
         match self {
             ControllerName::PidDesignNote => "pid-design-note",
             ControllerName::Pid => "pid",
+            ControllerName::Mpc => "mpc",
+            ControllerName::MpcNoObserver => "mpc-no-observer",
         }
     }
 }
@@ -64,6 +79,7 @@ pub struct BenchInputs {
     pub actuation: Actuation,
     pub control: ControlConfig,
     pub bench: BenchConfig,
+    pub mpc: MpcSettings,
 }
 
 /// What to run.
@@ -80,6 +96,8 @@ pub struct BenchOptions {
     pub jobs: usize,
     /// Draw a progress bar on stderr.
     pub progress: bool,
+    /// Runs beyond scenarios × controllers (e.g. station keeping with the MPC's observer off).
+    pub extra: Vec<(ScenarioName, ControllerName)>,
 }
 
 /// One finished run.
@@ -106,9 +124,18 @@ pub fn run(inputs: &BenchInputs, opts: &BenchOptions) -> anyhow::Result<Vec<Run>
             )
         })
         .collect();
-    let jobs: Vec<(usize, ControllerName)> = (0..scenarios.len())
+    let mut jobs: Vec<(usize, ControllerName)> = (0..scenarios.len())
         .flat_map(|i| opts.controllers.iter().map(move |c| (i, *c)))
         .collect();
+    for (s, c) in &opts.extra {
+        if let Some(i) = opts.scenarios.iter().position(|x| x == s) {
+            if !jobs.contains(&(i, *c)) {
+                jobs.push((i, *c));
+            }
+        }
+    }
+    // Keep a scenario's runs together in the report.
+    jobs.sort_by_key(|(i, _)| *i);
     let total_cycles: usize = jobs
         .iter()
         .map(|(i, _)| closed_loop::cycles(&scenarios[*i], &inputs.bench.plant))
@@ -206,9 +233,17 @@ fn controller(inputs: &BenchInputs, name: ControllerName) -> anyhow::Result<Cont
             .with_context(|| format!("pid preset {}", preset.as_str()))?;
         Ok(Pid::new(v, settings))
     };
+    let mpc = |observer: bool| -> anyhow::Result<Controller> {
+        let mut settings = inputs.mpc.clone();
+        settings.observer.enabled = observer;
+        let mpc = Mpc::new(v, &inputs.actuation.allocator.b, settings).context("mpc")?;
+        Ok(Controller::mpc(mpc, pid(PresetName::PolePlacement)?))
+    };
     Ok(match name {
         ControllerName::PidDesignNote => Controller::Pid(Box::new(pid(PresetName::DesignNote)?)),
         ControllerName::Pid => Controller::Pid(Box::new(pid(PresetName::PolePlacement)?)),
+        ControllerName::Mpc => mpc(true)?,
+        ControllerName::MpcNoObserver => mpc(false)?,
     })
 }
 

@@ -32,6 +32,8 @@ fn colour(c: ControllerName) -> RGBColor {
     match c {
         ControllerName::PidDesignNote => RGBColor(200, 40, 40),
         ControllerName::Pid => RGBColor(30, 90, 200),
+        ControllerName::Mpc => RGBColor(20, 150, 60),
+        ControllerName::MpcNoObserver => RGBColor(230, 150, 0),
     }
 }
 

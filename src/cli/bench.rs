@@ -66,6 +66,9 @@ struct RunArgs {
     /// Controller settings (default: the embedded control.toml).
     #[arg(long, value_name = "FILE")]
     control: Option<PathBuf>,
+    /// MPC settings (default: the embedded mpc.toml).
+    #[arg(long, value_name = "FILE")]
+    mpc_config: Option<PathBuf>,
     /// Bench settings: plant, noise, scenarios (default: the embedded bench.toml).
     #[arg(long, value_name = "FILE")]
     bench_config: Option<PathBuf>,
@@ -85,6 +88,21 @@ struct MpcArgs {
     /// Write one cycle's QP (clarabel JSON) to FILE and its solution to FILE.solution.json, then exit.
     #[arg(long, value_name = "FILE")]
     export_qp: Option<PathBuf>,
+    /// Timed cycles per horizon (1000..1000000).
+    #[arg(long, default_value_t = 1000)]
+    cycles: usize,
+    /// Horizon N to time (repeatable; default 10, 20, 40).
+    #[arg(long, value_name = "N")]
+    horizon: Vec<usize>,
+    /// MPC settings (default: the embedded mpc.toml).
+    #[arg(long, value_name = "FILE")]
+    mpc_config: Option<PathBuf>,
+    /// Vehicle file (default: the embedded default vehicle).
+    #[arg(long, value_name = "FILE")]
+    vehicle: Option<PathBuf>,
+    /// Thruster file (default: the embedded thrusters.toml).
+    #[arg(long, value_name = "FILE")]
+    actuation: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> ExitCode {
@@ -95,8 +113,69 @@ pub fn run(args: Args) -> ExitCode {
 }
 
 fn run_mpc(args: &MpcArgs) -> ExitCode {
-    let _ = args;
-    super::failure("rovctl bench mpc: the MPC has not landed yet")
+    use rovctl::bench::mpc::{export_qp, solution_path, timing, TimingOptions, TimingReport};
+    if let Some(path) = &args.export_qp {
+        return match export_qp(path) {
+            Ok(()) => {
+                eprintln!(
+                    "bench mpc: QP in {}, solution in {}",
+                    path.display(),
+                    solution_path(path).display()
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => super::failure(e),
+        };
+    }
+    if !(1000..=1_000_000).contains(&args.cycles) {
+        return super::bad_input(format!(
+            "--cycles: {} is outside the allowed range [1000, 1000000]",
+            args.cycles
+        ));
+    }
+    if let Some(n) = args.horizon.iter().find(|n| !(1..=200).contains(*n)) {
+        return super::bad_input(format!(
+            "--horizon: {n} is outside the allowed range [1, 200]"
+        ));
+    }
+    let opts = TimingOptions {
+        cycles: args.cycles,
+        horizons: if args.horizon.is_empty() {
+            TimingOptions::default().horizons
+        } else {
+            args.horizon.clone()
+        },
+        mpc_config: args.mpc_config.clone(),
+        vehicle: args.vehicle.clone(),
+        actuation: args.actuation.clone(),
+        ..TimingOptions::default()
+    };
+    let results = match timing(&opts) {
+        Ok(r) => r,
+        Err(e) => return super::failure(e),
+    };
+    if args.json {
+        match serde_json::to_string_pretty(&TimingReport { results }) {
+            Ok(text) => println!("{text}"),
+            Err(e) => return super::failure(e),
+        }
+    } else {
+        println!(
+            "MPC cycle (linearise + update + solve), {} cycles per horizon:",
+            opts.cycles
+        );
+        println!(
+            "{:>8} {:>10} {:>10} {:>10} {:>11}",
+            "horizon", "median ms", "p99 ms", "max ms", "iterations"
+        );
+        for r in &results {
+            println!(
+                "{:>8} {:>10.3} {:>10.3} {:>10.3} {:>11.0}",
+                r.horizon, r.median_ms, r.p99_ms, r.max_ms, r.iterations_median
+            );
+        }
+    }
+    ExitCode::SUCCESS
 }
 
 /// A vehicle from a file, `builtin:NAME`, or the embedded default.
@@ -150,6 +229,12 @@ fn run_bench(a: &RunArgs) -> ExitCode {
             std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
         }),
         progress: !a.quiet,
+        // The default run also shows station keeping with the MPC's disturbance estimate off.
+        extra: if a.controller.is_empty() {
+            vec![(ScenarioName::StationKeeping, ControllerName::MpcNoObserver)]
+        } else {
+            Vec::new()
+        },
     };
     let runs = match bench::run(&inputs, &opts) {
         Ok(r) => r,
@@ -215,6 +300,7 @@ fn load_inputs(a: &RunArgs) -> anyhow::Result<BenchInputs> {
     let actuation = config::actuation::load(a.actuation.as_deref())?.build()?;
     let control = config::control::load(a.control.as_deref())?;
     let bench = config::bench::load(a.bench_config.as_deref())?;
+    let mpc = config::mpc::load(a.mpc_config.as_deref())?;
     // The PID gains must be computable on the controller's vehicle: a bad tuning is bad input.
     for preset in [
         rovctl::control::pid::PresetName::DesignNote,
@@ -231,5 +317,6 @@ fn load_inputs(a: &RunArgs) -> anyhow::Result<BenchInputs> {
         actuation,
         control,
         bench,
+        mpc,
     })
 }

@@ -5,6 +5,7 @@
 //! - [`reference`]: setpoint or waypoints → a smooth, feasible trajectory, sampled at any time.
 //! - [`gains`]: PID gains, fixed or placed on the linearised model.
 //! - [`pid`]: the PID bank with allocation-driven anti-windup.
+//! - [`mpc`]: the real-time-iteration MPC on clarabel.
 
 pub mod gains;
 pub mod mpc;
