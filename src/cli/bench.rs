@@ -17,14 +17,15 @@ use rovctl::model::{Vehicle, VehicleParams};
 pub struct Args {
     #[command(subcommand)]
     command: Option<Sub>,
+    /// Boxed: the flags are many, and `main`'s command enum should stay small.
     #[command(flatten)]
-    run: RunArgs,
+    run: Box<RunArgs>,
 }
 
 #[derive(clap::Subcommand)]
 enum Sub {
     /// The MPC cycle alone (linearise + build + solve) for several horizons.
-    Mpc(MpcArgs),
+    Mpc(Box<MpcArgs>),
 }
 
 #[derive(clap::Args)]
