@@ -268,6 +268,8 @@ fn panel(
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
     for c in curves {
+        // Width 1: a wider stroke is drawn as a polygon with mitred joins, which spike far out of the
+        // panel where a noisy or wrapping signal reverses sharply.
         let colour = c.colour;
         let finite = c
             .points
@@ -275,7 +277,7 @@ fn panel(
             .copied()
             .filter(|(x, y)| x.is_finite() && y.is_finite());
         chart
-            .draw_series(LineSeries::new(finite, colour.stroke_width(2)))
+            .draw_series(LineSeries::new(finite, colour.stroke_width(1)))
             .map_err(|e| anyhow!("{e}"))?
             .label(c.label.clone())
             .legend(move |(x, y)| {
