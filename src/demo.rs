@@ -1,1 +1,0 @@
-//! `rovctl demo`: the main job on the built-in plant. (Being written.)
