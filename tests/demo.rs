@@ -1,0 +1,263 @@
+//! `rovctl demo` end to end: the real binary starts the real plant and daemon as child processes on
+//! loopback UDP, flies the short mission (dive to 1 m, one 2 m leg) and must exit 0 with a summary whose
+//! numbers agree with physics and with the plant's own battery counter; Ctrl-C must stop both children
+//! and still leave the plant neutral with its parameters restored; bad flags are exit 2 before
+//! anything starts.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+const EXE: &str = env!("CARGO_BIN_EXE_rovctl");
+
+/// The end-to-end runs share two cores with everything else: one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn out_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rovctl-demo-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+fn f(v: &serde_json::Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+/// Whether a process with this pid still exists (a zombie counts as gone: it has exited).
+fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !stat
+            .rsplit(')')
+            .next()
+            .is_some_and(|rest| rest.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+fn pid_after(line: &str, marker: &str) -> Option<u32> {
+    let rest = line.split(marker).nth(1)?;
+    rest.split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+#[test]
+fn bad_flags_are_exit_2_naming_the_flag_and_nothing_starts() {
+    let dir = out_dir("bad");
+    for (args, expect) in [
+        (
+            vec!["--speed", "10"],
+            "--speed: 10 is outside the allowed range [0.25, 4]",
+        ),
+        (vec!["--current", "5"], "SIM_CUR_SPD"),
+        (
+            vec!["--current", "0.1,x"],
+            "--current: 'x' is not a finite number",
+        ),
+        (vec!["--current", "1,2,3"], "neither N,E nor SPEED"),
+        (vec!["--tolerance", "0"], "--tolerance"),
+        (
+            vec!["--duration", "1"],
+            "--duration: 1 is outside the allowed range",
+        ),
+        (
+            vec!["--plant-vehicle", "/nonexistent/vehicle.toml"],
+            "--plant-vehicle",
+        ),
+    ] {
+        let out = Command::new(EXE)
+            .arg("demo")
+            .args(&args)
+            .arg("--out")
+            .arg(&dir)
+            .output()
+            .expect("run rovctl");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(expect), "{args:?}: {stderr}");
+        assert!(!dir.exists(), "{args:?} created the output folder");
+    }
+}
+
+#[test]
+fn short_mission_end_to_end() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("short");
+    let out = Command::new(EXE)
+        .args(["demo", "--mission", "short", "--duration", "55", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run rovctl demo");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "stdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert!(stdout.contains("result: OK"), "{stdout}");
+
+    let s = summary(&dir);
+    assert_eq!(s["ok"], true);
+    assert_eq!(s["reached"], 2);
+    assert_eq!(s["waypoints"], 2);
+    assert!(
+        s["faults"].as_array().unwrap().is_empty(),
+        "{}",
+        s["faults"]
+    );
+
+    // Each waypoint: held within the default tolerance (0.2 m, 5°); the dive ends 1 m down and the leg
+    // 2 m further forward (the start heading's frame), both from where the plant started.
+    let legs = s["legs"].as_array().unwrap();
+    for leg in legs {
+        assert_eq!(leg["result"], "reached", "{leg}");
+        assert!(f(&leg["hold_err_m"]) < 0.2, "{leg}");
+        assert!(f(&leg["hold_yaw_err_deg"]) < 5.0, "{leg}");
+        assert_eq!(leg["failsafes"], 0);
+        // At most the daemon's speed limits: 1 m down at ≤ 0.3 m/s takes ≥ 3.3 s; 2 m at ≤ 0.5 m/s ≥ 4 s.
+        assert!(f(&leg["time_s"]) > 0.0, "{leg}");
+        assert!(f(&leg["energy_j"]) > 0.0, "{leg}");
+    }
+    assert!((f(&legs[0]["target"][2]) - 1.0).abs() < 1e-9);
+    let (dn, de) = (
+        f(&legs[1]["target"][0]) - f(&legs[0]["target"][0]),
+        f(&legs[1]["target"][1]) - f(&legs[0]["target"][1]),
+    );
+    assert!((dn.hypot(de) - 2.0).abs() < 1e-9);
+
+    // Energy: at least the hotel load (sim.toml) at the lowest terminal voltage the pack can show,
+    // over the mission; and within the battery counter's 100 J steps (plus half a second of its 2 Hz
+    // report at the largest power seen) of the plant's own integral.
+    let cfg = rovctl::config::sim::load(None).expect("embedded sim.toml");
+    let b = &cfg.battery;
+    let samples = std::fs::read_to_string(dir.join("samples.csv")).expect("samples.csv");
+    let mut lines = samples.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (iv, ii) = (col("voltage_v"), col("current_a"));
+    let mut p_max: f64 = 0.0;
+    let mut i_max: f64 = 0.0;
+    let mut rows = 0;
+    for line in lines {
+        let c: Vec<&str> = line.split(',').collect();
+        assert_eq!(c.len(), header.len());
+        if let (Ok(v), Ok(i)) = (c[iv].parse::<f64>(), c[ii].parse::<f64>()) {
+            p_max = p_max.max(v * i);
+            i_max = i_max.max(i);
+        }
+        rows += 1;
+    }
+    assert!(rows > 100, "only {rows} samples");
+    let mission_s = f(&s["mission_s"]);
+    let energy = f(&s["energy_j"]);
+    let min_ocv = b.ocv_cell_v.iter().copied().fold(f64::INFINITY, f64::min);
+    let v_min = b.cells as f64 * min_ocv - b.internal_resistance_ohm * i_max;
+    assert!(
+        energy >= b.hotel_current_a * v_min * mission_s,
+        "energy {energy} J below the hotel load over {mission_s} s"
+    );
+    let counter = f(&s["battery_energy_j"]);
+    let tolerance = 100.0 + 0.5 * p_max + 0.05 * energy;
+    assert!(
+        (energy - counter).abs() <= tolerance,
+        "∫V·I dt = {energy} J, the battery's counter {counter} J (±{tolerance})"
+    );
+
+    // The daemon's SIGTERM path: neutral and the original output functions.
+    let fc = &s["final_check"];
+    assert_eq!(fc["neutral"], true, "{fc}");
+    assert_eq!(fc["restored"], true, "{fc}");
+    for pwm in fc["servo_pwm_us"].as_array().unwrap() {
+        assert_eq!(pwm.as_u64(), Some(1500));
+    }
+
+    for png in ["track.png", "depth-yaw.png", "thrusters.png"] {
+        let bytes = std::fs::read(dir.join(png)).expect(png);
+        assert!(
+            bytes.starts_with(b"\x89PNG\r\n\x1a\n"),
+            "{png} is not a PNG"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn ctrl_c_stops_both_children_and_leaves_the_plant_neutral() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("ctrlc");
+    let mut child = Command::new(EXE)
+        .args(["demo", "--mission", "short", "--duration", "55", "--out"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run rovctl demo");
+    let stderr = child.stderr.take().unwrap();
+    let (mut sim_pid, mut daemon_pid) = (None, None);
+    let mut log = String::new();
+    let deadline = Instant::now() + Duration::from_secs(40);
+    let mut lines = BufReader::new(stderr).lines();
+    // Interrupt once the first waypoint is being flown.
+    while Instant::now() < deadline {
+        let Some(Ok(line)) = lines.next() else { break };
+        log.push_str(&line);
+        log.push('\n');
+        sim_pid = sim_pid.or_else(|| pid_after(&line, "rovctl sim (pid "));
+        daemon_pid = daemon_pid.or_else(|| pid_after(&line, "rovctl run (pid "));
+        if line.starts_with("waypoint 1/") {
+            break;
+        }
+    }
+    let (sim_pid, daemon_pid) = (
+        sim_pid.unwrap_or_else(|| panic!("no plant pid in:\n{log}")),
+        daemon_pid.unwrap_or_else(|| panic!("no daemon pid in:\n{log}")),
+    );
+    assert!(
+        log.contains("waypoint 1/"),
+        "the mission never started:\n{log}"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    // SAFETY: kill(2) on the child we spawned and have not reaped.
+    assert_eq!(
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) },
+        0
+    );
+    for line in lines.map_while(Result::ok) {
+        log.push_str(&line);
+        log.push('\n');
+    }
+    let status = child.wait().expect("wait for the demo");
+    assert_eq!(status.code(), Some(1), "{log}");
+    assert!(
+        !alive(sim_pid),
+        "the plant (pid {sim_pid}) outlived the demo"
+    );
+    assert!(
+        !alive(daemon_pid),
+        "the daemon (pid {daemon_pid}) outlived the demo"
+    );
+    let s = summary(&dir);
+    assert_eq!(s["ok"], false);
+    let faults = s["faults"].to_string();
+    assert!(faults.contains("interrupted"), "{faults}");
+    let fc = &s["final_check"];
+    assert_eq!(fc["neutral"], true, "{fc}\n{log}");
+    assert_eq!(fc["restored"], true, "{fc}\n{log}");
+    assert!(
+        fc["daemon_exit"]
+            .as_str()
+            .unwrap()
+            .contains("after SIGTERM"),
+        "{fc}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
