@@ -87,12 +87,14 @@ fn bad_flags_are_exit_2_naming_the_flag_and_nothing_starts() {
     }
 }
 
-#[test]
-fn short_mission_end_to_end() {
+/// Runs the short mission with `extra` flags and checks everything a clean run promises.
+fn short_mission(name: &str, extra: &[&str]) {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = out_dir("short");
+    let dir = out_dir(name);
     let out = Command::new(EXE)
-        .args(["demo", "--mission", "short", "--duration", "55", "--out"])
+        .args(["demo", "--mission", "short", "--duration", "55"])
+        .args(extra)
+        .arg("--out")
         .arg(&dir)
         .output()
         .expect("run rovctl demo");
@@ -123,10 +125,24 @@ fn short_mission_end_to_end() {
         assert!(f(&leg["hold_err_m"]) < 0.2, "{leg}");
         assert!(f(&leg["hold_yaw_err_deg"]) < 5.0, "{leg}");
         assert_eq!(leg["failsafes"], 0);
-        // At most the daemon's speed limits: 1 m down at ≤ 0.3 m/s takes ≥ 3.3 s; 2 m at ≤ 0.5 m/s ≥ 4 s.
-        assert!(f(&leg["time_s"]) > 0.0, "{leg}");
         assert!(f(&leg["energy_j"]) > 0.0, "{leg}");
     }
+    // The daemon's envelope limits its reference's speed: arriving within 0.2 m of a waypoint d away
+    // takes at least (d − 0.2) / v_max (20 % allowed for the vehicle running ahead of its reference).
+    let daemon: toml::Table = rovctl::config::builtin::get("rovctl.toml")
+        .unwrap()
+        .parse()
+        .unwrap();
+    let envelope = &daemon["envelope"];
+    let v_down = envelope["max_vertical_speed_m_s"].as_float().unwrap();
+    let v_horizontal = envelope["max_speed_m_s"].as_float().unwrap();
+    let dive_s = f(&legs[0]["time_s"]);
+    let leg_s = f(&legs[1]["time_s"]);
+    assert!(dive_s >= 0.8 * (1.0 - 0.2) / v_down, "dive in {dive_s} s");
+    assert!(
+        leg_s >= 0.8 * (2.0 - 0.2) / v_horizontal,
+        "leg in {leg_s} s"
+    );
     assert!((f(&legs[0]["target"][2]) - 1.0).abs() < 1e-9);
     let (dn, de) = (
         f(&legs[1]["target"][0]) - f(&legs[0]["target"][0]),
@@ -190,12 +206,48 @@ fn short_mission_end_to_end() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The README's command with the short mission: the daemon's default controller, the plant as the
+/// controller models it, still water.
+#[test]
+fn short_mission_end_to_end() {
+    short_mission("short", &[]);
+}
+
+/// The PID against a plant with the other published parameter set, in a 0.11 m/s current.
+#[test]
+fn short_mission_pid_mismatched_plant_in_a_current() {
+    let vehicle = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/bluerov2-heavy-wu2018.toml"
+    );
+    short_mission(
+        "mismatch",
+        &[
+            "--controller",
+            "pid",
+            "--plant-vehicle",
+            vehicle,
+            "--current",
+            "0.1,0.05",
+        ],
+    );
+}
+
 #[test]
 fn ctrl_c_stops_both_children_and_leaves_the_plant_neutral() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = out_dir("ctrlc");
     let mut child = Command::new(EXE)
-        .args(["demo", "--mission", "short", "--duration", "55", "--out"])
+        .args([
+            "demo",
+            "--mission",
+            "short",
+            "--controller",
+            "pid",
+            "--duration",
+            "55",
+            "--out",
+        ])
         .arg(&dir)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())

@@ -17,9 +17,9 @@ const DURATION_RANGE: (f64, f64) = (10.0, 7200.0);
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The daemon's controller.
-    #[arg(long, value_enum, default_value = "mpc")]
-    controller: Controller,
+    /// The daemon's controller (default: the one its embedded config starts with).
+    #[arg(long, value_enum)]
+    controller: Option<Controller>,
     /// The mission: the README's square, or a dive and one leg.
     #[arg(long, value_enum, default_value = "square")]
     mission: MissionKind,

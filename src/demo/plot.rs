@@ -7,6 +7,7 @@
 
 use super::mission::Pose;
 use super::record::Sample;
+use crate::actuation::{PWM_MAX_US, PWM_MIN_US};
 use anyhow::anyhow;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -47,6 +48,20 @@ pub struct Curve {
     pub points: Vec<(f64, f64)>,
     /// Draw circles at the points instead of a line.
     pub markers: bool,
+    /// Line width (px). Keep 1 for noisy data: plotters joins wide lines with mitres, and a sharp
+    /// reversal between two noisy samples then draws a long spike.
+    pub width: u32,
+}
+
+/// How a panel's axes are scaled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Axes {
+    /// Each axis spans its data.
+    Auto,
+    /// Both axes span the same length per pixel-equivalent: a map.
+    Equal,
+    /// The y axis spans this range; x spans its data.
+    FixedY(f64, f64),
 }
 
 /// Writes `track.png`, `depth-yaw.png` and `thrusters.png` into `dir`; returns the files written.
@@ -84,19 +99,8 @@ fn track_figure(
     let root = BitMapBackend::new(path, (1000, 1000)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     // East to the right, north up: the view from above.
+    // The vehicle first, so the plan and the waypoints stay visible on top of its noisy track.
     let curves = vec![
-        Curve {
-            label: "planned path".into(),
-            colour: BLACK_,
-            points: waypoints.iter().map(|w| (w.east_m, w.north_m)).collect(),
-            markers: false,
-        },
-        Curve {
-            label: "waypoints".into(),
-            colour: RGBColor(200, 40, 40),
-            points: waypoints.iter().map(|w| (w.east_m, w.north_m)).collect(),
-            markers: true,
-        },
         Curve {
             label: "vehicle (plant LOCAL_POSITION_NED)".into(),
             colour: TRACK,
@@ -105,6 +109,21 @@ fn track_figure(
                 .map(|s| (s.pose.east_m, s.pose.north_m))
                 .collect(),
             markers: false,
+            width: 1,
+        },
+        Curve {
+            label: "planned path".into(),
+            colour: BLACK_,
+            points: waypoints.iter().map(|w| (w.east_m, w.north_m)).collect(),
+            markers: false,
+            width: 2,
+        },
+        Curve {
+            label: "waypoints".into(),
+            colour: RGBColor(200, 40, 40),
+            points: waypoints.iter().map(|w| (w.east_m, w.north_m)).collect(),
+            markers: true,
+            width: 2,
         },
     ];
     panel(
@@ -113,7 +132,7 @@ fn track_figure(
         "east (m)",
         "north (m)",
         &curves,
-        true,
+        Axes::Equal,
     )?;
     root.present()
         .map_err(|e| anyhow!("{}: {e}", path.display()))
@@ -139,23 +158,29 @@ fn depth_yaw_figure(path: &Path, samples: &[Sample], t0: f64, title: &str) -> an
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let panels = root.split_evenly((2, 1));
     let t = |s: &Sample| s.t_s - t0;
-    let target_depth: Vec<(f64, f64)> = samples
-        .iter()
-        .filter_map(|s| s.target.map(|p| (t(s), p.down_m)))
-        .collect();
+    let line = |label: &str, colour: RGBColor, points: Vec<(f64, f64)>, width: u32| Curve {
+        label: label.into(),
+        colour,
+        points,
+        markers: false,
+        width,
+    };
     let depth = vec![
-        Curve {
-            label: "target".into(),
-            colour: BLACK_,
-            points: target_depth,
-            markers: false,
-        },
-        Curve {
-            label: "vehicle".into(),
-            colour: TRACK,
-            points: samples.iter().map(|s| (t(s), s.pose.down_m)).collect(),
-            markers: false,
-        },
+        line(
+            "target",
+            BLACK_,
+            samples
+                .iter()
+                .filter_map(|s| s.target.map(|p| (t(s), p.down_m)))
+                .collect(),
+            2,
+        ),
+        line(
+            "vehicle",
+            TRACK,
+            samples.iter().map(|s| (t(s), s.pose.down_m)).collect(),
+            1,
+        ),
     ];
     panel(
         &panels[0],
@@ -163,33 +188,42 @@ fn depth_yaw_figure(path: &Path, samples: &[Sample], t0: f64, title: &str) -> an
         "t (s)",
         "depth (m, down)",
         &depth,
-        false,
+        Axes::Auto,
     )?;
-    let yaw = unwrap_deg(samples.iter().map(|s| s.pose.yaw_rad.to_degrees()));
-    // The target is unwrapped next to the vehicle's heading, so both staircases line up.
-    let target_yaw: Vec<(f64, f64)> = samples
+    // Each heading unwrapped on its own, the vehicle's starting next to the first target: a full turn
+    // the vehicle really made shows as 360°, not as a jump.
+    let targets: Vec<(f64, f64)> = samples
         .iter()
-        .zip(&yaw)
-        .filter_map(|(s, y)| {
-            s.target.map(|p| {
-                let d = (p.yaw_rad.to_degrees() - y + 180.0).rem_euclid(360.0) - 180.0;
-                (t(s), y + d)
-            })
-        })
+        .filter_map(|s| s.target.map(|p| (t(s), p.yaw_rad.to_degrees())))
         .collect();
+    let target_deg = unwrap_deg(targets.iter().map(|p| p.1));
+    let first_target = target_deg.first().copied().unwrap_or(0.0);
+    let mut vehicle_deg = unwrap_deg(samples.iter().map(|s| s.pose.yaw_rad.to_degrees()));
+    if let Some(&v0) = vehicle_deg.first() {
+        let shift = 360.0 * ((first_target - v0) / 360.0).round();
+        vehicle_deg.iter_mut().for_each(|v| *v += shift);
+    }
     let yaw_curves = vec![
-        Curve {
-            label: "target".into(),
-            colour: BLACK_,
-            points: target_yaw,
-            markers: false,
-        },
-        Curve {
-            label: "vehicle".into(),
-            colour: TRACK,
-            points: samples.iter().zip(&yaw).map(|(s, y)| (t(s), *y)).collect(),
-            markers: false,
-        },
+        line(
+            "target",
+            BLACK_,
+            targets
+                .iter()
+                .zip(&target_deg)
+                .map(|(p, y)| (p.0, *y))
+                .collect(),
+            2,
+        ),
+        line(
+            "vehicle",
+            TRACK,
+            samples
+                .iter()
+                .zip(&vehicle_deg)
+                .map(|(s, y)| (t(s), *y))
+                .collect(),
+            1,
+        ),
     ];
     panel(
         &panels[1],
@@ -197,18 +231,25 @@ fn depth_yaw_figure(path: &Path, samples: &[Sample], t0: f64, title: &str) -> an
         "t (s)",
         "yaw (deg)",
         &yaw_curves,
-        false,
+        Axes::Auto,
     )?;
     root.present()
         .map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 
 fn thruster_figure(path: &Path, samples: &[Sample], t0: f64, title: &str) -> anyhow::Result<()> {
-    let root = BitMapBackend::new(path, (1400, 700)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1400, 1100)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let curves: Vec<Curve> = (0..8)
-        .map(|i| Curve {
-            label: format!("output {}", i + 1),
+    let root = root
+        .titled(
+            &format!("{title}: thruster PWM (plant SERVO_OUTPUT_RAW)"),
+            (FAMILY, 24).into_font(),
+        )
+        .map_err(|e| anyhow!("{e}"))?;
+    let panels = root.split_evenly((4, 2));
+    for (i, area) in panels.iter().enumerate() {
+        let curves = vec![Curve {
+            label: String::new(),
             colour: THRUSTER_COLOURS[i],
             points: samples
                 .iter()
@@ -216,22 +257,25 @@ fn thruster_figure(path: &Path, samples: &[Sample], t0: f64, title: &str) -> any
                 .map(|s| (s.t_s - t0, f64::from(s.pwm_us[i])))
                 .collect(),
             markers: false,
-        })
-        .collect();
-    panel(
-        &root,
-        &format!("{title}: thruster PWM (plant SERVO_OUTPUT_RAW)"),
-        "t (s)",
-        "µs",
-        &curves,
-        false,
-    )?;
+            width: 1,
+        }];
+        // One scale, the ESC's range, so the eight panels compare at a glance.
+        let esc = (f64::from(PWM_MIN_US) - 20.0, f64::from(PWM_MAX_US) + 20.0);
+        panel(
+            area,
+            &format!("output {}", i + 1),
+            "t (s)",
+            "µs",
+            &curves,
+            Axes::FixedY(esc.0, esc.1),
+        )?;
+    }
     root.present()
         .map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 
-/// Finite data range of all curves, padded; `equal` pads the smaller axis so both have the same span.
-fn ranges(curves: &[Curve], equal: bool) -> ((f64, f64), (f64, f64)) {
+/// Finite data range of all curves, padded; `Equal` pads the smaller axis so both have the same span.
+fn ranges(curves: &[Curve], axes: Axes) -> ((f64, f64), (f64, f64)) {
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for (x, y) in curves.iter().flat_map(|c| c.points.iter()) {
         if x.is_finite() && y.is_finite() {
@@ -242,14 +286,20 @@ fn ranges(curves: &[Curve], equal: bool) -> ((f64, f64), (f64, f64)) {
         }
     }
     if x0 > x1 {
-        return ((0.0, 1.0), (0.0, 1.0));
+        return match axes {
+            Axes::FixedY(lo, hi) => ((0.0, 1.0), (lo, hi)),
+            _ => ((0.0, 1.0), (0.0, 1.0)),
+        };
     }
     let pad = |a: f64, b: f64| {
         let span = (b - a).max(1e-3);
         (a - 0.05 * span, b + 0.05 * span)
     };
     let (mut xr, mut yr) = (pad(x0, x1), pad(y0, y1));
-    if equal {
+    if let Axes::FixedY(lo, hi) = axes {
+        yr = (lo, hi);
+    }
+    if axes == Axes::Equal {
         let half = 0.5 * (xr.1 - xr.0).max(yr.1 - yr.0);
         let (cx, cy) = (0.5 * (xr.0 + xr.1), 0.5 * (yr.0 + yr.1));
         xr = (cx - half, cx + half);
@@ -265,9 +315,9 @@ pub fn panel(
     x_desc: &str,
     y_desc: &str,
     curves: &[Curve],
-    equal: bool,
+    axes: Axes,
 ) -> anyhow::Result<()> {
-    let ((x0, x1), (y0, y1)) = ranges(curves, equal);
+    let ((x0, x1), (y0, y1)) = ranges(curves, axes);
     let mut chart = ChartBuilder::on(area)
         .caption(caption, (FAMILY, 22).into_font())
         .margin(12)
@@ -284,6 +334,7 @@ pub fn panel(
         .map_err(|e| anyhow!("{e}"))?;
     for c in curves {
         let colour = c.colour;
+        let width = c.width;
         let finite = c
             .points
             .iter()
@@ -291,16 +342,21 @@ pub fn panel(
             .filter(|(x, y)| x.is_finite() && y.is_finite());
         let series = if c.markers {
             chart
-                .draw_series(finite.map(|p| Circle::new(p, 6, colour.stroke_width(2))))
+                .draw_series(finite.map(|p| Circle::new(p, 6, colour.stroke_width(width))))
                 .map_err(|e| anyhow!("{e}"))?
         } else {
             chart
-                .draw_series(LineSeries::new(finite, colour.stroke_width(2)))
+                .draw_series(LineSeries::new(finite, colour.stroke_width(width)))
                 .map_err(|e| anyhow!("{e}"))?
         };
-        series.label(c.label.clone()).legend(move |(x, y)| {
-            PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-        });
+        if !c.label.is_empty() {
+            series.label(c.label.clone()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+        }
+    }
+    if curves.iter().all(|c| c.label.is_empty()) {
+        return Ok(());
     }
     chart
         .configure_series_labels()

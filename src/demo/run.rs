@@ -50,6 +50,10 @@ const DAEMON_START: Duration = Duration::from_secs(60);
 /// How long a refused first setpoint is retried (the daemon refuses to engage until it has seen the
 /// deadman script alive).
 const ENGAGE_RETRY: Duration = Duration::from_secs(15);
+/// The start pose is averaged over this much plant telemetry.
+const START_AVERAGE: Duration = Duration::from_secs(1);
+/// Wait after the plant's heartbeat shows it armed, before the first setpoint.
+const ARM_SETTLE: Duration = Duration::from_millis(500);
 /// SIGTERM grace periods: the daemon holds neutral ≥ 0.5 s and confirms each restored parameter.
 const DAEMON_GRACE: Duration = Duration::from_secs(20);
 const PLANT_GRACE: Duration = Duration::from_secs(5);
@@ -77,7 +81,8 @@ impl Controller {
 pub struct DemoOptions {
     /// The `rovctl` binary the children run (normally `std::env::current_exe()`).
     pub exe: PathBuf,
-    pub controller: Controller,
+    /// The daemon's controller (`None`: its config's default).
+    pub controller: Option<Controller>,
     pub mission: MissionSettings,
     /// The plant's vehicle file (`rovctl sim --vehicle`), to fly a plant unlike the controller's model.
     pub plant_vehicle: Option<PathBuf>,
@@ -115,6 +120,8 @@ pub async fn run(opts: DemoOptions, stop: StopSignal) -> anyhow::Result<Summary>
 
 struct Demo {
     opts: DemoOptions,
+    /// The daemon's controller: the option, else its config's default.
+    controller: String,
     out: PathBuf,
     tmp: PathBuf,
     started: Instant,
@@ -161,6 +168,25 @@ async fn next_frame(sub: &mut Option<Subscription>) -> Result<Frame, LinkError> 
     }
 }
 
+/// Mean of poses: positions averaged, heading as the circular mean.
+fn mean_pose<'a>(poses: impl Iterator<Item = &'a Pose>) -> Option<Pose> {
+    let (mut n, mut sum, mut sin, mut cos) = (0usize, [0.0; 3], 0.0, 0.0);
+    for p in poses {
+        n += 1;
+        sum[0] += p.north_m;
+        sum[1] += p.east_m;
+        sum[2] += p.down_m;
+        sin += p.yaw_rad.sin();
+        cos += p.yaw_rad.cos();
+    }
+    (n > 0).then(|| Pose {
+        north_m: sum[0] / n as f64,
+        east_m: sum[1] / n as f64,
+        down_m: sum[2] / n as f64,
+        yaw_rad: sin.atan2(cos),
+    })
+}
+
 /// `listening udpin:IP:PORT` → the address.
 fn parse_listening(line: &str) -> Option<SocketAddr> {
     line.trim()
@@ -192,8 +218,13 @@ impl Demo {
         let started = Instant::now();
         let deadline = started + Duration::from_secs_f64(opts.duration_s);
         let progress = Progress::new(opts.live);
+        let controller = match opts.controller {
+            Some(c) => c.name().to_owned(),
+            None => setup::default_controller()?,
+        };
         Ok(Demo {
             opts,
+            controller,
             out,
             tmp,
             started,
@@ -473,7 +504,7 @@ impl Demo {
             yaw_err_deg,
             hold_s,
             depth_m: pose.map(|p| p.down_m),
-            controller: self.opts.controller.name().to_owned(),
+            controller: self.controller.clone(),
             daemon_state: self
                 .obs
                 .daemon_state
@@ -501,7 +532,23 @@ impl Demo {
             |d| d.obs.pose().is_some(),
         )
         .await?;
-        let start = self.obs.pose().ok_or_else(|| anyhow!("no start pose"))?;
+        // The start pose: the mean of a second of position reports, not one noisy sample.
+        let span_s = START_AVERAGE.as_secs_f64();
+        let t_end = self.obs.plant_t_s.unwrap_or(0.0) + span_s;
+        let wall = Duration::from_secs_f64(3.0 * span_s / self.opts.speed);
+        self.pump(wall, "a second of plant telemetry", |d| {
+            d.obs.plant_t_s.is_some_and(|t| t >= t_end)
+        })
+        .await?;
+        let start = mean_pose(
+            self.samples
+                .iter()
+                .rev()
+                .take_while(|s| s.t_s >= t_end - span_s)
+                .map(|s| &s.pose),
+        )
+        .or_else(|| self.obs.pose())
+        .ok_or_else(|| anyhow!("no start pose"))?;
         let limits = self
             .setup
             .as_ref()
@@ -534,6 +581,8 @@ impl Demo {
             d.obs.plant_armed == Some(true)
         })
         .await?;
+        // The daemon learns of the arming from the same heartbeat; give it a moment to read it.
+        self.pause(ARM_SETTLE).await?;
         self.progress.note("plant armed");
         for k in 0..self.legs.len() {
             self.fly_leg(k, &operator).await?;
@@ -634,7 +683,7 @@ impl Demo {
             self.setup = Some(setup::daemon_config(&DaemonPaths {
                 autopilot: &plant_addr,
                 operator: &format!("udpin:127.0.0.1:{port}"),
-                controller: self.opts.controller.name(),
+                controller: &self.controller,
                 state_file: &state_file,
                 telemetry_dir: &telemetry_dir,
             })?);
@@ -672,7 +721,7 @@ impl Demo {
         let pid = self.daemon.as_ref().and_then(ChildProc::pid).unwrap_or(0);
         self.progress.note(&format!(
             "daemon: rovctl run (pid {pid}), controller {}, operator link {address}",
-            self.opts.controller.name()
+            self.controller
         ));
         Ok(link)
     }
@@ -904,7 +953,7 @@ impl Demo {
         let summary = Summary {
             ok,
             mission: self.opts.mission.kind.name().to_owned(),
-            controller: self.opts.controller.name().to_owned(),
+            controller: self.controller.clone(),
             plant_vehicle: self.opts.plant_vehicle_name.clone(),
             current_m_s: current,
             reached,
@@ -974,6 +1023,31 @@ fn write_plots(_: &Path, _: &[Sample], _: &[Pose], _: &Summary) -> anyhow::Resul
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mean_pose_averages_positions_and_headings_across_the_wrap() {
+        let a = Pose {
+            north_m: 1.0,
+            east_m: 2.0,
+            down_m: 0.0,
+            yaw_rad: 179f64.to_radians(),
+        };
+        let b = Pose {
+            north_m: 3.0,
+            east_m: 4.0,
+            down_m: 1.0,
+            yaw_rad: -179f64.to_radians(),
+        };
+        let m = mean_pose([a, b].iter()).unwrap();
+        assert_eq!((m.north_m, m.east_m, m.down_m), (2.0, 3.0, 0.5));
+        // 179° and −179° average to 180°, not 0°.
+        assert!(
+            (m.yaw_rad.abs() - std::f64::consts::PI).abs() < 1e-12,
+            "{}",
+            m.yaw_rad
+        );
+        assert_eq!(mean_pose(std::iter::empty()), None);
+    }
 
     #[test]
     fn the_plants_address_line() {

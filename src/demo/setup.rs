@@ -121,6 +121,18 @@ pub fn daemon_config(p: &DaemonPaths) -> anyhow::Result<DaemonSetup> {
     })
 }
 
+/// The controller the embedded `rovctl.toml` starts with.
+pub fn default_controller() -> anyhow::Result<String> {
+    let base = crate::config::builtin::get("rovctl.toml")
+        .ok_or_else(|| anyhow!("the embedded rovctl.toml is missing"))?;
+    let root: toml::Table = base.parse().context("the embedded rovctl.toml")?;
+    root.get("control")
+        .and_then(|c| c.get("controller"))
+        .and_then(toml::Value::as_str)
+        .map(str::to_owned)
+        .ok_or_else(|| anyhow!("the embedded rovctl.toml has no control.controller"))
+}
+
 /// A UDP port on 127.0.0.1 that was free a moment ago (bound, read, released). The daemon binds it
 /// right after; the window in which another process could take it is milliseconds.
 pub fn free_udp_port() -> anyhow::Result<u16> {
