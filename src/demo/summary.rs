@@ -235,6 +235,22 @@ fn opt(v: Option<f64>, decimals: usize) -> String {
     v.map_or_else(|| "-".to_owned(), |v| format!("{v:.decimals$}"))
 }
 
+/// `v` rounded to `decimals`, without a "-0.00".
+fn tidy(v: f64, decimals: i32) -> f64 {
+    let k = 10f64.powi(decimals);
+    (v * k).round() / k + 0.0
+}
+
+/// A heading in whole degrees in (−180, 180].
+fn tidy_deg(v: f64) -> f64 {
+    let d = tidy(v, 0);
+    if d <= -180.0 {
+        d + 360.0
+    } else {
+        d
+    }
+}
+
 fn opt_ms(v: Option<f64>) -> String {
     v.map_or_else(|| "-".to_owned(), |v| format!("{v:.2} ms"))
 }
@@ -264,10 +280,10 @@ impl Summary {
                 "{:>2}  {:<8} {:>6.2} {:>6.2} {:>5.2} {:>5.0}  {:>6}  {:>6} {:>6}  {:>6} {:>6}  {:>8.0}  {:>9}  {:>3}  {}",
                 l.index,
                 l.name,
-                l.target[0],
-                l.target[1],
-                l.target[2],
-                l.target[3],
+                tidy(l.target[0], 2),
+                tidy(l.target[1], 2),
+                tidy(l.target[2], 2),
+                tidy_deg(l.target[3]),
                 opt(l.time_s, 1),
                 opt(l.path_rms_m, 3),
                 opt(l.path_max_m, 3),
@@ -415,6 +431,14 @@ mod tests {
         // The PID's zero solve times are not solves.
         assert_eq!(s.solve_p99_ms, Some(3.0));
         assert_eq!(s.target, [4.0, 0.0, 2.0, 0.0]);
+    }
+
+    #[test]
+    fn table_numbers_have_no_negative_zero_and_headings_end_at_180() {
+        assert_eq!(format!("{:.2}", tidy(-0.001, 2)), "0.00");
+        assert_eq!(format!("{:.0}", tidy_deg(-179.9)), "180");
+        assert_eq!(format!("{:.0}", tidy_deg(-0.3)), "0");
+        assert_eq!(format!("{:.0}", tidy_deg(-90.2)), "-90");
     }
 
     #[test]
