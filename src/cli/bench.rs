@@ -42,6 +42,9 @@ struct RunArgs {
     /// Duration of every scenario (s, 1..3600), replacing the configured one.
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
+    /// Thruster first-order time constant of the plant (s, 0..2), replacing bench.toml's.
+    #[arg(long, value_name = "S")]
+    thruster_lag: Option<f64>,
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -205,13 +208,23 @@ fn run_bench(a: &RunArgs) -> ExitCode {
             ));
         }
     }
+    if let Some(t) = a.thruster_lag {
+        if !(t.is_finite() && (0.0..=2.0).contains(&t)) {
+            return super::bad_input(format!(
+                "--thruster-lag: {t} is outside the allowed range [0, 2] s"
+            ));
+        }
+    }
     if a.jobs == Some(0) {
         return super::bad_input("--jobs: 0 is outside the allowed range [1, 256]");
     }
-    let inputs = match load_inputs(a) {
+    let mut inputs = match load_inputs(a) {
         Ok(i) => i,
         Err(e) => return super::bad_input(e),
     };
+    if let Some(t) = a.thruster_lag {
+        inputs.bench.plant.thruster_time_constant_s = t;
+    }
     let opts = BenchOptions {
         scenarios: if a.scenario.is_empty() {
             ScenarioName::ALL.to_vec()
