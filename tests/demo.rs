@@ -92,7 +92,7 @@ fn short_mission(name: &str, extra: &[&str]) {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = out_dir(name);
     let out = Command::new(EXE)
-        .args(["demo", "--mission", "short", "--duration", "55"])
+        .args(["demo", "--mission", "short", "--duration", "90"])
         .args(extra)
         .arg("--out")
         .arg(&dir)
@@ -100,10 +100,19 @@ fn short_mission(name: &str, extra: &[&str]) {
         .expect("run rovctl demo");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
+    let tail = |text: &str, n: usize| {
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(n)..].join("\n")
+    };
     assert_eq!(
         out.status.code(),
         Some(0),
-        "stdout:\n{stdout}\nstderr:\n{stderr}"
+        "summary:\n{stdout}\nstderr (end):\n{}\ndaemon.log (end):\n{}",
+        tail(&stderr, 40),
+        tail(
+            &std::fs::read_to_string(dir.join("daemon.log")).unwrap_or_default(),
+            20
+        )
     );
     assert!(stdout.contains("result: OK"), "{stdout}");
 
