@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use super::{check_range, ConfigError, Document, Origin};
+use super::{check_int, check_range, ConfigError, Document, Origin};
 use crate::daemon::supervisor::{FailsafeLimits, OperatorLostAction};
 use crate::estimate::EstimatorSettings;
 
@@ -458,24 +458,6 @@ pub fn load(path: Option<&Path>, overrides: &Overrides) -> Result<DaemonConfig, 
         .map(Path::to_owned)
         .unwrap_or_default();
     resolve(raw, &doc.origin, &base, overrides)
-}
-
-fn check_int(
-    origin: &Origin,
-    field: &str,
-    value: i64,
-    lo: i64,
-    hi: i64,
-) -> Result<i64, ConfigError> {
-    if (lo..=hi).contains(&value) {
-        Ok(value)
-    } else {
-        Err(ConfigError::new(
-            origin,
-            field,
-            format!("{value} is outside the allowed range [{lo}, {hi}]"),
-        ))
-    }
 }
 
 fn non_empty(s: &str) -> Option<String> {

@@ -147,3 +147,22 @@ pub fn check_range(
         ))
     }
 }
+
+/// Checks that an integer `value` is within `[lo, hi]`, naming `field` and the range otherwise.
+pub fn check_int(
+    origin: &Origin,
+    field: &str,
+    value: i64,
+    lo: i64,
+    hi: i64,
+) -> Result<i64, ConfigError> {
+    if (lo..=hi).contains(&value) {
+        Ok(value)
+    } else {
+        Err(ConfigError::new(
+            origin,
+            field,
+            format!("{value} is outside the allowed range [{lo}, {hi}]"),
+        ))
+    }
+}

@@ -5,7 +5,7 @@
 //! `vehicle` and `actuation` areas; `persona.params` names are checked by the plant against its parameter
 //! table (this module does not know the table), so [`SimConfig::origin`] is kept for that error.
 
-use super::{check_range, ConfigError, Document, Origin};
+use super::{check_int, check_range, ConfigError, Document, Origin};
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -356,24 +356,6 @@ struct RawStreams {
 
 /// Highest stream rate accepted from the file (Hz); SET_MESSAGE_INTERVAL may go up to the step rate.
 const MAX_DEFAULT_RATE_HZ: f64 = 50.0;
-
-fn check_int(
-    origin: &Origin,
-    field: &str,
-    value: i64,
-    lo: i64,
-    hi: i64,
-) -> Result<i64, ConfigError> {
-    if (lo..=hi).contains(&value) {
-        Ok(value)
-    } else {
-        Err(ConfigError::new(
-            origin,
-            field,
-            format!("{value} is outside the allowed range [{lo}, {hi}]"),
-        ))
-    }
-}
 
 /// A path relative to the config file's directory (files on disk) or as written (embedded default).
 fn relative_to(origin: &Origin, path: Option<PathBuf>) -> Option<PathBuf> {
