@@ -50,14 +50,41 @@ fn hold(n: usize, x_m: f64, y_m: f64, z_m: f64, yaw_rad: f64) -> Vec<RefPoint> {
     ]
 }
 
-/// Advances the plant by one control period under `forces` (N).
-fn plant_step(rig: &Rig, x: &State, forces: &Vector8, env: &Environment, dt_s: f64) -> State {
-    let tau = rig.b * forces;
-    let mut x = *x;
-    for _ in 0..5 {
-        x = rig.vehicle.step(&x, &tau, env, dt_s / 5.0, Integrator::Rk4);
+/// The plant: a vehicle integrated with RK4 in 10 ms sub-steps, behind thrusters whose delivered
+/// force follows the command with a first-order lag (the MPC's own figure unless a test says
+/// otherwise; 0 = instantaneous).
+struct Plant<'a> {
+    vehicle: &'a Vehicle,
+    b: Matrix6x8,
+    lag_s: f64,
+    x: State,
+    delivered: Vector8,
+}
+
+impl<'a> Plant<'a> {
+    fn new(vehicle: &'a Vehicle, b: Matrix6x8, lag_s: f64, x0: State) -> Self {
+        Self {
+            vehicle,
+            b,
+            lag_s,
+            x: x0,
+            delivered: Vector8::zeros(),
+        }
     }
-    x
+
+    /// One control period under the commanded `forces` (N).
+    fn step(&mut self, forces: &Vector8, env: &Environment, dt_s: f64) {
+        let h = dt_s / 5.0;
+        for _ in 0..5 {
+            if self.lag_s > 0.0 {
+                self.delivered += (forces - self.delivered) * (1.0 - (-h / self.lag_s).exp());
+            } else {
+                self.delivered = *forces;
+            }
+            let tau = self.b * self.delivered;
+            self.x = self.vehicle.step(&self.x, &tau, env, h, Integrator::Rk4);
+        }
+    }
 }
 
 /// Forces a controller output asks for (the wrench variant leaves allocation to the chain; the
@@ -85,12 +112,12 @@ fn closed_loop(
     cycles: usize,
 ) -> Run {
     let dt = mpc.settings().dt_s;
-    let mut x = x0;
+    let mut plant = Plant::new(&rig.vehicle, rig.b, mpc.settings().thruster_lag_s, x0);
     let mut u = Vector8::zeros();
     let mut forces = Vec::with_capacity(cycles);
     let mut outcomes = Vec::with_capacity(cycles);
     for _ in 0..cycles {
-        let mut x_hat = x;
+        let mut x_hat = plant.x;
         x_hat[11] = model::wrap_pi(x_hat[11]);
         let o = mpc.step(&x_hat, reference, limits, &u);
         if let Some(out) = o.output() {
@@ -98,10 +125,10 @@ fn closed_loop(
         }
         forces.push(u);
         outcomes.push(o);
-        x = plant_step(rig, &x, &u, env, dt);
+        plant.step(&u, env, dt);
     }
     Run {
-        x,
+        x: plant.x,
         forces,
         outcomes,
     }
@@ -456,28 +483,29 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
     let limits = rig.curves.limits(16.0);
     let r = hold(n, 2.0, 0.0, 1.0, 0.0);
     let env = Environment::default();
-    let mut x = State::zeros();
+    let lag_s = mpc.settings().thruster_lag_s;
+    let mut plant = Plant::new(&rig.vehicle, rig.b, lag_s, State::zeros());
     let mut u = Vector8::zeros();
-    let step = |mpc: &mut Mpc, x: &mut State, u: &mut Vector8| {
-        let o = mpc.step(x, &r, &limits, u);
+    let step = |mpc: &mut Mpc, plant: &mut Plant, u: &mut Vector8| {
+        let o = mpc.step(&plant.x, &r, &limits, u);
         if let Some(out) = o.output() {
             assert!(out.tau.iter().all(|v| v.is_finite()));
             *u = out.forces_n.expect("thruster variant");
             assert!(u.iter().all(|v| v.is_finite()));
         }
-        *x = plant_step(&rig, x, u, &env, 0.05);
+        plant.step(u, &env, 0.05);
         o
     };
     for _ in 0..5 {
         assert!(matches!(
-            step(&mut mpc, &mut x, &mut u).command,
+            step(&mut mpc, &mut plant, &mut u).command,
             MpcCommand::Fresh(_)
         ));
     }
     assert!(mpc.set_guards(1, budget));
     let before = *mpc.stats();
     for age in 1..n {
-        let o = step(&mut mpc, &mut x, &mut u);
+        let o = step(&mut mpc, &mut plant, &mut u);
         match o.command {
             MpcCommand::Shifted { age: a, reason, .. } => {
                 assert_eq!(a, age);
@@ -486,7 +514,7 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
             other => panic!("cycle {age}: expected the shifted solution, got {other:?}"),
         }
     }
-    let o = step(&mut mpc, &mut x, &mut u);
+    let o = step(&mut mpc, &mut plant, &mut u);
     assert!(matches!(
         o.command,
         MpcCommand::Fallback(FailReason::NotConverged(_))
@@ -500,11 +528,11 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
     // a late solve is a failed solve too
     assert!(mpc.set_guards(max_iter, budget));
     assert!(matches!(
-        step(&mut mpc, &mut x, &mut u).command,
+        step(&mut mpc, &mut plant, &mut u).command,
         MpcCommand::Fresh(_)
     ));
     assert!(mpc.set_guards(max_iter, 1e-9));
-    let o = step(&mut mpc, &mut x, &mut u);
+    let o = step(&mut mpc, &mut plant, &mut u);
     assert!(
         matches!(
             o.command,
@@ -518,7 +546,7 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
     assert!(mpc.set_guards(max_iter, budget));
 
     // non-finite input: fallback, no panic, and the next good cycle recovers
-    let mut bad = x;
+    let mut bad = plant.x;
     bad[3] = f64::NAN;
     let o = mpc.step(&bad, &r, &limits, &u);
     assert!(matches!(
@@ -526,13 +554,13 @@ fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
         MpcCommand::Fallback(FailReason::BadInput)
     ));
     let short = &r[..n];
-    let o = mpc.step(&x, short, &limits, &u);
+    let o = mpc.step(&plant.x, short, &limits, &u);
     assert!(matches!(
         o.command,
         MpcCommand::Fallback(FailReason::BadInput)
     ));
     assert!(matches!(
-        step(&mut mpc, &mut x, &mut u).command,
+        step(&mut mpc, &mut plant, &mut u).command,
         MpcCommand::Fresh(_)
     ));
 }
@@ -550,14 +578,15 @@ fn yaw_takes_the_short_way_across_pi() {
     let mut x0 = State::zeros();
     x0[11] = 175.0_f64.to_radians();
     let dt = mpc.settings().dt_s;
-    let mut x = x0;
+    let mut plant = Plant::new(&rig.vehicle, rig.b, mpc.settings().thruster_lag_s, x0);
     let mut u = Vector8::zeros();
     for _ in 0..200 {
-        let mut x_hat = x;
+        let mut x_hat = plant.x;
         x_hat[11] = model::wrap_pi(x_hat[11]);
         let o = mpc.step(&x_hat, &r, &limits, &u);
         u = o.output().and_then(|o| o.forces_n).expect("fresh");
-        x = plant_step(&rig, &x, &u, &Environment::default(), dt);
+        plant.step(&u, &Environment::default(), dt);
+        let x = plant.x;
         // unwrapped yaw stays between 175° and 185°(+small overshoot): never heads for 0
         assert!(
             x[11] > 170.0_f64.to_radians(),
@@ -565,14 +594,16 @@ fn yaw_takes_the_short_way_across_pi() {
             x[11].to_degrees()
         );
     }
-    assert!(model::wrap_pi(x[11] - target).abs() < 0.005);
+    assert!(model::wrap_pi(plant.x[11] - target).abs() < 0.005);
 }
 
 #[test]
 fn wrench_variant_holds_its_conservative_box_and_reaches_the_setpoint() {
+    // also the lag-free stage model (12 states per stage) against an instantaneous plant
     let rig = rig();
     let mut s = settings();
     s.variant = Variant::Wrench;
+    s.thruster_lag_s = 0.0;
     let n = s.horizon;
     let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
     let limits = rig.curves.limits(16.0);
@@ -612,8 +643,15 @@ fn terminal_weight_is_the_validated_dare_solution() {
     let d = mpc.dare();
     assert!(d.relative_residual < 1e-8, "{}", d.relative_residual);
     assert!(d.closed_loop_radius < 1.0);
-    assert!(d.p.cholesky().is_some());
-    assert!((d.p - d.p.transpose()).amax() < 1e-9 * d.p.amax());
+    assert!(d.p.clone().cholesky().is_some());
+    assert!((&d.p - d.p.transpose()).amax() < 1e-9 * d.p.amax());
+    // with the thrust lag the terminal weight covers the 6 delivered-wrench states too
+    let nx = if mpc.settings().thruster_lag_s > 0.0 {
+        18
+    } else {
+        12
+    };
+    assert_eq!(d.p.shape(), (nx, nx));
 }
 
 #[test]
@@ -641,21 +679,26 @@ fn station_keeping_in_a_current() {
     let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
     let limits = rig.curves.limits(16.0);
     let r = hold(n, 0.0, 0.0, 2.0, 0.7);
-    let mut x = State::zeros();
-    x[8] = 2.0;
-    x[11] = 0.7;
+    let mut x0 = State::zeros();
+    x0[8] = 2.0;
+    x0[11] = 0.7;
+    let mut plant = Plant::new(&rig.vehicle, rig.b, mpc.settings().thruster_lag_s, x0);
     let mut u = Vector8::zeros();
     let v_c = Vector3::new(0.3, 0.0, 0.0);
     for _ in 0..600 {
-        let o = mpc.step(&x, &r, &limits, &u);
+        let o = mpc.step(&plant.x, &r, &limits, &u);
         u = o.output().and_then(|o| o.forces_n).expect("fresh");
         let env = Environment {
-            nu_c: model::current_body(&model::eta(&x), &v_c),
+            nu_c: model::current_body(&model::eta(&plant.x), &v_c),
             tau_ext: Vector6::zeros(),
         };
-        x = plant_step(&rig, &x, &u, &env, dt);
+        plant.step(&u, &env, dt);
     }
-    assert!(pos_err(&x, &r[0]) < 0.005, "{}", pos_err(&x, &r[0]));
+    assert!(
+        pos_err(&plant.x, &r[0]) < 0.005,
+        "{}",
+        pos_err(&plant.x, &r[0])
+    );
 }
 
 #[test]
@@ -664,7 +707,7 @@ fn reaches_the_setpoint_on_a_plant_with_the_other_parameter_set() {
     // damping (8× in surge), buoyancy and r_G all differ. The disturbance estimate absorbs the
     // mismatch at the steady state, so the offset must vanish.
     let rig = rig();
-    let plant =
+    let set_b =
         Vehicle::new(config::vehicle::load_builtin("bluerov2-heavy-wu2018").expect("set B"))
             .expect("set B vehicle");
     let s = settings();
@@ -673,16 +716,60 @@ fn reaches_the_setpoint_on_a_plant_with_the_other_parameter_set() {
     let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
     let limits = rig.curves.limits(16.0);
     let r = hold(n, 2.0, 0.0, 2.0, FRAC_PI_2);
-    let mut x = State::zeros();
+    let mut plant = Plant::new(&set_b, rig.b, mpc.settings().thruster_lag_s, State::zeros());
     let mut u = Vector8::zeros();
     for _ in 0..600 {
-        let o = mpc.step(&x, &r, &limits, &u);
+        let o = mpc.step(&plant.x, &r, &limits, &u);
         u = o.output().and_then(|o| o.forces_n).expect("fresh");
-        let tau = rig.b * u;
-        for _ in 0..5 {
-            x = plant.step(&x, &tau, &Environment::default(), dt / 5.0, Integrator::Rk4);
-        }
+        plant.step(&u, &Environment::default(), dt);
     }
+    let x = plant.x;
     assert!(pos_err(&x, &r[0]) < 0.005, "offset {}", pos_err(&x, &r[0]));
     assert!(model::wrap_pi(x[11] - FRAC_PI_2).abs() < 0.005);
+}
+
+/// Mean |Δu| per cycle over the last `tail` cycles (N, summed over thrusters).
+fn chatter(forces: &[Vector8], tail: usize) -> f64 {
+    let f = &forces[forces.len() - tail..];
+    f.windows(2).map(|w| (w[1] - w[0]).abs().sum()).sum::<f64>() / (tail - 1) as f64
+}
+
+#[test]
+fn modelling_the_thrust_lag_removes_the_sampling_rate_chatter() {
+    // Plant thrusters lag their command by T = 0.15 s (three periods). An MPC that believes thrust
+    // is instantaneous keeps over-correcting and its commands alternate period to period; with the
+    // lag in its model the commands settle.
+    let rig = rig();
+    let limits = rig.curves.limits(16.0);
+    let mut results = Vec::new();
+    for mpc_lag in [0.0, 0.15] {
+        let mut s = settings();
+        s.thruster_lag_s = mpc_lag;
+        let n = s.horizon;
+        let dt = s.dt_s;
+        let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+        let r = hold(n, 1.0, 0.5, 1.0, 0.5);
+        let mut plant = Plant::new(&rig.vehicle, rig.b, 0.15, State::zeros());
+        let mut u = Vector8::zeros();
+        let mut forces = Vec::new();
+        for _ in 0..400 {
+            let o = mpc.step(&plant.x, &r, &limits, &u);
+            if let Some(out) = o.output() {
+                u = out.forces_n.expect("thrusters");
+            }
+            forces.push(u);
+            plant.step(&u, &Environment::default(), dt);
+        }
+        results.push((chatter(&forces, 100), pos_err(&plant.x, &r[0])));
+    }
+    let (unmodelled, modelled) = (results[0], results[1]);
+    assert!(
+        unmodelled.0 > 10.0,
+        "expected chatter without the lag model: {unmodelled:?}"
+    );
+    assert!(
+        modelled.0 < 0.1,
+        "commands should settle with the lag model: {modelled:?}"
+    );
+    assert!(modelled.1 < 0.005, "and reach the setpoint: {modelled:?}");
 }

@@ -1,7 +1,7 @@
 //! MPC cycle-time benchmark and QP export (`rovctl bench mpc`).
 //!
 //! [`timing`] runs the MPC in a representative closed loop against the model (same vehicle
-//! parameters, a 0.2 m/s current the controller does not know, a moving reference: a 3 m circle
+//! parameters and thruster lag, a 0.2 m/s current the controller does not know, a moving reference: a 3 m circle
 //! at 0.4 m/s with the yaw tangent to it, so ψ crosses ±π every lap, and a ±0.5 m depth wave) and
 //! times each whole `Mpc::step` (observer, linearisation along the shifted solution, QP update,
 //! solve) with a monotonic clock. The clock lives here, in the benchmark, not in the controller.
@@ -87,6 +87,8 @@ struct Loop {
     limits: ThrustLimits,
     x: State,
     u_prev: Vector8,
+    /// Thrust the plant's thrusters deliver (lagging the command).
+    f_delivered: Vector8,
     reference: Vec<RefPoint>,
     t_s: f64,
     current_ned: Vector3<f64>,
@@ -122,6 +124,7 @@ impl Loop {
             limits,
             x,
             u_prev: Vector8::zeros(),
+            f_delivered: Vector8::zeros(),
             reference: vec![RefPoint::default(); n + 1],
             t_s: 0.0,
             current_ned: Vector3::new(CURRENT_NORTH_M_S, 0.0, 0.0),
@@ -188,16 +191,23 @@ impl Loop {
         f.map(|v| v.clamp(self.limits.max_reverse_n, self.limits.max_forward_n))
     }
 
-    /// The plant over one period, with a current in NED the controller does not know.
+    /// The plant over one period, with a current in NED the controller does not know and the
+    /// thrusters' first-order lag (the time constant the MPC models).
     fn advance_plant(&mut self) {
         let dt = self.mpc.settings().dt_s;
+        let lag_s = self.mpc.settings().thruster_lag_s;
         let h = dt / PLANT_SUBSTEPS as f64;
-        let tau = self.b_thr * self.u_prev;
         for _ in 0..PLANT_SUBSTEPS {
+            if lag_s > 0.0 {
+                self.f_delivered += (self.u_prev - self.f_delivered) * (1.0 - (-h / lag_s).exp());
+            } else {
+                self.f_delivered = self.u_prev;
+            }
             let env = Environment {
                 nu_c: model::current_body(&model::eta(&self.x), &self.current_ned),
                 tau_ext: Vector6::zeros(),
             };
+            let tau = self.b_thr * self.f_delivered;
             self.x = self.plant.step(&self.x, &tau, &env, h, Integrator::Rk4);
         }
         self.t_s += dt;

@@ -23,6 +23,7 @@ struct RawMpc {
     dt_s: f64,
     integrator: Integrator,
     variant: Variant,
+    actuator: RawActuator,
     weights: RawWeights,
     limits: RawLimits,
     terminal: RawTerminal,
@@ -39,6 +40,12 @@ struct RawWeights {
     thrust: f64,
     thrust_rate: f64,
     terminal_scale: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawActuator {
+    thruster_lag_s: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -97,6 +104,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         dt_s: raw.dt_s,
         integrator: raw.integrator,
         variant: raw.variant,
+        thruster_lag_s: raw.actuator.thruster_lag_s,
         q_pose: Vector6::from(raw.weights.pose),
         q_velocity: Vector6::from(raw.weights.velocity),
         r_thrust: raw.weights.thrust,

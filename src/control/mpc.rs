@@ -15,7 +15,10 @@
 //!    model rolled out from x̂ under ū: x̄₀ = x̂, x̄_{k+1} = F(x̄_k, ū_k). Along it
 //!    (A_k, B_k) = `Vehicle::discrete_jacobians` (exact for RK4 or Euler) and the affine residual
 //!    c_k = x̄_{k+1} − A_k x̄_k − B_k ū_k, so x_{k+1} ≈ A_k x_k + B_k u_k + c_k is exact on the
-//!    nominal trajectory.
+//!    nominal trajectory. With a thruster lag configured (default 0.15 s) the stage state also
+//!    carries the delivered wrench w, a first-order lag of the commanded one (module `stage`);
+//!    ŵ now is the lag model run on the forces applied, so the prediction starts from the thrust
+//!    the propellers actually give.
 //! 3. **One QP** (module `qp`) with the thruster forces (or the wrench) as inputs, solved once by
 //!    clarabel on a problem whose sparsity was fixed at start-up. Yaw references are unwrapped
 //!    onto the nominal yaw (within π of it), so the cost never asks for the long way round.
@@ -34,6 +37,7 @@
 mod qp;
 mod riccati;
 mod settings;
+mod stage;
 mod structure;
 
 use std::path::Path;
@@ -42,13 +46,14 @@ use nalgebra::{DMatrix, Vector6};
 
 use crate::actuation::{Matrix6x8, Matrix8x6, ThrustLimits, Vector8};
 use crate::control::{ControlOutput, RefPoint};
-use crate::model::{self, Environment, Matrix12, State, Vehicle};
+use crate::model::{self, Environment, State, Vehicle};
 
 pub use qp::{QpReport, QpStatus};
 pub use riccati::{DareError, DareSolution};
 pub use settings::{MpcSettings, ObserverSettings, SettingsError, SolverSettings, Variant};
 
-use qp::{LtvQp, QpCost, QpData, QpShape, NX};
+use qp::{LtvQp, QpCost, QpData, QpShape};
+use stage::{Lag, StageModel, NX_BODY};
 
 /// Why a fresh solution could not be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -160,15 +165,25 @@ pub struct Mpc {
     /// Shape w of the conservative wrench box: |τ_i| ≤ f_sym·w_i keeps B⁺τ within ±f_sym.
     wrench_box: Vector6<f64>,
     nu: usize,
+    /// QP stage state size (12, or 18 with the thrust lag).
+    nx: usize,
+    stage: StageModel,
     qp: LtvQp,
     dare: DareSolution,
     // per-cycle buffers
     x_bar: Vec<State>,
+    /// Nominal delivered wrench w̄_k (lag state; unused without lag).
+    w_bar: Vec<Vector6<f64>>,
     u_bar: Vec<f64>,
-    a_k: Vec<Matrix12>,
+    /// Stage matrices Ã_k (nx×nx), B̃_k (nx×nu), residuals c̃_k (nx), column-major, stage-major.
+    a_k: Vec<f64>,
     b_k: Vec<f64>,
-    c_k: Vec<State>,
-    x_ref: Vec<State>,
+    c_k: Vec<f64>,
+    /// x̃₀ = [x̂; ŵ].
+    x0: Vec<f64>,
+    /// References r̃_k = [r_k; τ^s_k] ((N + 1)×nx) and holding wrenches τ^s_k.
+    x_ref: Vec<f64>,
+    tau_ref: Vec<Vector6<f64>>,
     u_ref: Vec<f64>,
     lo: Vec<f64>,
     hi: Vec<f64>,
@@ -178,8 +193,9 @@ pub struct Mpc {
     u_sol: Vec<f64>,
     x_sol: Vec<State>,
     sol_age: Option<usize>,
-    // disturbance observer
+    // disturbance observer and delivered-wrench estimate
     d_hat: Vector6<f64>,
+    w_hat: Option<Vector6<f64>>,
     last_x_hat: Option<State>,
     stats: MpcStats,
 }
@@ -203,7 +219,16 @@ impl Mpc {
         let b_pinv: Matrix8x6 = b_thr.transpose() * bbt_inv;
         let wrench_box = conservative_box_shape(&b_pinv);
 
-        // Hover: level at the origin, at rest, holding against g(η) with the minimum-norm forces.
+        // The input map G (commanded wrench per unit input) and the stage model.
+        let g: Vec<f64> = match settings.variant {
+            settings::Variant::Thrusters => b_thr.as_slice().to_vec(),
+            settings::Variant::Wrench => nalgebra::Matrix6::<f64>::identity().as_slice().to_vec(),
+        };
+        let stage = StageModel::new(Lag::new(settings.thruster_lag_s, settings.dt_s), &g, nu);
+        let nx = stage.nx();
+
+        // Hover: level at the origin, at rest, holding against g(η) with the minimum-norm forces
+        // (delivered wrench settled at the holding wrench).
         let env = Environment::default();
         let x_h = State::zeros();
         let f0 = vehicle.xdot(&x_h, &Vector6::zeros(), &env);
@@ -214,13 +239,9 @@ impl Mpc {
         if a_h.iter().chain(btau_h.iter()).any(|v| !v.is_finite()) {
             return Err(MpcError::NonFiniteModel);
         }
-        let b_in_h: DMatrix<f64> = match settings.variant {
-            settings::Variant::Thrusters => {
-                let b = btau_h * b_thr;
-                DMatrix::from_column_slice(NX, 8, b.as_slice())
-            }
-            settings::Variant::Wrench => DMatrix::from_column_slice(NX, 6, btau_h.as_slice()),
-        };
+        let mut a_aug_h = vec![0.0; nx * nx];
+        let mut b_aug_h = vec![0.0; nx * nu];
+        stage.compose(&a_h, &btau_h, &mut a_aug_h, &mut b_aug_h);
         let (r, r_delta) = match settings.variant {
             settings::Variant::Thrusters => (
                 DMatrix::identity(8, 8) * settings.r_thrust,
@@ -232,30 +253,25 @@ impl Mpc {
                 (&w * settings.r_thrust, &w * settings.r_thrust_rate)
             }
         };
-        let mut q_diag = State::zeros();
-        q_diag
-            .fixed_rows_mut::<6>(0)
-            .copy_from(&settings.q_velocity);
-        q_diag.fixed_rows_mut::<6>(6).copy_from(&settings.q_pose);
-        let q_mat = Matrix12::from_diagonal(&q_diag);
+        // Q on [ν; η]; none on the lag state (its cost is the inputs' R)
+        let mut q_diag = vec![0.0; nx];
+        q_diag[..6].copy_from_slice(settings.q_velocity.as_slice());
+        q_diag[6..12].copy_from_slice(settings.q_pose.as_slice());
         let dare = riccati::solve_dare(
-            &a_h,
-            &b_in_h,
-            &q_mat,
+            &DMatrix::from_column_slice(nx, nx, &a_aug_h),
+            &DMatrix::from_column_slice(nx, nu, &b_aug_h),
+            &DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&q_diag)),
             &r,
             settings.dare_max_iter,
             settings.dare_tol,
         )?;
 
-        let (a_mask, b_mask) = structure::structural_masks(
-            vehicle,
-            b_thr,
-            settings.variant,
-            settings.dt_s,
-            settings.integrator,
-        );
+        let (a_mask_x, b_tau_mask) =
+            structure::structural_masks(vehicle, settings.dt_s, settings.integrator);
+        let (a_mask, b_mask) = stage.masks(&a_mask_x, &b_tau_mask);
         let shape = QpShape {
             horizon: n,
+            nx,
             nu,
             delta_stages: settings.rate_stages,
             rate_rows: settings.thrust_rate_limit_n_per_s.is_some(),
@@ -264,7 +280,7 @@ impl Mpc {
         };
         let cost = QpCost {
             q_diag,
-            p_terminal: dare.p * settings.terminal_scale,
+            p_terminal: &dare.p * settings.terminal_scale,
             r,
             r_delta,
         };
@@ -275,9 +291,15 @@ impl Mpc {
             settings::Variant::Thrusters => (b_pinv * tau_h).as_slice().to_vec(),
             settings::Variant::Wrench => tau_h.as_slice().to_vec(),
         };
-        let c_h = x_h_next - a_h * x_h - btau_h * tau_h;
+        let mut x0_h = vec![0.0; nx];
+        let mut c_h = vec![0.0; nx];
+        let c_x = x_h_next - a_h * x_h - btau_h * tau_h;
+        c_h[..NX_BODY].copy_from_slice(c_x.as_slice());
+        if nx > NX_BODY {
+            x0_h[NX_BODY..].copy_from_slice(tau_h.as_slice());
+        }
         for k in 0..n {
-            data.set_stage(k, &a_h, b_in_h.as_slice(), &c_h, &x_h);
+            data.set_stage(k, &a_aug_h, &b_aug_h, &c_h, &x0_h);
         }
         let (lo, hi): (Vec<f64>, Vec<f64>) = match settings.variant {
             settings::Variant::Thrusters => (vec![-40.0; nu], vec![50.0; nu]),
@@ -288,7 +310,12 @@ impl Mpc {
         };
         let du = vec![settings.thrust_rate_limit_n_per_s.unwrap_or(1e3) * settings.dt_s; nu];
         data.set_bounds(&lo, &hi, &du, &u_h);
-        let x_ref = vec![State::zeros(); n + 1];
+        let mut x_ref = vec![0.0; (n + 1) * nx];
+        if nx > NX_BODY {
+            for k in 0..=n {
+                x_ref[k * nx + NX_BODY..(k + 1) * nx].copy_from_slice(tau_h.as_slice());
+            }
+        }
         let u_ref: Vec<f64> = (0..n).flat_map(|_| u_h.iter().copied()).collect();
         data.set_tracking(&x_ref, &u_ref, &u_h);
 
@@ -301,14 +328,19 @@ impl Mpc {
             b_pinv,
             wrench_box,
             nu,
+            nx,
+            stage,
             qp,
             dare,
             x_bar: vec![State::zeros(); n + 1],
+            w_bar: vec![Vector6::zeros(); n + 1],
             u_bar: vec![0.0; n * nu],
-            a_k: vec![Matrix12::zeros(); n],
-            b_k: vec![0.0; n * NX * nu],
-            c_k: vec![State::zeros(); n],
+            a_k: vec![0.0; n * nx * nx],
+            b_k: vec![0.0; n * nx * nu],
+            c_k: vec![0.0; n * nx],
+            x0: vec![0.0; nx],
             x_ref,
+            tau_ref: vec![Vector6::zeros(); n + 1],
             u_ref,
             lo,
             hi,
@@ -318,6 +350,7 @@ impl Mpc {
             x_sol: vec![State::zeros(); n + 1],
             sol_age: None,
             d_hat: Vector6::zeros(),
+            w_hat: None,
             last_x_hat: None,
             stats: MpcStats::default(),
             settings,
@@ -349,6 +382,7 @@ impl Mpc {
             };
         }
         self.update_observer(x_hat, u_prev);
+        self.update_delivered_wrench(u_prev);
         self.last_x_hat = Some(*x_hat);
         self.set_limits(limits, u_prev);
         self.nominal_inputs(x_hat);
@@ -358,7 +392,7 @@ impl Mpc {
         }
         self.references(reference);
 
-        self.load_qp(x_hat);
+        self.load_qp();
 
         let report = self.qp.solve();
         let accepted = report.status == QpStatus::Solved
@@ -385,7 +419,7 @@ impl Mpc {
             let ui = self.qp.data.u_index(k);
             self.u_sol[k * self.nu..(k + 1) * self.nu].copy_from_slice(&z[ui..ui + self.nu]);
             let xi = self.qp.data.x_index(k + 1);
-            self.x_sol[k + 1] = State::from_column_slice(&z[xi..xi + NX]);
+            self.x_sol[k + 1] = State::from_column_slice(&z[xi..xi + NX_BODY]);
         }
         self.x_sol[0] = *x_hat;
         self.sol_age = Some(0);
@@ -404,11 +438,13 @@ impl Mpc {
         }
     }
 
-    /// Forgets the stored solution and the disturbance estimate (e.g. after a mode change).
+    /// Forgets the stored solution and the disturbance and delivered-wrench estimates (e.g. after a
+    /// mode change).
     pub fn reset(&mut self) {
         self.sol_age = None;
         self.last_x_hat = None;
         self.d_hat = Vector6::zeros();
+        self.w_hat = None;
     }
 
     pub fn stats(&self) -> &MpcStats {
@@ -420,6 +456,11 @@ impl Mpc {
     /// Disturbance wrench estimate d̂ (body frame, N and N m).
     pub fn disturbance_estimate(&self) -> &Vector6<f64> {
         &self.d_hat
+    }
+    /// The wrench the thrusters are estimated to deliver now (the lag model run on the applied
+    /// forces; the applied wrench itself without lag), once a cycle has run.
+    pub fn delivered_wrench(&self) -> Option<&Vector6<f64>> {
+        self.w_hat.as_ref()
     }
     /// The DARE solution at hover (terminal weight before scaling and rotation).
     pub fn dare(&self) -> &DareSolution {
@@ -457,7 +498,7 @@ impl Mpc {
             q: &d.q,
             a: &d.a,
             b: &d.b,
-            n_eq: NX * self.settings.horizon,
+            n_eq: d.n_eq(),
             x: self.qp.primal(),
             z: self.qp.dual(),
             s: self.qp.slack(),
@@ -513,7 +554,8 @@ impl Mpc {
         }
     }
 
-    /// d̂ ← sat(d̂ + ℓ ∘ M (ν̂ − ν_pred) / Δt).
+    /// d̂ ← sat(d̂ + ℓ ∘ M (ν̂ − ν_pred) / Δt), ν_pred from last cycle's estimate under the wrench
+    /// the thrusters delivered over the period (the lag model's mean, when modelled).
     fn update_observer(&mut self, x_hat: &State, u_prev: &Vector8) {
         let obs = self.settings.observer;
         if !obs.enabled {
@@ -523,7 +565,11 @@ impl Mpc {
         let Some(prev) = self.last_x_hat else {
             return;
         };
-        let tau = self.b_thr * u_prev;
+        let applied = self.b_thr * u_prev;
+        let tau = match self.w_hat {
+            Some(w) => self.stage.acting_wrench(&w, &applied),
+            None => applied,
+        };
         let dt = self.settings.dt_s;
         let pred = self
             .vehicle
@@ -541,6 +587,16 @@ impl Mpc {
         if saturated {
             self.stats.observer_saturated += 1;
         }
+    }
+
+    /// ŵ ← a ŵ + (1 − a) B u_prev: the delivered wrench now, from the forces applied over the last
+    /// period (on the first cycle, or without lag, the applied wrench itself).
+    fn update_delivered_wrench(&mut self, u_prev: &Vector8) {
+        let applied = self.b_thr * u_prev;
+        self.w_hat = Some(match (self.w_hat, &self.stage.lag) {
+            (Some(w), Some(lag)) => lag.next(&w, &applied),
+            _ => applied,
+        });
     }
 
     /// Box limits, rate limits and u₋₁ in input space.
@@ -568,13 +624,6 @@ impl Mpc {
                     self.u_prev_in[i] = tau_prev[i].clamp(-t, t);
                 }
             }
-        }
-    }
-
-    fn tau_of(&self, u: &[f64]) -> Vector6<f64> {
-        match self.settings.variant {
-            settings::Variant::Thrusters => self.b_thr * Vector8::from_column_slice(&u[..8]),
-            settings::Variant::Wrench => Vector6::from_column_slice(&u[..6]),
         }
     }
 
@@ -625,41 +674,52 @@ impl Mpc {
     /// Nominal rollout, Jacobians and affine residuals. False when anything is non-finite.
     fn linearise(&mut self, x_hat: &State) -> bool {
         let n = self.settings.horizon;
-        let nu = self.nu;
-        let nb = NX * nu;
+        let (nx, nu) = (self.nx, self.nu);
         let dt = self.settings.dt_s;
         let method = self.settings.integrator;
         let env = self.env();
+        let w_hat = self.w_hat.unwrap_or_else(Vector6::zeros);
         self.x_bar[0] = *x_hat;
+        self.w_bar[0] = w_hat;
+        self.x0[..NX_BODY].copy_from_slice(x_hat.as_slice());
+        if nx > NX_BODY {
+            self.x0[NX_BODY..].copy_from_slice(w_hat.as_slice());
+        }
         let mut finite = true;
         for k in 0..n {
-            let tau = self.tau_of(&self.u_bar[k * nu..(k + 1) * nu]);
+            let cmd = self.stage.command_wrench(&self.u_bar[k * nu..(k + 1) * nu]);
+            let tau = self.stage.acting_wrench(&self.w_bar[k], &cmd);
             let x = self.x_bar[k];
             let (a, b_tau) = self.vehicle.discrete_jacobians(&x, &tau, &env, dt, method);
             let next = self.vehicle.step(&x, &tau, &env, dt, method);
-            let b_slice = &mut self.b_k[k * nb..(k + 1) * nb];
-            match self.settings.variant {
-                settings::Variant::Thrusters => {
-                    b_slice.copy_from_slice((b_tau * self.b_thr).as_slice());
-                }
-                settings::Variant::Wrench => b_slice.copy_from_slice(b_tau.as_slice()),
-            }
+            self.stage.compose(
+                &a,
+                &b_tau,
+                &mut self.a_k[k * nx * nx..(k + 1) * nx * nx],
+                &mut self.b_k[k * nx * nu..(k + 1) * nx * nu],
+            );
+            // c = x̄⁺ − A x̄ − B^τ τ̄ (the lag rows are linear: no residual)
             let c = next - a * x - b_tau * tau;
             finite &= a
                 .iter()
                 .chain(b_tau.iter())
                 .chain(c.iter())
                 .all(|v| v.is_finite());
-            self.a_k[k] = a;
-            self.c_k[k] = c;
+            self.c_k[k * nx..k * nx + NX_BODY].copy_from_slice(c.as_slice());
             self.x_bar[k + 1] = next;
+            self.w_bar[k + 1] = match &self.stage.lag {
+                Some(lag) => lag.next(&self.w_bar[k], &cmd),
+                None => cmd,
+            };
         }
         finite
     }
 
-    /// State references (angles unwrapped onto the nominal trajectory) and holding inputs.
+    /// State references (angles unwrapped onto the nominal trajectory), holding wrenches (the lag
+    /// state's reference) and holding inputs.
     fn references(&mut self, reference: &[RefPoint]) {
         let n = self.settings.horizon;
+        let nx = self.nx;
         let dt = self.settings.dt_s;
         for (k, r) in reference.iter().take(n + 1).enumerate() {
             let mut eta = r.eta;
@@ -667,35 +727,46 @@ impl Mpc {
                 let nominal = self.x_bar[k][6 + i];
                 eta[i] = nominal + model::wrap_pi(eta[i] - nominal);
             }
-            self.x_ref[k] = model::state(&r.nu, &eta);
+            let x_r = model::state(&r.nu, &eta);
+            // ν̇_ref by a forward difference (the last sample repeats the one before)
+            let nu_dot = if k < n {
+                (reference[k + 1].nu - r.nu) / dt
+            } else {
+                (r.nu - reference[k - 1].nu) / dt
+            };
+            self.tau_ref[k] = self.holding_wrench(&x_r, &nu_dot);
+            let row = &mut self.x_ref[k * nx..(k + 1) * nx];
+            row[..NX_BODY].copy_from_slice(x_r.as_slice());
+            if nx > NX_BODY {
+                row[NX_BODY..].copy_from_slice(self.tau_ref[k].as_slice());
+            }
         }
         for k in 0..n {
-            let nu_dot = (reference[k + 1].nu - reference[k].nu) / dt;
-            let tau = self.holding_wrench(&self.x_ref[k], &nu_dot);
+            let tau = self.tau_ref[k];
             self.write_input_of_wrench(Buf::Reference, k, &tau);
         }
     }
 
     /// Writes this cycle's numbers into the fixed-pattern QP: stage dynamics, limits, the terminal
     /// weight rotated to the terminal reference yaw, the linear cost.
-    fn load_qp(&mut self, x_hat: &State) {
+    fn load_qp(&mut self) {
         let n = self.settings.horizon;
-        let nb = NX * self.nu;
+        let (nx, nu) = (self.nx, self.nu);
         let mut misses = 0;
         for k in 0..n {
             misses += self.qp.data.set_stage(
                 k,
-                &self.a_k[k],
-                &self.b_k[k * nb..(k + 1) * nb],
-                &self.c_k[k],
-                x_hat,
+                &self.a_k[k * nx * nx..(k + 1) * nx * nx],
+                &self.b_k[k * nx * nu..(k + 1) * nx * nu],
+                &self.c_k[k * nx..(k + 1) * nx],
+                &self.x0,
             );
         }
         self.stats.pattern_misses += misses as u64;
         self.qp
             .data
             .set_bounds(&self.lo, &self.hi, &self.du, &self.u_prev_in);
-        self.qp.data.set_terminal_yaw(self.x_ref[n][11]);
+        self.qp.data.set_terminal_yaw(self.x_ref[n * nx + 11]);
         self.qp.mark_p_changed();
         self.qp
             .data

@@ -40,35 +40,37 @@ use clarabel::solver::{
     DefaultInfo, DefaultSettings, DefaultSolver, IPSolver, SolverJSONReadWrite, SolverStatus,
     SupportedConeT,
 };
-use nalgebra::{DMatrix, Matrix3};
+use nalgebra::DMatrix;
 
-use crate::model::{Matrix12, State};
+/// Indices of the horizontal position (north, east) in the stage state: the terminal weight is
+/// rotated in this plane.
+const NORTH: usize = 6;
+const EAST: usize = 7;
 
-/// State dimension.
-pub const NX: usize = 12;
-
-/// The fixed structure of the problem: horizon, input size, which optional rows exist, and the
-/// structural patterns of A_k (12×12) and B_k (12×nu).
+/// The fixed structure of the problem: horizon, state and input sizes, which optional rows exist,
+/// and the structural patterns of A_k (nx×nx) and B_k (nx×nu).
 #[derive(Debug, Clone)]
 pub struct QpShape {
     pub horizon: usize,
+    /// Stage state size: 12 (x = [ν; η]) or 18 with the delivered-wrench lag state.
+    pub nx: usize,
     pub nu: usize,
     /// Stages k < `delta_stages` carry the Δu terms (u_k − u_{k−1}, u₋₁ = u_prev): the R_Δ cost
     /// and, with `rate_rows`, the rate limit rows.
     pub delta_stages: usize,
     pub rate_rows: bool,
-    /// Column-major structural mask of A_k (index r + 12 c).
-    pub a_mask: [bool; NX * NX],
-    /// Column-major structural mask of B_k (index r + 12 c), length 12·nu.
+    /// Column-major structural mask of A_k (index r + nx c), length nx².
+    pub a_mask: Vec<bool>,
+    /// Column-major structural mask of B_k (index r + nx c), length nx·nu.
     pub b_mask: Vec<bool>,
 }
 
-/// Constant cost data: Q (diagonal, state order [ν; η]), terminal P at yaw 0 (rotated per cycle),
-/// R and R_Δ (nu×nu).
+/// Constant cost data: Q (diagonal, nx), terminal P at yaw 0 (nx×nx, rotated per cycle), R and
+/// R_Δ (nu×nu).
 #[derive(Debug, Clone)]
 pub struct QpCost {
-    pub q_diag: State,
-    pub p_terminal: Matrix12,
+    pub q_diag: Vec<f64>,
+    pub p_terminal: DMatrix<f64>,
     pub r: DMatrix<f64>,
     pub r_delta: DMatrix<f64>,
 }
@@ -187,49 +189,54 @@ pub struct QpData {
     /// slots in A.nzval: `a_slots[k · |a_entries| + e]` for stages k ≥ 1 (stage 0 unused).
     a_slots: Vec<usize>,
     b_slots: Vec<usize>,
-    /// slots of the terminal block in P.nzval, upper triangle column-major (78 entries).
+    /// slots of the terminal block in P.nzval, upper triangle column-major.
     p_terminal_slots: Vec<usize>,
-    /// The terminal weight as last written (for reporting).
-    p_terminal_now: Matrix12,
+    /// The terminal weight as last written (rotated), nx×nx.
+    p_terminal_now: DMatrix<f64>,
 }
 
 impl QpData {
     /// Index of u_k in z.
     pub fn u_index(&self, k: usize) -> usize {
-        k * (self.shape.nu + NX)
+        k * (self.shape.nu + self.shape.nx)
     }
     /// Index of x_k (k = 1..N) in z.
     pub fn x_index(&self, k: usize) -> usize {
-        (k - 1) * (self.shape.nu + NX) + self.shape.nu
+        (k - 1) * (self.shape.nu + self.shape.nx) + self.shape.nu
+    }
+    /// Number of equality rows (the dynamics) at the top of A.
+    pub fn n_eq(&self) -> usize {
+        self.shape.nx * self.shape.horizon
     }
     fn box_base(&self, k: usize) -> usize {
-        NX * self.shape.horizon + 2 * self.shape.nu * k
+        self.n_eq() + 2 * self.shape.nu * k
     }
     fn rate_base(&self, k: usize) -> usize {
-        NX * self.shape.horizon + 2 * self.shape.nu * (self.shape.horizon + k)
+        self.n_eq() + 2 * self.shape.nu * (self.shape.horizon + k)
     }
 
     /// Lays out P, A and the cones once; numbers are zero until the `set_*` calls fill them.
     pub fn new(shape: QpShape, cost: QpCost) -> Self {
         let n = shape.horizon;
+        let nx = shape.nx;
         let nu = shape.nu;
-        let a_entries: Vec<(usize, usize)> = (0..NX)
-            .flat_map(|c| (0..NX).map(move |r| (r, c)))
-            .filter(|&(r, c)| shape.a_mask[r + NX * c])
+        let a_entries: Vec<(usize, usize)> = (0..nx)
+            .flat_map(|c| (0..nx).map(move |r| (r, c)))
+            .filter(|&(r, c)| shape.a_mask[r + nx * c])
             .collect();
         let b_entries: Vec<(usize, usize)> = (0..nu)
-            .flat_map(|c| (0..NX).map(move |r| (r, c)))
-            .filter(|&(r, c)| shape.b_mask[r + NX * c])
+            .flat_map(|c| (0..nx).map(move |r| (r, c)))
+            .filter(|&(r, c)| shape.b_mask[r + nx * c])
             .collect();
         let nd = shape.delta_stages.min(n);
         let n_rate = if shape.rate_rows { 2 * nu * nd } else { 0 };
         let nineq = 2 * nu * n + n_rate;
-        let m = NX * n + nineq;
-        let n_var = n * (nu + NX);
-        let u_index = |k: usize| k * (nu + NX);
-        let x_index = |k: usize| (k - 1) * (nu + NX) + nu;
-        let box_base = |k: usize| NX * n + 2 * nu * k;
-        let rate_base = |k: usize| NX * n + 2 * nu * (n + k);
+        let m = nx * n + nineq;
+        let n_var = n * (nu + nx);
+        let u_index = |k: usize| k * (nu + nx);
+        let x_index = |k: usize| (k - 1) * (nu + nx) + nu;
+        let box_base = |k: usize| nx * n + 2 * nu * k;
+        let rate_base = |k: usize| nx * n + 2 * nu * (n + k);
 
         // ---- A ----
         let mut a_slots = vec![usize::MAX; n * a_entries.len()];
@@ -240,7 +247,7 @@ impl QpData {
                 // column u_{k,i}
                 for (e, &(r, c)) in b_entries.iter().enumerate() {
                     if c == i {
-                        b_slots[k * b_entries.len() + e] = ab.push(NX * k + r, 0.0);
+                        b_slots[k * b_entries.len() + e] = ab.push(nx * k + r, 0.0);
                     }
                 }
                 ab.push(box_base(k) + i, 1.0);
@@ -257,13 +264,13 @@ impl QpData {
                 }
                 ab.end_column();
             }
-            for j in 0..NX {
+            for j in 0..nx {
                 // column x_{k+1, j}
-                ab.push(NX * k + j, 1.0);
+                ab.push(nx * k + j, 1.0);
                 if k + 1 < n {
                     for (e, &(r, c)) in a_entries.iter().enumerate() {
                         if c == j {
-                            a_slots[(k + 1) * a_entries.len() + e] = ab.push(NX * (k + 1) + r, 0.0);
+                            a_slots[(k + 1) * a_entries.len() + e] = ab.push(nx * (k + 1) + r, 0.0);
                         }
                     }
                 }
@@ -275,7 +282,7 @@ impl QpData {
 
         // ---- P (upper triangle) ----
         let mut pb = CscBuilder::new(n_var);
-        let mut p_terminal_slots = Vec::with_capacity(NX * (NX + 1) / 2);
+        let mut p_terminal_slots = Vec::with_capacity(nx * (nx + 1) / 2);
         for k in 0..n {
             // Δu terms touching u_k: its own (k < nd) and the next stage's (k + 1 < nd)
             let delta_terms = f64::from(u8::from(k < nd)) + f64::from(u8::from(k + 1 < nd));
@@ -296,7 +303,7 @@ impl QpData {
                 }
                 pb.end_column();
             }
-            for j in 0..NX {
+            for j in 0..nx {
                 let xk = k + 1;
                 if xk < n {
                     pb.push(x_index(xk) + j, 2.0 * cost.q_diag[j]);
@@ -311,7 +318,7 @@ impl QpData {
         let p = pb.finish();
 
         let cones = vec![
-            SupportedConeT::ZeroConeT(NX * n),
+            SupportedConeT::ZeroConeT(nx * n),
             SupportedConeT::NonnegativeConeT(nineq),
         ];
 
@@ -322,7 +329,7 @@ impl QpData {
             a,
             b: vec![0.0; m],
             cones,
-            p_terminal_now: cost.p_terminal,
+            p_terminal_now: cost.p_terminal.clone(),
             cost,
             a_entries,
             b_entries,
@@ -334,45 +341,41 @@ impl QpData {
         data
     }
 
-    /// Writes stage k's dynamics x_{k+1} = A_k x_k + B_k u_k + c_k. `b_k` is 12×nu column-major.
-    /// For k = 0, x₀ = `x0` is data: A₀ x₀ + c₀ goes to b. Returns how many non-zero entries fell
-    /// outside the structural pattern (and were dropped): zero unless the pattern is wrong.
+    /// Writes stage k's dynamics x_{k+1} = A_k x_k + B_k u_k + c_k (`a_k` nx×nx, `b_k` nx×nu,
+    /// column-major). For k = 0, x₀ = `x0` is data: A₀ x₀ + c₀ goes to b. Returns how many
+    /// non-zero entries fell outside the structural pattern (and were dropped): zero unless the
+    /// pattern is wrong.
     pub fn set_stage(
         &mut self,
         k: usize,
-        a_k: &Matrix12,
+        a_k: &[f64],
         b_k: &[f64],
-        c_k: &State,
-        x0: &State,
+        c_k: &[f64],
+        x0: &[f64],
     ) -> usize {
+        let nx = self.shape.nx;
         let mut misses = 0;
-        let scale = 1e-12 * (1.0 + a_k.amax());
         if k == 0 {
-            let rhs = a_k * x0 + c_k;
-            self.b[..NX].copy_from_slice(rhs.as_slice());
+            for r in 0..nx {
+                let mut v = c_k[r];
+                for (c, x) in x0.iter().enumerate() {
+                    v += a_k[r + nx * c] * x;
+                }
+                self.b[r] = v;
+            }
         } else {
             let len = self.a_entries.len();
             for (e, &(r, c)) in self.a_entries.iter().enumerate() {
-                self.a.nzval[self.a_slots[k * len + e]] = -a_k[(r, c)];
+                self.a.nzval[self.a_slots[k * len + e]] = -a_k[r + nx * c];
             }
-            for (idx, &v) in a_k.iter().enumerate() {
-                if !self.shape.a_mask[idx] && v.abs() > scale {
-                    misses += 1;
-                }
-            }
-            self.b[NX * k..NX * (k + 1)].copy_from_slice(c_k.as_slice());
+            misses += count_misses(a_k, &self.shape.a_mask);
+            self.b[nx * k..nx * (k + 1)].copy_from_slice(c_k);
         }
         let len = self.b_entries.len();
         for (e, &(r, c)) in self.b_entries.iter().enumerate() {
-            self.a.nzval[self.b_slots[k * len + e]] = -b_k[r + NX * c];
+            self.a.nzval[self.b_slots[k * len + e]] = -b_k[r + nx * c];
         }
-        let bscale = 1e-12 * (1.0 + b_k.iter().fold(0.0_f64, |m, v| m.max(v.abs())));
-        for (idx, &v) in b_k.iter().enumerate() {
-            if !self.shape.b_mask[idx] && v.abs() > bscale {
-                misses += 1;
-            }
-        }
-        misses
+        misses + count_misses(b_k, &self.shape.b_mask)
     }
 
     /// Box limits `lo ≤ u_k ≤ hi`, rate limit |u_k − u_{k−1}| ≤ `du` and u₋₁ = `u_prev`.
@@ -397,10 +400,11 @@ impl QpData {
         }
     }
 
-    /// The linear cost: state references r_k (k = 1..N, `x_ref[k]`), input references ū^s_k
-    /// (`u_ref`, N×nu stage-major) and u_prev for the first Δu term.
-    pub fn set_tracking(&mut self, x_ref: &[State], u_ref: &[f64], u_prev: &[f64]) {
+    /// The linear cost: state references r_k (`x_ref`, (N + 1)×nx stage-major, r₀ unused), input
+    /// references ū^s_k (`u_ref`, N×nu) and u_prev for the first Δu term.
+    pub fn set_tracking(&mut self, x_ref: &[f64], u_ref: &[f64], u_prev: &[f64]) {
         let n = self.shape.horizon;
+        let nx = self.shape.nx;
         let nu = self.shape.nu;
         for k in 0..n {
             let ui = self.u_index(k);
@@ -416,45 +420,66 @@ impl QpData {
             }
             let xk = k + 1;
             let xi = self.x_index(xk);
+            let r = &x_ref[xk * nx..(xk + 1) * nx];
             if xk < n {
-                for (j, (qd, r)) in self.cost.q_diag.iter().zip(x_ref[xk].iter()).enumerate() {
-                    self.q[xi + j] = -2.0 * qd * r;
+                for j in 0..nx {
+                    self.q[xi + j] = -2.0 * self.cost.q_diag[j] * r[j];
                 }
             } else {
-                let g = -2.0 * (self.p_terminal_now * x_ref[xk]);
-                self.q[xi..xi + NX].copy_from_slice(g.as_slice());
+                for j in 0..nx {
+                    let mut g = 0.0;
+                    for (jp, rv) in r.iter().enumerate() {
+                        g += self.p_terminal_now[(j, jp)] * rv;
+                    }
+                    self.q[xi + j] = -2.0 * g;
+                }
             }
         }
     }
 
     /// Rotates the terminal weight to yaw ψ: the hover linearisation is yaw-invariant in the
-    /// coordinates (ν, R_z(ψ)ᵀ[x y], z, φ, θ, ψ), so P(ψ) = Tᵀ P(0) T with T rotating the
-    /// horizontal position error into the heading frame. Call before `set_tracking`.
+    /// coordinates (ν, R_z(ψ)ᵀ[x y], z, φ, θ, ψ, …), so P(ψ) = Tᵀ P(0) T with T rotating the
+    /// horizontal position error into the heading frame (identity elsewhere). Call before
+    /// `set_tracking`. No allocation: the rotation touches two rows and two columns in place.
     pub fn set_terminal_yaw(&mut self, psi_rad: f64) {
-        let rz = Matrix3::new(
-            psi_rad.cos(),
-            -psi_rad.sin(),
-            0.0,
-            psi_rad.sin(),
-            psi_rad.cos(),
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        );
-        let mut t = Matrix12::identity();
-        t.fixed_view_mut::<3, 3>(6, 6).copy_from(&rz.transpose());
-        let p = t.transpose() * self.cost.p_terminal * t;
-        let p = 0.5 * (p + p.transpose());
-        let mut s = 0;
-        for j in 0..NX {
+        let nx = self.shape.nx;
+        let (s, c) = psi_rad.sin_cos();
+        // T restricted to (north, east): R₂ᵀ = [[c, s], [−s, c]]
+        let (t00, t01, t10, t11) = (c, s, -s, c);
+        let p = &mut self.p_terminal_now;
+        p.copy_from(&self.cost.p_terminal);
+        for i in 0..nx {
+            // P ← P T (columns north, east)
+            let (a, b) = (p[(i, NORTH)], p[(i, EAST)]);
+            p[(i, NORTH)] = a * t00 + b * t10;
+            p[(i, EAST)] = a * t01 + b * t11;
+        }
+        for j in 0..nx {
+            // P ← Tᵀ P (rows north, east)
+            let (a, b) = (p[(NORTH, j)], p[(EAST, j)]);
+            p[(NORTH, j)] = t00 * a + t10 * b;
+            p[(EAST, j)] = t01 * a + t11 * b;
+        }
+        let mut k = 0;
+        for j in 0..nx {
             for jp in 0..=j {
-                self.p.nzval[self.p_terminal_slots[s]] = 2.0 * p[(jp, j)];
-                s += 1;
+                // symmetrise against round-off
+                let v = 0.5 * (p[(jp, j)] + p[(j, jp)]);
+                self.p.nzval[self.p_terminal_slots[k]] = 2.0 * v;
+                k += 1;
             }
         }
-        self.p_terminal_now = p;
     }
+}
+
+/// Entries of a column-major block outside its structural mask that are not negligible.
+fn count_misses(block: &[f64], mask: &[bool]) -> usize {
+    let scale = 1e-12 * (1.0 + block.iter().fold(0.0_f64, |m, v| m.max(v.abs())));
+    block
+        .iter()
+        .zip(mask)
+        .filter(|(v, m)| !**m && v.abs() > scale)
+        .count()
 }
 
 /// Clarabel settings for the real-time problem: presolve off (data updates need the original
@@ -613,11 +638,14 @@ impl LtvQp {
 mod tests {
     use super::*;
     use crate::control::mpc::settings::SolverSettings;
+    use crate::model::{Matrix12, State};
+
+    const NX: usize = 12;
 
     /// A synthetic LTV system: a 12-state chain of damped double integrators driven by nu inputs.
     fn synthetic(nu: usize, horizon: usize, rate: bool) -> (LtvQp, Vec<Matrix12>, Vec<f64>) {
         let dt = 0.05;
-        let mut a_mask = [false; NX * NX];
+        let mut a_mask = vec![false; NX * NX];
         let mut a_list = Vec::new();
         for k in 0..horizon {
             let mut a = Matrix12::identity();
@@ -645,33 +673,34 @@ mod tests {
         let b_mask: Vec<bool> = b.iter().map(|v| *v != 0.0).collect();
         let shape = QpShape {
             horizon,
+            nx: NX,
             nu,
             delta_stages: horizon,
             rate_rows: rate,
             a_mask,
             b_mask,
         };
-        let mut q_diag = State::from_element(1.0);
+        let mut q_diag = vec![1.0; NX];
         for i in 6..12 {
             q_diag[i] = 10.0;
         }
         let cost = QpCost {
             q_diag,
-            p_terminal: Matrix12::identity() * 50.0,
+            p_terminal: DMatrix::identity(NX, NX) * 50.0,
             r: DMatrix::identity(nu, nu) * 0.01,
             r_delta: DMatrix::identity(nu, nu) * 0.1,
         };
         let mut data = QpData::new(shape, cost);
         let x0 = State::from_fn(|i, _| if i >= 6 { 1.0 } else { 0.0 });
         for (k, a) in a_list.iter().enumerate() {
-            data.set_stage(k, a, &b, &State::zeros(), &x0);
+            data.set_stage(k, a.as_slice(), &b, &[0.0; NX], x0.as_slice());
         }
         let lo = vec![-2.0; nu];
         let hi = vec![3.0; nu];
         let du = vec![0.5; nu];
         let u_prev = vec![0.0; nu];
         data.set_bounds(&lo, &hi, &du, &u_prev);
-        let x_ref = vec![State::zeros(); horizon + 1];
+        let x_ref = vec![0.0; (horizon + 1) * NX];
         data.set_tracking(&x_ref, &vec![0.0; horizon * nu], &u_prev);
         let qp =
             LtvQp::new(data, clarabel_settings(&SolverSettings::default()), 1.0).expect("build");
@@ -743,7 +772,7 @@ mod tests {
         a[(11, 0)] = 0.3; // outside the structural pattern
         let misses = qp
             .data
-            .set_stage(1, &a, &b, &State::zeros(), &State::zeros());
+            .set_stage(1, a.as_slice(), &b, &[0.0; NX], &[0.0; NX]);
         assert_eq!(misses, 1);
     }
 }

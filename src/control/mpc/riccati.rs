@@ -12,8 +12,6 @@
 
 use nalgebra::DMatrix;
 
-use crate::model::Matrix12;
-
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DareError {
     #[error("DARE did not converge in {iterations} iterations (last relative update {update:e})")]
@@ -27,7 +25,7 @@ pub enum DareError {
 /// Converged DARE solution and its diagnostics.
 #[derive(Debug, Clone)]
 pub struct DareSolution {
-    pub p: Matrix12,
+    pub p: DMatrix<f64>,
     pub iterations: usize,
     /// max |residual of the DARE| / max |P|.
     pub relative_residual: f64,
@@ -37,39 +35,36 @@ pub struct DareSolution {
 
 /// One Riccati step: returns (P⁺, K).
 fn riccati_step(
-    a: &Matrix12,
+    a: &DMatrix<f64>,
     b: &DMatrix<f64>,
-    q: &Matrix12,
+    q: &DMatrix<f64>,
     r: &DMatrix<f64>,
-    p: &Matrix12,
-) -> Result<(Matrix12, DMatrix<f64>), DareError> {
-    let pb = p * b; // 12×nu
+    p: &DMatrix<f64>,
+) -> Result<(DMatrix<f64>, DMatrix<f64>), DareError> {
+    let pb = p * b;
     let s = r + b.transpose() * &pb;
     let chol = s.cholesky().ok_or(DareError::NotPositiveDefinite)?;
     let pa = p * a;
-    let bt_pa = b.transpose() * pa;
-    let bt_pa = DMatrix::from_column_slice(b.ncols(), 12, bt_pa.as_slice());
-    let k = chol.solve(&bt_pa); // nu×12
-    let next = q + a.transpose() * pa - a.transpose() * (&pb * &k);
-    let next = 0.5 * (next + next.transpose());
-    let next = Matrix12::from_iterator(next.iter().copied());
+    let k = chol.solve(&(b.transpose() * &pa));
+    let next = q + a.transpose() * &pa - a.transpose() * (&pb * &k);
+    let next = 0.5 * (&next + next.transpose());
     Ok((next, k))
 }
 
 /// Solves the DARE by fixed-point iteration and validates the result.
 pub fn solve_dare(
-    a: &Matrix12,
+    a: &DMatrix<f64>,
     b: &DMatrix<f64>,
-    q: &Matrix12,
+    q: &DMatrix<f64>,
     r: &DMatrix<f64>,
     max_iter: usize,
     tol: f64,
 ) -> Result<DareSolution, DareError> {
-    let mut p = *q;
+    let mut p = q.clone();
     let mut update = f64::INFINITY;
     for it in 1..=max_iter {
         let (next, _) = riccati_step(a, b, q, r, &p)?;
-        update = (next - p).amax() / next.amax().max(1e-300);
+        update = (&next - &p).amax() / next.amax().max(1e-300);
         p = next;
         if !update.is_finite() {
             break;
@@ -85,26 +80,25 @@ pub fn solve_dare(
 }
 
 fn validate(
-    a: &Matrix12,
+    a: &DMatrix<f64>,
     b: &DMatrix<f64>,
-    q: &Matrix12,
+    q: &DMatrix<f64>,
     r: &DMatrix<f64>,
-    p: Matrix12,
+    p: DMatrix<f64>,
     iterations: usize,
 ) -> Result<DareSolution, DareError> {
     if p.iter().any(|v| !v.is_finite()) {
         return Err(DareError::Invalid("non-finite entries"));
     }
-    if p.cholesky().is_none() {
+    if p.clone().cholesky().is_none() {
         return Err(DareError::Invalid("P is not positive definite"));
     }
     let (next, k) = riccati_step(a, b, q, r, &p)?;
-    let relative_residual = (next - p).amax() / p.amax();
+    let relative_residual = (&next - &p).amax() / p.amax();
     if relative_residual > 1e-6 {
         return Err(DareError::Invalid("DARE residual too large"));
     }
-    let bk = b * k;
-    let acl = a - Matrix12::from_iterator(bk.iter().copied());
+    let acl = a - b * k;
     let closed_loop_radius = acl
         .complex_eigenvalues()
         .iter()
@@ -130,11 +124,11 @@ mod tests {
     #[test]
     fn dare_matches_closed_form_for_integrators() {
         let dt = 0.05;
-        let a = Matrix12::identity();
+        let a = DMatrix::identity(12, 12);
         let b = DMatrix::from_diagonal_element(12, 12, dt);
         let qd = 3.0;
         let rd = 0.2;
-        let q = Matrix12::identity() * qd;
+        let q = DMatrix::identity(12, 12) * qd;
         let r = DMatrix::from_diagonal_element(12, 12, rd);
         let sol = solve_dare(&a, &b, &q, &r, 100_000, 1e-13).expect("dare");
         let expect = 0.5 * (qd + (qd * qd + 4.0 * qd * rd / (dt * dt)).sqrt());
@@ -151,11 +145,11 @@ mod tests {
     #[test]
     fn unstabilisable_system_is_rejected() {
         // an unstable mode with no input cannot converge
-        let mut a = Matrix12::identity();
+        let mut a = DMatrix::identity(12, 12);
         a[(0, 0)] = 1.1;
         let mut b = DMatrix::zeros(12, 1);
         b[(1, 0)] = 1.0;
-        let q = Matrix12::identity();
+        let q = DMatrix::identity(12, 12);
         let r = DMatrix::from_element(1, 1, 1.0);
         assert!(solve_dare(&a, &b, &q, &r, 500, 1e-12).is_err());
     }

@@ -60,6 +60,9 @@ pub struct MpcSettings {
     pub dt_s: f64,
     pub integrator: Integrator,
     pub variant: Variant,
+    /// First-order time constant of the thrust a T200 delivers behind its command (s); 0 models
+    /// instantaneous thrust. With a lag the QP carries the delivered wrench as 6 more states.
+    pub thruster_lag_s: f64,
     /// Q on the pose error [x y z φ θ ψ] (1/m², 1/rad²).
     pub q_pose: Vector6<f64>,
     /// Q on the velocity error [u v w p q r] (s²/m², s²/rad²).
@@ -118,6 +121,7 @@ impl Default for MpcSettings {
             dt_s: 0.05,
             integrator: Integrator::Rk4,
             variant: Variant::Thrusters,
+            thruster_lag_s: 0.15,
             q_pose: Vector6::new(100.0, 100.0, 100.0, 10000.0, 10000.0, 1000.0),
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-3,
@@ -174,6 +178,13 @@ impl MpcSettings {
     pub fn validate(&self) -> Result<(), SettingsError> {
         check("horizon", self.horizon as f64, 2.0, 200.0, "stages")?;
         check("dt_s", self.dt_s, 0.005, 1.0, "s")?;
+        check(
+            "actuator.thruster_lag_s",
+            self.thruster_lag_s,
+            0.0,
+            2.0,
+            "s",
+        )?;
         check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
         check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;
         // Positions and yaw are pure integrators: without weight on them the DARE has no

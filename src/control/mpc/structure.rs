@@ -15,29 +15,23 @@ use nalgebra::Vector6;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
-use crate::actuation::Matrix6x8;
 use crate::model::{Environment, Integrator, State, Vehicle};
 
-use super::qp::NX;
-use super::settings::Variant;
+const NX: usize = 12;
 
 /// Number of random linearisation points sampled (plus hover).
 const SAMPLES: usize = 24;
 
-/// Column-major masks (A 12×12, B 12×nu) of the entries that are non-zero somewhere.
+/// Column-major masks of the entries of A = ∂x⁺/∂x (12×12) and B^τ = ∂x⁺/∂τ (12×6) that are
+/// non-zero somewhere. (The input matrix of the QP is B^τ G for a constant G, whose pattern the
+/// caller composes.)
 pub fn structural_masks(
     vehicle: &Vehicle,
-    b_thr: &Matrix6x8,
-    variant: Variant,
     dt_s: f64,
     integrator: Integrator,
-) -> ([bool; NX * NX], Vec<bool>) {
-    let nu = match variant {
-        Variant::Thrusters => 8,
-        Variant::Wrench => 6,
-    };
-    let mut a_mask = [false; NX * NX];
-    let mut b_mask = vec![false; NX * nu];
+) -> (Vec<bool>, Vec<bool>) {
+    let mut a_mask = vec![false; NX * NX];
+    let mut b_mask = vec![false; NX * 6];
     // Fixed seed: the pattern (and so the solver's ordering) is reproducible run to run.
     let mut rng = SmallRng::seed_from_u64(0x5eed_b10e_2026);
     for s in 0..=SAMPLES {
@@ -50,18 +44,8 @@ pub fn structural_masks(
         for (m, v) in a_mask.iter_mut().zip(a.iter()) {
             *m |= *v != 0.0;
         }
-        match variant {
-            Variant::Thrusters => {
-                let b = b_tau * b_thr;
-                for (m, v) in b_mask.iter_mut().zip(b.iter()) {
-                    *m |= *v != 0.0;
-                }
-            }
-            Variant::Wrench => {
-                for (m, v) in b_mask.iter_mut().zip(b_tau.iter()) {
-                    *m |= *v != 0.0;
-                }
-            }
+        for (m, v) in b_mask.iter_mut().zip(b_tau.iter()) {
+            *m |= *v != 0.0;
         }
     }
     (a_mask, b_mask)

@@ -1,0 +1,233 @@
+//! The stage model the QP sees: the vehicle's discrete dynamics, the input map G and, optionally,
+//! the thrusters' first-order lag.
+//!
+//! A T200 does not deliver a new thrust instantly: propeller spin-up makes the delivered force a
+//! first-order lag of the command, time constant T. The lag is the same for every thruster and the
+//! map from forces to wrench is linear, so the delivered body wrench w obeys the same lag,
+//! ẇ = (G u − w) / T, with G u the commanded wrench (G = B for thruster forces, I for the wrench
+//! variant). Over one step Δt with u held, exactly,
+//!
+//! ```text
+//! w_{k+1} = a w_k + (1 − a) G u_k,                 a = e^{−Δt/T}
+//! w̄_k    = β w_k + (1 − β) G u_k  (mean over the step), β = (T/Δt)(1 − a)  (→ 1 for long lags)
+//! x_{k+1} = F(x_k, w̄_k)
+//! ```
+//!
+//! so the stage state becomes x̃ = [x; w] ∈ R¹⁸ and, linearised at (x̄_k, w̄_k, ū_k) with
+//! (A, B^τ) = ∂F/∂(x, τ),
+//!
+//! ```text
+//! Ã = [ A   β B^τ ]     B̃ = [ (1 − β) B^τ G ]
+//!     [ 0   a I   ]         [ (1 − a) G     ]
+//! ```
+//!
+//! Without the lag (T = 0) the stage state is x alone: Ã = A, B̃ = B^τ G. Ignoring a lag of a few
+//! control periods makes an MPC tuned for instantaneous thrust oscillate at the sampling rate; with
+//! it in the model the plan respects how fast the thrust can follow.
+
+use nalgebra::Vector6;
+
+use crate::model::{Matrix12, Matrix12x6};
+
+/// Size of x = [ν; η].
+pub const NX_BODY: usize = 12;
+
+/// β at or above which the mean wrench over a step is taken as the wrench at its start (β → 1).
+///
+/// The command's effect within its own step, (1 − β) of the change (15 % at T = 3Δt), is then
+/// deferred to the next step, a small extra delay next to T itself. It keeps u_k out of the body
+/// state's rows of B̃ (only the lag rows remain): measured 16 % off the cycle time at N = 20 with
+/// unchanged closed-loop tracking. For short lags (T ≲ 2Δt) the exact mean is kept.
+const MEAN_AS_START_ABOVE: f64 = 0.8;
+
+fn mean_weight(beta: f64) -> f64 {
+    if beta >= MEAN_AS_START_ABOVE {
+        1.0
+    } else {
+        beta
+    }
+}
+
+/// The discretised first-order lag of the delivered wrench.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lag {
+    /// a = e^{−Δt/T}: how much of the old wrench remains after one step.
+    pub a: f64,
+    /// β = (T/Δt)(1 − a): weight of the old wrench in the mean over the step (1 when it is at
+    /// least `MEAN_AS_START_ABOVE`).
+    pub beta: f64,
+}
+
+impl Lag {
+    /// `None` for T = 0 (thrust follows the command at once).
+    pub fn new(time_constant_s: f64, dt_s: f64) -> Option<Self> {
+        (time_constant_s > 0.0).then(|| {
+            let a = (-dt_s / time_constant_s).exp();
+            Self {
+                a,
+                beta: mean_weight(time_constant_s / dt_s * (1.0 - a)),
+            }
+        })
+    }
+    /// The delivered wrench one step later.
+    pub fn next(&self, w: &Vector6<f64>, cmd: &Vector6<f64>) -> Vector6<f64> {
+        self.a * w + (1.0 - self.a) * cmd
+    }
+    /// The mean delivered wrench over the step.
+    pub fn mean(&self, w: &Vector6<f64>, cmd: &Vector6<f64>) -> Vector6<f64> {
+        self.beta * w + (1.0 - self.beta) * cmd
+    }
+}
+
+/// Composes the QP's stage matrices from the vehicle's Jacobians.
+#[derive(Debug, Clone)]
+pub struct StageModel {
+    pub lag: Option<Lag>,
+    /// G (6×nu, column-major): commanded wrench per unit input.
+    g: Vec<f64>,
+    pub nu: usize,
+}
+
+impl StageModel {
+    pub fn new(lag: Option<Lag>, g_col_major: &[f64], nu: usize) -> Self {
+        debug_assert_eq!(g_col_major.len(), 6 * nu);
+        Self {
+            lag,
+            g: g_col_major.to_vec(),
+            nu,
+        }
+    }
+
+    /// Stage state size: 12, or 18 with the lag state.
+    pub fn nx(&self) -> usize {
+        if self.lag.is_some() {
+            NX_BODY + 6
+        } else {
+            NX_BODY
+        }
+    }
+
+    /// G u: the wrench an input commands.
+    pub fn command_wrench(&self, u: &[f64]) -> Vector6<f64> {
+        let mut w = Vector6::zeros();
+        for (c, uc) in u.iter().enumerate().take(self.nu) {
+            for r in 0..6 {
+                w[r] += self.g[r + 6 * c] * uc;
+            }
+        }
+        w
+    }
+
+    /// The wrench acting over a step (the lag's mean, or the command itself).
+    pub fn acting_wrench(&self, w: &Vector6<f64>, cmd: &Vector6<f64>) -> Vector6<f64> {
+        match &self.lag {
+            Some(l) => l.mean(w, cmd),
+            None => *cmd,
+        }
+    }
+
+    /// Writes Ã (nx×nx) and B̃ (nx×nu), column-major, from A (12×12) and B^τ (12×6).
+    pub fn compose(&self, a: &Matrix12, b_tau: &Matrix12x6, a_out: &mut [f64], b_out: &mut [f64]) {
+        let nx = self.nx();
+        let nu = self.nu;
+        a_out.fill(0.0);
+        for c in 0..NX_BODY {
+            for r in 0..NX_BODY {
+                a_out[r + nx * c] = a[(r, c)];
+            }
+        }
+        let (gain_u, lag) = match &self.lag {
+            Some(l) => (1.0 - l.beta, Some(*l)),
+            None => (1.0, None),
+        };
+        if let Some(l) = lag {
+            for c in 0..6 {
+                for r in 0..NX_BODY {
+                    a_out[r + nx * (NX_BODY + c)] = l.beta * b_tau[(r, c)];
+                }
+                a_out[(NX_BODY + c) + nx * (NX_BODY + c)] = l.a;
+            }
+        }
+        for c in 0..nu {
+            for r in 0..NX_BODY {
+                let mut v = 0.0;
+                for j in 0..6 {
+                    v += b_tau[(r, j)] * self.g[j + 6 * c];
+                }
+                b_out[r + nx * c] = gain_u * v;
+            }
+            if let Some(l) = lag {
+                for j in 0..6 {
+                    b_out[(NX_BODY + j) + nx * c] = (1.0 - l.a) * self.g[j + 6 * c];
+                }
+            }
+        }
+    }
+
+    /// Structural masks of Ã and B̃ from those of A and B^τ.
+    pub fn masks(&self, a_mask: &[bool], b_tau_mask: &[bool]) -> (Vec<bool>, Vec<bool>) {
+        let nx = self.nx();
+        let nu = self.nu;
+        let mut am = vec![false; nx * nx];
+        let mut bm = vec![false; nx * nu];
+        for c in 0..NX_BODY {
+            for r in 0..NX_BODY {
+                am[r + nx * c] = a_mask[r + NX_BODY * c];
+            }
+        }
+        if self.lag.is_some() {
+            for c in 0..6 {
+                for r in 0..NX_BODY {
+                    am[r + nx * (NX_BODY + c)] = b_tau_mask[r + NX_BODY * c];
+                }
+                am[(NX_BODY + c) + nx * (NX_BODY + c)] = true;
+            }
+        }
+        let direct = self.lag.map_or(true, |l| l.beta < 1.0);
+        for c in 0..nu {
+            for r in 0..NX_BODY {
+                bm[r + nx * c] = direct
+                    && (0..6).any(|j| b_tau_mask[r + NX_BODY * j] && self.g[j + 6 * c] != 0.0);
+            }
+            if self.lag.is_some() {
+                for j in 0..6 {
+                    bm[(NX_BODY + j) + nx * c] = self.g[j + 6 * c] != 0.0;
+                }
+            }
+        }
+        (am, bm)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The discrete lag against the exact solution of ẇ = (c − w)/T: w(Δt) = c + (w₀ − c)e^{−Δt/T}
+    /// and its mean over the step, (1/Δt)∫ = c + (w₀ − c)(T/Δt)(1 − e^{−Δt/T}).
+    #[test]
+    fn lag_matches_the_first_order_solution() {
+        // a short lag (T = Δt, β ≈ 0.63) keeps the exact mean
+        let (t, dt) = (0.05, 0.05);
+        let l = Lag::new(t, dt).expect("lag");
+        let w0 = Vector6::from_element(2.0);
+        let c = Vector6::from_element(-1.0);
+        // integrate finely
+        let steps = 100_000;
+        let h = dt / steps as f64;
+        let mut w = w0;
+        let mut integral = Vector6::zeros();
+        for _ in 0..steps {
+            let w_mid = w + 0.5 * h * (c - w) / t;
+            integral += h * w_mid;
+            w += h * (c - w_mid) / t;
+        }
+        assert!((l.next(&w0, &c) - w).amax() < 1e-9);
+        assert!((l.mean(&w0, &c) - integral / dt).amax() < 1e-9);
+        assert!(Lag::new(0.0, dt).is_none());
+        // a long one (T = 3Δt, β ≈ 0.85) takes the mean as the start value
+        let long = Lag::new(0.15, dt).expect("lag");
+        assert_eq!(long.beta, 1.0);
+        assert!((long.a - (-1.0_f64 / 3.0).exp()).abs() < 1e-15);
+    }
+}
