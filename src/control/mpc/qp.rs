@@ -422,8 +422,8 @@ impl QpData {
             let xi = self.x_index(xk);
             let r = &x_ref[xk * nx..(xk + 1) * nx];
             if xk < n {
-                for j in 0..nx {
-                    self.q[xi + j] = -2.0 * self.cost.q_diag[j] * r[j];
+                for (j, (qd, rv)) in self.cost.q_diag.iter().zip(r).enumerate() {
+                    self.q[xi + j] = -2.0 * qd * rv;
                 }
             } else {
                 for j in 0..nx {
@@ -681,9 +681,7 @@ mod tests {
             b_mask,
         };
         let mut q_diag = vec![1.0; NX];
-        for i in 6..12 {
-            q_diag[i] = 10.0;
-        }
+        q_diag[6..].fill(10.0);
         let cost = QpCost {
             q_diag,
             p_terminal: DMatrix::identity(NX, NX) * 50.0,
