@@ -108,7 +108,7 @@ impl Default for ObserverSettings {
     fn default() -> Self {
         Self {
             enabled: true,
-            gain: Vector6::from_element(0.2),
+            gain: Vector6::from_element(0.1),
             max_wrench: Vector6::new(60.0, 60.0, 60.0, 10.0, 10.0, 10.0),
         }
     }
