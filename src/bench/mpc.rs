@@ -19,8 +19,12 @@
 //!   one stage's inputs to the next and widens the factorisation's fronts from ~12 to ~20);
 //! - tolerance 1e-5 instead of 1e-6, `max_step_fraction` 0.995: ~3 instead of ~5 iterations, u₀
 //!   within 0.06 N (mean) of a 1e-10 re-solve;
-//! - Euler instead of RK4 would save another ~20 % but is less robust to model mismatch (see
-//!   `config/mpc.toml`); dense condensing was not pursued (measured 5× slower in the crate notes).
+//! - Euler instead of RK4 saves ~20 % without the lag model (nothing with it) and is less robust to
+//!   model mismatch (see `config/mpc.toml`); dense condensing was not pursued (measured 5× slower in
+//!   the crate notes);
+//! - the thrusters' lag in the model (6 more states per stage) costs ~40 %, and is not optional:
+//!   against a plant whose thrust lags by 0.15 s an MPC without it chatters at the sampling rate
+//!   (tests/mpc.rs); taking the within-step mean of the lag as its start value saves 16 % of that.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
