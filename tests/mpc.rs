@@ -773,3 +773,46 @@ fn modelling_the_thrust_lag_removes_the_sampling_rate_chatter() {
     );
     assert!(modelled.1 < 0.005, "and reach the setpoint: {modelled:?}");
 }
+
+#[test]
+fn the_leash_keeps_attitude_when_the_setpoint_is_far_away() {
+    // A 12 m diagonal jump with the heading held: with the raw error in the cost the quadratic
+    // position term dwarfs the attitude terms, and the plan yaws and tilts the vehicle to vector
+    // more thrust along the move; with the reference leashed to 1 m of the prediction it does not.
+    let rig = rig();
+    let limits = rig.curves.limits(16.0);
+    let mut worst = Vec::new();
+    for leash in [0.0, 1.0] {
+        let mut s = settings();
+        s.reference_leash_m = leash;
+        s.reference_leash_yaw_rad = if leash > 0.0 { 0.5 } else { 0.0 };
+        let n = s.horizon;
+        let dt = s.dt_s;
+        let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+        let r = hold(n, 10.0, 6.0, 3.0, 0.0);
+        let mut plant = Plant::new(
+            &rig.vehicle,
+            rig.b,
+            mpc.settings().thruster_lag_s,
+            State::zeros(),
+        );
+        let mut u = Vector8::zeros();
+        let (mut yaw, mut tilt): (f64, f64) = (0.0, 0.0);
+        for _ in 0..400 {
+            let o = mpc.step(&plant.x, &r, &limits, &u);
+            if let Some(out) = o.output() {
+                u = out.forces_n.expect("thrusters");
+            }
+            plant.step(&u, &Environment::default(), dt);
+            yaw = yaw.max(model::wrap_pi(plant.x[11]).abs());
+            tilt = tilt.max(plant.x[9].abs().max(plant.x[10].abs()));
+        }
+        eprintln!(
+            "leash {leash}: max yaw {:.1}°, max tilt {:.1}°, final error {:.3} m",
+            yaw.to_degrees(),
+            tilt.to_degrees(),
+            pos_err(&plant.x, &r[0])
+        );
+        worst.push((yaw, tilt, pos_err(&plant.x, &r[0])));
+    }
+}

@@ -25,6 +25,7 @@ struct RawMpc {
     variant: Variant,
     actuator: RawActuator,
     weights: RawWeights,
+    reference: RawReference,
     limits: RawLimits,
     terminal: RawTerminal,
     observer: RawObserver,
@@ -46,6 +47,13 @@ struct RawWeights {
 #[serde(deny_unknown_fields)]
 struct RawActuator {
     thruster_lag_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawReference {
+    leash_m: f64,
+    leash_yaw_rad: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -110,6 +118,8 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         r_thrust: raw.weights.thrust,
         r_thrust_rate: raw.weights.thrust_rate,
         terminal_scale: raw.weights.terminal_scale,
+        reference_leash_m: raw.reference.leash_m,
+        reference_leash_yaw_rad: raw.reference.leash_yaw_rad,
         thrust_rate_limit_n_per_s: raw
             .limits
             .thrust_rate_enabled

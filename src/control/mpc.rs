@@ -721,11 +721,29 @@ impl Mpc {
         let n = self.settings.horizon;
         let nx = self.nx;
         let dt = self.settings.dt_s;
+        let leash_m = self.settings.reference_leash_m;
+        let leash_yaw_rad = self.settings.reference_leash_yaw_rad;
         for (k, r) in reference.iter().take(n + 1).enumerate() {
             let mut eta = r.eta;
             for i in 3..6 {
                 let nominal = self.x_bar[k][6 + i];
                 eta[i] = nominal + model::wrap_pi(eta[i] - nominal);
+            }
+            // The leash: a reference the vehicle cannot follow (far away, or turning faster than
+            // it can) is pulled to within a bounded distance of the nominal prediction, so a huge
+            // position error cannot buy thrust by yawing or tilting the vehicle.
+            if leash_m > 0.0 {
+                let p_nom = self.x_bar[k].fixed_rows::<3>(6).into_owned();
+                let dp = eta.fixed_rows::<3>(0) - p_nom;
+                let d = dp.norm();
+                if d > leash_m {
+                    eta.fixed_rows_mut::<3>(0)
+                        .copy_from(&(p_nom + dp * (leash_m / d)));
+                }
+            }
+            if leash_yaw_rad > 0.0 {
+                let psi_nom = self.x_bar[k][11];
+                eta[5] = psi_nom + (eta[5] - psi_nom).clamp(-leash_yaw_rad, leash_yaw_rad);
             }
             let x_r = model::state(&r.nu, &eta);
             // ν̇_ref by a forward difference (the last sample repeats the one before)

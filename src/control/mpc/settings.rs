@@ -73,6 +73,11 @@ pub struct MpcSettings {
     pub r_thrust_rate: f64,
     /// Scale on the DARE terminal weight P (1 = the infinite-horizon LQR cost-to-go).
     pub terminal_scale: f64,
+    /// Largest distance of the position reference from the nominal prediction (m); a reference
+    /// farther away is pulled in along the line to it. 0 = no leash.
+    pub reference_leash_m: f64,
+    /// Largest yaw of the reference from the nominal prediction (rad); 0 = no leash.
+    pub reference_leash_yaw_rad: f64,
     /// Thrust slew limit per thruster (N/s); `None` drops the Δu rows from the QP.
     pub thrust_rate_limit_n_per_s: Option<f64>,
     /// How many leading stages carry the Δu terms (R_Δ cost and slew rows), 1..=N. Stage 0 is
@@ -127,6 +132,8 @@ impl Default for MpcSettings {
             r_thrust: 1e-3,
             r_thrust_rate: 1e-2,
             terminal_scale: 1.0,
+            reference_leash_m: 1.0,
+            reference_leash_yaw_rad: 0.5,
             thrust_rate_limit_n_per_s: Some(400.0),
             rate_stages: 5,
             dare_max_iter: 20_000,
@@ -204,6 +211,14 @@ impl MpcSettings {
         check("weights.thrust", self.r_thrust, 1e-9, 1e6, "1/N^2")?;
         check("weights.thrust_rate", self.r_thrust_rate, 0.0, 1e6, "1/N^2")?;
         check("weights.terminal_scale", self.terminal_scale, 0.0, 1e4, "")?;
+        check("reference.leash_m", self.reference_leash_m, 0.0, 1e3, "m")?;
+        check(
+            "reference.leash_yaw_rad",
+            self.reference_leash_yaw_rad,
+            0.0,
+            std::f64::consts::PI,
+            "rad",
+        )?;
         if let Some(rate) = self.thrust_rate_limit_n_per_s {
             check("limits.thrust_rate_n_per_s", rate, 1.0, 1e5, "N/s")?;
         }
