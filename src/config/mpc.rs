@@ -23,7 +23,9 @@ struct RawMpc {
     dt_s: f64,
     integrator: Integrator,
     variant: Variant,
+    actuator: RawActuator,
     weights: RawWeights,
+    reference: RawReference,
     limits: RawLimits,
     terminal: RawTerminal,
     observer: RawObserver,
@@ -39,6 +41,19 @@ struct RawWeights {
     thrust: f64,
     thrust_rate: f64,
     terminal_scale: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawActuator {
+    thruster_lag_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawReference {
+    leash_m: f64,
+    leash_yaw_rad: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -97,11 +112,14 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         dt_s: raw.dt_s,
         integrator: raw.integrator,
         variant: raw.variant,
+        thruster_lag_s: raw.actuator.thruster_lag_s,
         q_pose: Vector6::from(raw.weights.pose),
         q_velocity: Vector6::from(raw.weights.velocity),
         r_thrust: raw.weights.thrust,
         r_thrust_rate: raw.weights.thrust_rate,
         terminal_scale: raw.weights.terminal_scale,
+        reference_leash_m: raw.reference.leash_m,
+        reference_leash_yaw_rad: raw.reference.leash_yaw_rad,
         thrust_rate_limit_n_per_s: raw
             .limits
             .thrust_rate_enabled

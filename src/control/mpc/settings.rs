@@ -60,6 +60,9 @@ pub struct MpcSettings {
     pub dt_s: f64,
     pub integrator: Integrator,
     pub variant: Variant,
+    /// First-order time constant of the thrust a T200 delivers behind its command (s); 0 models
+    /// instantaneous thrust. With a lag the QP carries the delivered wrench as 6 more states.
+    pub thruster_lag_s: f64,
     /// Q on the pose error [x y z φ θ ψ] (1/m², 1/rad²).
     pub q_pose: Vector6<f64>,
     /// Q on the velocity error [u v w p q r] (s²/m², s²/rad²).
@@ -70,6 +73,11 @@ pub struct MpcSettings {
     pub r_thrust_rate: f64,
     /// Scale on the DARE terminal weight P (1 = the infinite-horizon LQR cost-to-go).
     pub terminal_scale: f64,
+    /// Largest distance of the position reference from the nominal prediction (m); a reference
+    /// farther away is pulled in along the line to it. 0 = no leash.
+    pub reference_leash_m: f64,
+    /// Largest yaw of the reference from the nominal prediction (rad); 0 = no leash.
+    pub reference_leash_yaw_rad: f64,
     /// Thrust slew limit per thruster (N/s); `None` drops the Δu rows from the QP.
     pub thrust_rate_limit_n_per_s: Option<f64>,
     /// How many leading stages carry the Δu terms (R_Δ cost and slew rows), 1..=N. Stage 0 is
@@ -105,7 +113,7 @@ impl Default for ObserverSettings {
     fn default() -> Self {
         Self {
             enabled: true,
-            gain: Vector6::from_element(0.2),
+            gain: Vector6::from_element(0.1),
             max_wrench: Vector6::new(60.0, 60.0, 60.0, 10.0, 10.0, 10.0),
         }
     }
@@ -118,11 +126,14 @@ impl Default for MpcSettings {
             dt_s: 0.05,
             integrator: Integrator::Rk4,
             variant: Variant::Thrusters,
+            thruster_lag_s: 0.15,
             q_pose: Vector6::new(100.0, 100.0, 100.0, 10000.0, 10000.0, 1000.0),
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-3,
             r_thrust_rate: 1e-2,
             terminal_scale: 1.0,
+            reference_leash_m: 1.0,
+            reference_leash_yaw_rad: 0.5,
             thrust_rate_limit_n_per_s: Some(400.0),
             rate_stages: 5,
             dare_max_iter: 20_000,
@@ -174,6 +185,13 @@ impl MpcSettings {
     pub fn validate(&self) -> Result<(), SettingsError> {
         check("horizon", self.horizon as f64, 2.0, 200.0, "stages")?;
         check("dt_s", self.dt_s, 0.005, 1.0, "s")?;
+        check(
+            "actuator.thruster_lag_s",
+            self.thruster_lag_s,
+            0.0,
+            2.0,
+            "s",
+        )?;
         check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
         check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;
         // Positions and yaw are pure integrators: without weight on them the DARE has no
@@ -193,6 +211,14 @@ impl MpcSettings {
         check("weights.thrust", self.r_thrust, 1e-9, 1e6, "1/N^2")?;
         check("weights.thrust_rate", self.r_thrust_rate, 0.0, 1e6, "1/N^2")?;
         check("weights.terminal_scale", self.terminal_scale, 0.0, 1e4, "")?;
+        check("reference.leash_m", self.reference_leash_m, 0.0, 1e3, "m")?;
+        check(
+            "reference.leash_yaw_rad",
+            self.reference_leash_yaw_rad,
+            0.0,
+            std::f64::consts::PI,
+            "rad",
+        )?;
         if let Some(rate) = self.thrust_rate_limit_n_per_s {
             check("limits.thrust_rate_n_per_s", rate, 1.0, 1e5, "N/s")?;
         }
