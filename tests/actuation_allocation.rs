@@ -4,7 +4,7 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
 };
 use nalgebra::{DMatrix, DVector, Vector6};
 use rand::rngs::StdRng;
@@ -66,10 +66,9 @@ fn feasible_wrenches_are_reproduced_exactly_by_both_strategies() {
             }
             let out = a.allocate(&tau, &l);
             assert!(!out.saturated);
-            // pseudo_inverse: B⁺τ itself. constrained: the regularised optimum, O(λ/σ²) ≈ 2e-8 of τ
-            // away from exact, and within O(λ) of the minimum-norm forces B⁺τ.
-            assert!((out.achieved_wrench - tau).amax() < 1e-7 * (1.0 + tau.amax()));
-            assert!((out.forces_n - f).amax() < 1e-6 * (1.0 + tau.amax()));
+            // Both: B⁺τ itself (within the limits it is the least-norm exact solution), to round-off.
+            assert!((out.achieved_wrench - tau).amax() < 1e-9, "{tau}");
+            assert!((out.forces_n - f).amax() < 1e-9, "{tau}");
             checked += 1;
         }
     }
@@ -97,14 +96,14 @@ fn null_space_is_used_to_reproduce_a_wrench_pinv_cannot() {
     let out = a.allocate(&tau, &l);
     within(&out, &l);
     assert!(!out.saturated);
-    // Exact up to the regularisation's O(λ/σ²) ≈ 2e-8 relative (σ² ≈ 0.06: B's weakest direction).
+    // Exact: along B's null space from B⁺τ, to round-off.
     assert!(
-        (out.achieved_wrench - tau).amax() < 1e-7 * 120.0,
+        (out.achieved_wrench - tau).amax() < 1e-9,
         "{}",
         out.achieved_wrench
     );
     assert!(
-        (out.forces_n - expected).amax() < 1e-4,
+        (out.forces_n - expected).amax() < 1e-9,
         "{} vs {expected}",
         out.forces_n
     );
@@ -291,6 +290,12 @@ fn constrained_solution_matches_brute_force_enumeration() {
             });
             let l = curves.limits(rng.random_range(10.0..20.0));
             let out = a.allocate(&tau, &l);
+            if !out.saturated {
+                // Within reach: the λ → 0⁺ answer, the least-norm exact forces (not J's minimiser
+                // at this λ, which trades O(λ/σ²) of the wrench for smaller forces).
+                exact_least_norm(&a, &out, &tau, &l);
+                continue;
+            }
             let f_bf = brute_force(&a, &tau, &l);
             let (j, j_bf) = (a.objective(&out.forces_n, &tau), a.objective(&f_bf, &tau));
             assert!(
@@ -311,6 +316,19 @@ fn constrained_solution_matches_brute_force_enumeration() {
             }
         }
     }
+}
+
+/// A wrench within reach: reproduced to 1e-9 N, and the forces are the least-norm ones that do it,
+/// as clarabel finds them independently (min ½‖f‖² s.t. B f = τ, l ≤ f ≤ u).
+fn exact_least_norm(a: &Allocator, out: &Allocation, tau: &Vector6<f64>, l: &ThrustLimits) {
+    within(out, l);
+    assert!((out.achieved_wrench - tau).amax() < 1e-9, "τ {tau}");
+    let x = clarabel_least_norm(&a.b, tau, l);
+    assert!(
+        (out.forces_n - x).amax() < 1e-6,
+        "τ {tau}: allocator {} vs clarabel {x}",
+        out.forces_n
+    );
 }
 
 /// KKT conditions of the allocator's own answer: primal feasible, ∇J = 0 on free forces, ≥ 0 at the
@@ -416,6 +434,94 @@ fn clarabel_solve(a: &Allocator, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector
     );
     // Clip clarabel's interior point onto the box (it may sit 1e-12 outside).
     Vector8::from_fn(|i, _| solver.solution.x[i].clamp(l.max_reverse_n, l.max_forward_n))
+}
+
+/// min ½‖f‖² s.t. B f = τ (zero cone), f ≤ u, −f ≤ −l, by clarabel's interior point method.
+fn clarabel_least_norm(b: &Matrix6x8, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector8 {
+    let identity: Vec<Vec<f64>> = (0..8)
+        .map(|r| (0..8).map(|c| f64::from(u8::from(r == c))).collect())
+        .collect();
+    let p = CscMatrix::from(identity.iter().map(|r| r.iter()));
+    let a_rows: Vec<Vec<f64>> = (0..6)
+        .map(|r| (0..8).map(|c| b[(r, c)]).collect())
+        .chain(identity.iter().cloned())
+        .chain(identity.iter().map(|r| r.iter().map(|v| -v).collect()))
+        .collect();
+    let am = CscMatrix::from(a_rows.iter().map(|r| r.iter()));
+    let mut bv: Vec<f64> = tau.iter().copied().collect();
+    bv.extend([l.max_forward_n; 8]);
+    bv.extend([-l.max_reverse_n; 8]);
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .tol_gap_abs(1e-12)
+        .tol_gap_rel(1e-12)
+        .tol_feas(1e-12)
+        .max_iter(200)
+        .build()
+        .unwrap();
+    let cones = [ZeroConeT(6), NonnegativeConeT(16)];
+    let q = [0.0; 8];
+    let mut solver = DefaultSolver::new(&p, &q, &am, &bv, &cones, settings).unwrap();
+    solver.solve();
+    assert!(
+        matches!(
+            solver.solution.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ),
+        "{:?}",
+        solver.solution.status
+    );
+    Vector8::from_column_slice(&solver.solution.x)
+}
+
+#[test]
+fn null_space_basis_is_exact_and_orthonormal() {
+    let a = allocator(Strategy::Constrained);
+    let n = a.null_space();
+    for k in 0..2 {
+        let bn = a.b * n.column(k);
+        assert!(bn.amax() < 1e-12 * a.b.amax(), "B n{k} = {bn}");
+    }
+    let gram = n.transpose() * n;
+    assert!(
+        (gram - nalgebra::Matrix2::identity()).amax() < 1e-12,
+        "{gram}"
+    );
+    // It contains the direction the Heavy's symmetry gives (the four horizontals all pushing alike,
+    // checked against B in the test above).
+    let horizontal = Vector8::from_row_slice(&[1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+    let projected = n * (n.transpose() * horizontal);
+    assert!((projected - horizontal).amax() < 1e-12, "{projected}");
+}
+
+#[test]
+fn wrenches_within_reach_beyond_pinv_are_exact_and_least_norm() {
+    // Wrenches whose B⁺τ leaves the limits but which B's null space brings back inside: the
+    // allocator must reproduce them to 1e-9 N with the least-norm forces (clarabel, independently).
+    let mut rng = StdRng::seed_from_u64(13);
+    let l = limits_16v();
+    let a = allocator(Strategy::Constrained);
+    let mut checked = 0;
+    for _ in 0..4000 {
+        let tau = Vector6::from_fn(|i, _| {
+            let s = if i < 3 { 120.0 } else { 12.0 };
+            rng.random_range(-s..s)
+        });
+        let f_pinv = pinv_svd(&a.b) * tau;
+        if f_pinv.max() <= l.max_forward_n && f_pinv.min() >= l.max_reverse_n {
+            continue;
+        }
+        let out = a.allocate(&tau, &l);
+        if out.saturated {
+            continue;
+        }
+        exact_least_norm(&a, &out, &tau, &l);
+        checked += 1;
+    }
+    assert!(
+        checked >= 20,
+        "only {checked} wrenches within reach beyond B⁺"
+    );
 }
 
 #[test]

@@ -13,13 +13,29 @@
 //!   minimise  J(f) = ½ (B f − τ)ᵀ Q (B f − τ) + ½ λ fᵀ f    subject to  l ≤ f ≤ u,
 //!   ```
 //!
-//!   with Q = diag(q) the per-DOF weights on the wrench error and λ a small regularisation. J is
-//!   strictly convex (Hessian H = BᵀQB + λI ≻ 0), so the minimiser is unique. When τ can be produced
-//!   within the limits the optimum reproduces it up to a relative O(λ/σ²) (σ² ≈ 0.06, the smallest
-//!   eigenvalue of BQBᵀ: 2e-8 at the default λ = 1e-9) and λ selects the smallest forces (least power)
-//!   among all the ways to produce it, i.e. it resolves B's null space, where the limits allow it, to
-//!   stay within them; when τ cannot be produced, the solver returns the achievable wrench closest to
-//!   τ in the Q-norm.
+//!   with Q = diag(q) the per-DOF weights on the wrench error and λ a small regularisation, taken in
+//!   the limit λ → 0⁺ wherever τ can be produced: then the answer is the least-norm f with B f = τ
+//!   inside the limits (it resolves B's null space to stay within them, with the smallest forces, i.e.
+//!   least power), and reproduces τ to round-off. When τ cannot be produced, the answer is J's
+//!   minimiser at the configured λ: the achievable wrench closest to τ in the Q-norm, λ choosing among
+//!   the forces that achieve it equally well. J is strictly convex (Hessian H = BᵀQB + λI ≻ 0), so
+//!   that minimiser is unique.
+//!
+//! # Exact solutions: B's null space
+//!
+//! B (6×8, rank 6) has a two-dimensional null space; its orthonormal basis N (8×2) is computed once,
+//! from the SVD of B (padded to 8×8 with zero rows, so the SVD returns all eight right singular
+//! vectors), so B N = 0 to round-off. Every f with B f = τ is f = B⁺τ + N z, and since B⁺τ ⟂ N,
+//! ‖f‖² = ‖B⁺τ‖² + ‖z‖²: the least-norm exact solution within the limits is B⁺τ + N z* with z* the
+//! point of the polygon {z : l ≤ B⁺τ + N z ≤ u} (16 half-planes in the plane) nearest the origin. That
+//! point is the origin itself (B⁺τ is inside the limits: nothing else runs), the foot of the origin on
+//! one of the 16 edge lines, or a vertex where two of them cross; the nearest of these candidates that
+//! satisfies all 16 constraints is z*, found in one pass without iterations or tolerances beyond
+//! round-off. No candidate feasible means the polygon is empty: τ cannot be produced.
+//!
+//! Solving J's normal equations instead (as this module did before) leaves the null-space component
+//! of f to the curvature λ alone: H's condition number is ‖B‖²/λ ≈ 10¹⁰ at λ = 1e-9, so a Cholesky
+//! solve fixes that component only to about 10⁻⁶ N, and the O(λ/σ²) bias (2·10⁻⁸ of τ) remains.
 //!
 //! # The constrained solver: primal active set on eight variables
 //!
@@ -27,9 +43,7 @@
 //! Optimization*, 2nd ed., Alg. 16.3) exact and simple: the working set is a list of variables held at
 //! one of their bounds. Every iterate is feasible.
 //!
-//! 1. The unconstrained minimiser f* = H⁻¹BᵀQ τ (the 8×6 matrix H⁻¹BᵀQ is computed once): if it is
-//!    inside the limits it is the answer and nothing else runs. Otherwise start from clip(f*) with the
-//!    clipped forces held.
+//! 1. Start from clip(B⁺τ), the clipped forces held (τ is out of reach, so some must be).
 //! 2. Solve the equality-constrained sub-problem: minimise J over the free forces with the held ones
 //!    fixed. With static 8×8 matrices this is one Cholesky factorisation of H with the held rows and
 //!    columns replaced by the identity (a principal sub-matrix of an SPD matrix is SPD).
@@ -43,15 +57,16 @@
 //! Termination: step 3 can repeat at most eight times before a full step (each adds a held variable);
 //! after step 4 releases a variable with a strictly wrong-signed multiplier the next step strictly
 //! lowers J, so a working set is never revisited and the method ends after finitely many of the
-//! 3⁸ possible working sets: at most 10 iterations over 200 000 random wrenches on the Heavy (about
-//! 1.6 µs per allocation on the development machine). `max_iterations` guards degenerate ties; if it
-//! is reached the last iterate (feasible, and no worse than the start) is returned.
+//! 3⁸ possible working sets. `max_iterations` guards degenerate ties; if it
+//! is reached the last iterate (feasible, and no worse than the start) is returned. Along the null
+//! directions left free by the held forces the curvature is λ, so there the forces are fixed only to
+//! about 10⁻⁶ N at the default λ; the wrench, the thing that matters when saturated, is well defined.
 //!
 //! No heap allocation: all matrices are static nalgebra types.
 
-use super::{Matrix6x8, Matrix8x6, ThrustLimits, ThrusterGeometry, Vector8};
+use super::{Matrix6x8, Matrix8x2, Matrix8x6, ThrustLimits, ThrusterGeometry, Vector8};
 use crate::actuation::{geometry, ActuationError};
-use nalgebra::{Cholesky, Matrix6, SMatrix, Vector6};
+use nalgebra::{Cholesky, Matrix6, SMatrix, Vector2, Vector6, SVD};
 
 type Matrix8 = SMatrix<f64, 8, 8>;
 
@@ -120,7 +135,8 @@ pub struct Allocation {
     pub saturated: bool,
 }
 
-/// Allocates body wrenches to thruster forces. Holds B and its pseudo-inverse; no allocation per call.
+/// Allocates body wrenches to thruster forces. Holds B, its pseudo-inverse and its null-space basis;
+/// no allocation per call.
 #[derive(Debug, Clone)]
 pub struct Allocator {
     pub b: Matrix6x8,
@@ -131,8 +147,8 @@ pub struct Allocator {
     hessian: Matrix8,
     /// BᵀQ, so that g = −BᵀQτ.
     bt_q: Matrix8x6,
-    /// H⁻¹BᵀQ: the unconstrained minimiser of J is `k_free τ`.
-    k_free: Matrix8x6,
+    /// N: orthonormal basis of B's null space (B N = 0).
+    null_space: Matrix8x2,
 }
 
 /// Which bound, if any, a force is held at in the active-set working set.
@@ -175,9 +191,10 @@ impl Allocator {
         let b_pinv = b.transpose() * bbt_inv;
         let bt_q = b.transpose() * Matrix6::from_diagonal(&settings.wrench_weights);
         let hessian = bt_q * b + Matrix8::identity() * lambda;
-        let k_free = Cholesky::new(hessian)
-            .ok_or(ActuationError::BadSettings)?
-            .solve(&bt_q);
+        if Cholesky::new(hessian).is_none() {
+            return Err(ActuationError::BadSettings);
+        }
+        let null_space = null_space_basis(&b).ok_or(ActuationError::RankDeficient { rank })?;
         Ok(Self {
             b,
             b_pinv,
@@ -185,8 +202,13 @@ impl Allocator {
             settings,
             hessian,
             bt_q,
-            k_free,
+            null_space,
         })
+    }
+
+    /// N (8×2): an orthonormal basis of B's null space, B N = 0 to round-off.
+    pub fn null_space(&self) -> &Matrix8x2 {
+        &self.null_space
     }
 
     /// Thruster forces for the wrench `tau` within `limits`.
@@ -199,16 +221,14 @@ impl Allocator {
             };
         }
         let (lower, upper) = (limits.lower(), limits.upper());
+        let f_pinv = self.b_pinv * tau;
         let forces_n = match self.strategy {
-            Strategy::PseudoInverse => clip(&(self.b_pinv * tau), &lower, &upper),
-            Strategy::Constrained => {
-                let f_free = self.k_free * tau;
-                if within(&f_free, &lower, &upper) {
-                    f_free
-                } else {
-                    self.constrained(tau, &lower, &upper, clip(&f_free, &lower, &upper))
-                }
-            }
+            Strategy::PseudoInverse => clip(&f_pinv, &lower, &upper),
+            Strategy::Constrained if within(&f_pinv, &lower, &upper) => f_pinv,
+            Strategy::Constrained => match self.least_norm_exact(&f_pinv, &lower, &upper) {
+                Some(f) => f,
+                None => self.constrained(tau, &lower, &upper, clip(&f_pinv, &lower, &upper)),
+            },
         };
         let achieved_wrench = self.b * forces_n;
         Allocation {
@@ -229,6 +249,54 @@ impl Allocator {
     /// ∇J(f) = H f − BᵀQτ: the KKT multipliers of the bounds (for diagnostics and tests).
     pub fn gradient(&self, forces_n: &Vector8, tau: &Vector6<f64>) -> Vector8 {
         self.hessian * forces_n - self.bt_q * tau
+    }
+
+    /// The least-norm f = `f_pinv` + N z within [`lower`, `upper`] (so B f = τ), or `None` when no z
+    /// brings all eight forces inside: the nearest point to the origin of the polygon
+    /// {z : lower − f_pinv ≤ N z ≤ upper − f_pinv}, by the candidates of the module doc.
+    fn least_norm_exact(
+        &self,
+        f_pinv: &Vector8,
+        lower: &Vector8,
+        upper: &Vector8,
+    ) -> Option<Vector8> {
+        // Edge lines aᵀz = c: a = row i of N, c its bound relative to f_pinv; lower ones first.
+        let lines: [(Vector2<f64>, f64); 16] = std::array::from_fn(|k| {
+            let i = k % 8;
+            let a = self.null_space.row(i).transpose();
+            let c = if k < 8 { lower[i] } else { upper[i] } - f_pinv[i];
+            (a, c)
+        });
+        // Round-off of N z and of the intersections, relative to the forces involved.
+        let tol = FEASIBILITY_TOLERANCE * (1.0 + lower.amax().max(upper.amax()) + f_pinv.amax());
+        let inside = |z: &Vector2<f64>| {
+            (0..8).all(|i| {
+                let s = lines[i].0.dot(z);
+                s >= lines[i].1 - tol && s <= lines[i + 8].1 + tol
+            })
+        };
+        let mut best: Option<Vector2<f64>> = None;
+        let mut consider = |z: Vector2<f64>| {
+            if best.map_or(true, |b| z.norm_squared() < b.norm_squared()) && inside(&z) {
+                best = Some(z);
+            }
+        };
+        for (a, c) in &lines {
+            let a2 = a.norm_squared();
+            if a2 > DEGENERATE_ROW {
+                consider(a * (c / a2));
+            }
+        }
+        for (k, (a, c)) in lines.iter().enumerate() {
+            for (d, e) in &lines[k + 1..] {
+                // Cramer's rule on [aᵀ; dᵀ] z = [c; e]; parallel lines have no vertex.
+                let det = a.x * d.y - a.y * d.x;
+                if det.abs() > DEGENERATE_ROW {
+                    consider(Vector2::new(c * d.y - e * a.y, a.x * e - d.x * c) / det);
+                }
+            }
+        }
+        best.map(|z| clip(&(f_pinv + self.null_space * z), lower, upper))
     }
 
     /// The primal active-set method of the module doc, from the feasible point `start`.
@@ -294,6 +362,29 @@ impl Allocator {
         }
         Cholesky::new(h).map(|c| c.solve(&rhs))
     }
+}
+
+/// Relative slack on the 16 constraints of the least-norm exact solution: round-off, not physics.
+const FEASIBILITY_TOLERANCE: f64 = 1e-12;
+
+/// A row of N (or a 2×2 determinant of two) below this is treated as zero: the thruster has no part
+/// in the null space (or the two edge lines are parallel). N is orthonormal, so the scale is 1.
+const DEGENERATE_ROW: f64 = 1e-12;
+
+/// N: the right singular vectors of B (padded to 8×8 with zero rows) for its two smallest singular
+/// values, which are zero for a rank-6 B. Orthonormal to round-off; `None` if the SVD fails.
+fn null_space_basis(b: &Matrix6x8) -> Option<Matrix8x2> {
+    let mut padded = Matrix8::zeros();
+    padded.fixed_rows_mut::<6>(0).copy_from(b);
+    let svd = SVD::new(padded, false, true);
+    let v_t = svd.v_t?;
+    let mut order: [usize; 8] = std::array::from_fn(|i| i);
+    order.sort_by(|&i, &j| svd.singular_values[i].total_cmp(&svd.singular_values[j]));
+    let mut n = Matrix8x2::zeros();
+    for (col, &i) in order.iter().take(2).enumerate() {
+        n.set_column(col, &v_t.row(i).transpose());
+    }
+    Some(n)
 }
 
 /// Limits that make sense: finite, reverse < 0 < forward.

@@ -19,6 +19,8 @@ use nalgebra::{SMatrix, SVector, Vector6};
 
 pub type Matrix6x8 = SMatrix<f64, 6, 8>;
 pub type Matrix8x6 = SMatrix<f64, 8, 6>;
+/// B's null-space basis N (8×2), one direction per column.
+pub type Matrix8x2 = SMatrix<f64, 8, 2>;
 pub type Vector8 = SVector<f64, 8>;
 
 /// Number of thrusters on the Heavy.
