@@ -22,5 +22,7 @@ pub mod demo;
 pub mod estimate;
 pub mod link;
 pub mod model;
+#[cfg(feature = "plots")]
+pub mod plot;
 pub mod sim;
 pub mod telemetry;
