@@ -4,6 +4,9 @@
 //! References: the design note's eq. (21) (B of the Heavy with the horizontals' z offset dropped) and
 //! ArduSub's Vectored_6DOF mixing-factor table (AP_Motors6DOF), both typed in here as published.
 
+mod common;
+
+use common::shipped_actuation as shipped;
 use nalgebra::{Vector3, Vector6};
 use rovctl::actuation::{
     thruster_matrix, Actuation, Strategy, ThrusterGeometry, Vector8, NEUTRAL_PWM_US, PWM_MAX_US,
@@ -13,10 +16,6 @@ use rovctl::config::{actuation, ConfigError, Document, Origin};
 use std::path::PathBuf;
 
 const SHIPPED: &str = include_str!("../config/thrusters.toml");
-
-fn shipped() -> actuation::ActuationConfig {
-    actuation::load(None).expect("shipped thrusters.toml loads")
-}
 
 /// A variant of the shipped file, "located" in config/ so its relative table paths resolve.
 fn variant(text: &str) -> Result<actuation::ActuationConfig, ConfigError> {
@@ -357,7 +356,7 @@ fn geometry_constructor_checks_its_own_invariants() {
 }
 
 fn chain() -> Actuation {
-    shipped().build().unwrap()
+    common::shipped_chain()
 }
 
 #[test]

@@ -2,20 +2,20 @@
 //! (brute-force KKT enumeration over all 3⁸ active sets, and clarabel), and the comparison with
 //! pseudo-inverse + clip on concrete wrenches.
 
+mod common;
+
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    SupportedConeT, ZeroConeT,
 };
+use common::{shipped_curves, shipped_geometry as geometry};
 use nalgebra::{DMatrix, DVector, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rovctl::actuation::{
     Allocation, Allocator, ConstrainedSettings, Matrix6x8, Strategy, ThrustLimits, Vector8,
 };
-
-fn geometry() -> rovctl::actuation::ThrusterGeometry {
-    rovctl::config::actuation::load(None).unwrap().geometry
-}
 
 fn allocator(strategy: Strategy) -> Allocator {
     Allocator::new(&geometry(), strategy).unwrap()
@@ -175,7 +175,7 @@ fn p_b() -> Matrix6x8 {
 #[test]
 fn forces_always_within_limits_for_any_wrench_and_voltage_limits() {
     let mut rng = StdRng::seed_from_u64(11);
-    let curves = rovctl::config::actuation::load(None).unwrap().curves;
+    let curves = shipped_curves();
     for strategy in [Strategy::PseudoInverse, Strategy::Constrained] {
         let a = allocator(strategy);
         for _ in 0..2000 {
@@ -280,7 +280,7 @@ fn constrained_solution_matches_brute_force_enumeration() {
         },
         ConstrainedSettings::default(),
     ];
-    let curves = rovctl::config::actuation::load(None).unwrap().curves;
+    let curves = shipped_curves();
     for s in settings {
         let a = Allocator::with_settings(&geometry(), Strategy::Constrained, s).unwrap();
         for _ in 0..25 {
@@ -413,6 +413,19 @@ fn clarabel_solve(a: &Allocator, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector
     let am = CscMatrix::from(a_rows.iter().map(|r| r.iter()));
     let mut bv = vec![l.max_forward_n; 8];
     bv.extend([-l.max_reverse_n; 8]);
+    let x = clarabel_run(&p, g.as_slice(), &am, &bv, &[NonnegativeConeT(16)]);
+    // Clip clarabel's interior point onto the box (it may sit 1e-12 outside).
+    Vector8::from_fn(|i, _| x[i].clamp(l.max_reverse_n, l.max_forward_n))
+}
+
+/// min ½xᵀPx + qᵀx s.t. A x + s = b, s in `cones`, to 1e-12; the solution x.
+fn clarabel_run(
+    p: &CscMatrix<f64>,
+    q: &[f64],
+    a: &CscMatrix<f64>,
+    b: &[f64],
+    cones: &[SupportedConeT<f64>],
+) -> Vec<f64> {
     let settings = DefaultSettingsBuilder::default()
         .verbose(false)
         .tol_gap_abs(1e-12)
@@ -421,8 +434,7 @@ fn clarabel_solve(a: &Allocator, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector
         .max_iter(200)
         .build()
         .unwrap();
-    let cones = [NonnegativeConeT(16)];
-    let mut solver = DefaultSolver::new(&p, g.as_slice(), &am, &bv, &cones, settings).unwrap();
+    let mut solver = DefaultSolver::new(p, q, a, b, cones, settings).unwrap();
     solver.solve();
     assert!(
         matches!(
@@ -432,8 +444,7 @@ fn clarabel_solve(a: &Allocator, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector
         "{:?}",
         solver.solution.status
     );
-    // Clip clarabel's interior point onto the box (it may sit 1e-12 outside).
-    Vector8::from_fn(|i, _| solver.solution.x[i].clamp(l.max_reverse_n, l.max_forward_n))
+    solver.solution.x
 }
 
 /// min ½‖f‖² s.t. B f = τ (zero cone), f ≤ u, −f ≤ −l, by clarabel's interior point method.
@@ -451,27 +462,14 @@ fn clarabel_least_norm(b: &Matrix6x8, tau: &Vector6<f64>, l: &ThrustLimits) -> V
     let mut bv: Vec<f64> = tau.iter().copied().collect();
     bv.extend([l.max_forward_n; 8]);
     bv.extend([-l.max_reverse_n; 8]);
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .tol_gap_abs(1e-12)
-        .tol_gap_rel(1e-12)
-        .tol_feas(1e-12)
-        .max_iter(200)
-        .build()
-        .unwrap();
-    let cones = [ZeroConeT(6), NonnegativeConeT(16)];
-    let q = [0.0; 8];
-    let mut solver = DefaultSolver::new(&p, &q, &am, &bv, &cones, settings).unwrap();
-    solver.solve();
-    assert!(
-        matches!(
-            solver.solution.status,
-            SolverStatus::Solved | SolverStatus::AlmostSolved
-        ),
-        "{:?}",
-        solver.solution.status
+    let x = clarabel_run(
+        &p,
+        &[0.0; 8],
+        &am,
+        &bv,
+        &[ZeroConeT(6), NonnegativeConeT(16)],
     );
-    Vector8::from_column_slice(&solver.solution.x)
+    Vector8::from_column_slice(&x)
 }
 
 #[test]

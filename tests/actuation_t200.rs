@@ -10,16 +10,14 @@
 //!   (half a µs with nearest rounding, a full µs next to the dead band where it rounds away from
 //!   neutral); the steepest 4 µs step in the tables is 0.19 kgf (20 V), i.e. ≤ 0.47 N per µs.
 
+mod common;
+
+use common::shipped_curves as curves;
 use rovctl::actuation::t200::ZERO_FORCE_N;
-use rovctl::actuation::T200Curves;
 use std::io::Write;
 use std::sync::{Arc, Mutex};
 
 const KGF: f64 = 9.80665;
-
-fn curves() -> T200Curves {
-    rovctl::config::actuation::load(None).unwrap().curves
-}
 
 const VOLTAGES: [f64; 9] = [10.0, 11.0, 12.0, 13.7, 14.0, 15.0, 16.0, 18.0, 19.2];
 

@@ -6,9 +6,20 @@ mod sim_support;
 
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::MavHeader;
+use rovctl::sim::Sim;
 use sim_support::*;
 
 const NEUTRAL: [u16; 8] = [1500; 8];
+
+/// MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 = 1: reboot the autopilot); its ack.
+fn reboot(s: &mut Sim) -> Option<MavResult> {
+    command(
+        s,
+        MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+    .0
+}
 
 #[test]
 fn boots_disarmed_in_manual_with_motors_neutral() {
@@ -303,11 +314,7 @@ fn script_outputs_emit_no_pulse_without_scripting() {
     s.run_for(0.1);
     assert_eq!(first8(&s), [0; 8]);
     arm(&mut s, false);
-    let (ack, _) = command(
-        &mut s,
-        MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
-        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    );
+    let ack = reboot(&mut s);
     assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
     // reboot_s = 3 s, then the script's text 1 s after boot.
     s.run_for(4.5);
@@ -428,22 +435,14 @@ fn reboot_silences_then_boots_with_parameters_kept() {
     let mut s = sim_with(|c| c.persona.reboot_s = 2.0);
     set_param(&mut s, "SERVO1_FUNCTION", 51.0);
     arm(&mut s, true);
-    let (ack, _) = command(
-        &mut s,
-        MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
-        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    );
+    let ack = reboot(&mut s);
     assert_eq!(
         ack,
         Some(MavResult::MAV_RESULT_FAILED),
         "ArduPilot refuses to reboot while armed"
     );
     arm(&mut s, false);
-    let (ack, _) = command(
-        &mut s,
-        MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
-        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    );
+    let ack = reboot(&mut s);
     assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
     s.run_for(1.9);
     let silent = drain(&mut s);
@@ -486,11 +485,7 @@ fn storage_erase_or_sim_reboot_2_reset_parameters() {
         Some(94.0),
         "until the reboot"
     );
-    command(
-        &mut s,
-        MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
-        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    );
+    reboot(&mut s);
     s.run_for(1.0);
     assert_eq!(s.persona().params.get("SERVO1_FUNCTION"), Some(33.0));
     // The test hook: SIM_REBOOT = 2 reboots even while armed and resets everything.

@@ -3,9 +3,9 @@
 //! a heap allocation on the caller's thread (the control loop).
 
 mod alloc_support;
+mod common;
 
 use std::fs;
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use mavlink::dialects::ardupilotmega::{
@@ -17,10 +17,7 @@ use rovctl::telemetry::{CsvRecorder, RecorderSettings, TlogReader, TlogRecorder}
 
 /// A fresh, empty directory under the system temp dir for one test.
 fn test_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("rovctl-telemetry-{}-{name}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    fs::create_dir_all(&dir).unwrap();
-    dir
+    common::test_dir("rovctl-telemetry", name)
 }
 
 fn heartbeat() -> MavMessage {
@@ -381,29 +378,15 @@ fn csv_column_names_are_checked() {
 #[cfg(unix)]
 #[test]
 fn full_queue_drops_instead_of_blocking() {
-    use std::sync::mpsc;
-    let dir = test_dir("fifo");
-    let fifo = dir.join("stuck.tlog");
-    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
-    if !made.map(|s| s.success()).unwrap_or(false) {
-        eprintln!("mkfifo not available: skipping");
+    let Some(fifo) = common::StalledFifo::create(&test_dir("fifo"), "stuck.tlog") else {
         return;
-    }
-    let (go_tx, go_rx) = mpsc::channel::<()>();
-    let reader_path = fifo.clone();
-    let reader = std::thread::spawn(move || {
-        let mut f = fs::File::open(&reader_path).unwrap(); // pairs with the recorder's open
-        go_rx.recv().unwrap(); // read nothing until the test has filled everything
-        let mut all = Vec::new();
-        f.read_to_end(&mut all).unwrap();
-        all.len() as u64
-    });
+    };
 
     let settings = RecorderSettings {
         queue_len: 16,
         ..RecorderSettings::default()
     };
-    let rec = TlogRecorder::create(&fifo, &settings).unwrap();
+    let rec = TlogRecorder::create(&fifo.path, &settings).unwrap();
     // 20 000 records ≈ 580 kB: far more than the pipe (64 kB), the BufWriter (64 kB) and the queue hold.
     let offered = 20_000u64;
     let mut accepted = 0u64;
@@ -419,9 +402,9 @@ fn full_queue_drops_instead_of_blocking() {
     // At most pipe + buffer + queue records got through before the writer stuck.
     assert!(accepted < 10_000, "accepted {accepted}");
 
-    go_tx.send(()).unwrap();
+    fifo.release();
     let stats = rec.finish().unwrap();
-    let read = reader.join().unwrap();
+    let read = fifo.join();
     assert_eq!(
         stats.written, accepted,
         "everything accepted is written once the reader drains"
@@ -433,28 +416,15 @@ fn full_queue_drops_instead_of_blocking() {
 #[cfg(unix)]
 #[test]
 fn stuck_writer_does_not_hold_up_finish() {
-    use std::sync::mpsc;
-    let dir = test_dir("stuckclose");
-    let fifo = dir.join("stuck.tlog");
-    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
-    if !made.map(|s| s.success()).unwrap_or(false) {
-        eprintln!("mkfifo not available: skipping");
+    let Some(fifo) = common::StalledFifo::create(&test_dir("stuckclose"), "stuck.tlog") else {
         return;
-    }
-    let (go_tx, go_rx) = mpsc::channel::<()>();
-    let reader_path = fifo.clone();
-    let reader = std::thread::spawn(move || {
-        let mut f = fs::File::open(&reader_path).unwrap();
-        go_rx.recv().unwrap();
-        let mut all = Vec::new();
-        f.read_to_end(&mut all).unwrap();
-    });
+    };
     let settings = RecorderSettings {
         queue_len: 16,
         close_timeout_s: 0.2,
         ..RecorderSettings::default()
     };
-    let rec = TlogRecorder::create(&fifo, &settings).unwrap();
+    let rec = TlogRecorder::create(&fifo.path, &settings).unwrap();
     // Offer until the writer is stuck: the pipe (64 kB) and the BufWriter are full, and a long run of
     // offers is refused without a single one getting through.
     let mut refused_in_a_row = 0u32;
@@ -476,6 +446,6 @@ fn stuck_writer_does_not_hold_up_finish() {
         .unwrap_or_default();
     assert!(err.contains("left behind"), "{err}");
     // let the abandoned writer finish so the test leaves no blocked thread behind
-    go_tx.send(()).unwrap();
-    reader.join().unwrap();
+    fifo.release();
+    fifo.join();
 }
