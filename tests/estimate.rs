@@ -119,6 +119,26 @@ impl Run {
     }
 
     /// Measurements of `truth` due in the tick ending at tick `k` (period 0.05 s × k), fused in order.
+    /// Steps through `ticks` with sources silent since `silent_from_s`; at each tick not within 1 µs
+    /// of the `timeout_s` instant, `check(estimate, still within the timeout, t)`.
+    fn fall_silent(
+        &mut self,
+        truth: &Turn,
+        ticks: std::ops::RangeInclusive<u64>,
+        silent_from_s: f64,
+        timeout_s: f64,
+        check: impl Fn(&Estimate, bool, f64),
+    ) {
+        for k in ticks {
+            self.step(truth, k);
+            let t = k as f64 * 0.05;
+            let silent_s = t - silent_from_s;
+            if (silent_s - timeout_s).abs() > 1e-6 {
+                check(&self.est.estimate(t), silent_s < timeout_s, t);
+            }
+        }
+    }
+
     fn step(&mut self, truth: &Turn, k: u64) {
         let tick = 0.05;
         let t = k as f64 * tick;
@@ -684,21 +704,11 @@ fn silent_sources_invalidate_their_dofs_and_ages_report_it() {
     // DVL and LOCAL_POSITION_NED fall silent at 5 s; attitude and depth go on.
     run.dvl_dt = None;
     run.lpos_dt = None;
-    for k in 101..=140 {
-        run.step(&truth, k); // to t = 7 s
-        let t = k as f64 * 0.05;
-        // x, y (dead reckoned through the gap) stay valid exactly as long as the DVL timeout.
-        let silent_s = t - 5.0;
-        if (silent_s - s.dvl_timeout_s).abs() > 1e-6 {
-            let e = run.est.estimate(t);
-            assert_eq!(
-                e.valid.horizontal_position(),
-                silent_s < s.dvl_timeout_s,
-                "t = {t}"
-            );
-            assert_eq!(e.valid.nu[0], silent_s < s.dvl_timeout_s, "t = {t}");
-        }
-    }
+    // To t = 7 s: x, y (dead reckoned through the gap) stay valid exactly as long as the DVL timeout.
+    run.fall_silent(&truth, 101..=140, 5.0, s.dvl_timeout_s, |e, within, t| {
+        assert_eq!(e.valid.horizontal_position(), within, "t = {t}");
+        assert_eq!(e.valid.nu[0], within, "t = {t}");
+    });
     let e = run.est.estimate(7.0);
     assert_eq!(
         e.valid.eta,
@@ -716,20 +726,16 @@ fn silent_sources_invalidate_their_dofs_and_ages_report_it() {
 
     // Attitude falls silent too: after its 0.5 s timeout only z remains.
     run.attitude_dt = None;
-    for k in 141..=160 {
-        run.step(&truth, k); // to t = 8 s
-        let t = k as f64 * 0.05;
-        let silent_s = t - 7.0;
-        if (silent_s - s.attitude_timeout_s).abs() > 1e-6 {
-            let e = run.est.estimate(t);
-            assert_eq!(
-                e.valid.attitude(),
-                silent_s < s.attitude_timeout_s,
-                "t = {t}"
-            );
+    run.fall_silent(
+        &truth,
+        141..=160,
+        7.0,
+        s.attitude_timeout_s,
+        |e, within, t| {
+            assert_eq!(e.valid.attitude(), within, "t = {t}");
             assert!(e.valid.depth());
-        }
-    }
+        },
+    ); // to t = 8 s
     let e = run.est.estimate(8.0);
     assert_eq!(e.valid.eta, [false, false, true, false, false, false]);
     assert_eq!(e.valid.nu, [false; 6]);
