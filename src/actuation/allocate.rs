@@ -30,12 +30,14 @@
 //! point of the polygon {z : l ≤ B⁺τ + N z ≤ u} (16 half-planes in the plane) nearest the origin. That
 //! point is the origin itself (B⁺τ is inside the limits: nothing else runs), the foot of the origin on
 //! one of the 16 edge lines, or a vertex where two of them cross; the nearest of these candidates that
-//! satisfies all 16 constraints is z*, found in one pass without iterations or tolerances beyond
-//! round-off. No candidate feasible means the polygon is empty: τ cannot be produced.
+//! satisfies all 16 constraints is z*, found in one pass without iterations (the constraints are
+//! checked with a 1e-12 relative slack for round-off). No candidate feasible means the polygon is
+//! empty: τ cannot be produced.
 //!
-//! Solving J's normal equations instead (as this module did before) leaves the null-space component
-//! of f to the curvature λ alone: H's condition number is ‖B‖²/λ ≈ 10¹⁰ at λ = 1e-9, so a Cholesky
-//! solve fixes that component only to about 10⁻⁶ N, and the O(λ/σ²) bias (2·10⁻⁸ of τ) remains.
+//! Why not J's normal equations here too: they leave the null-space component of f to the curvature
+//! λ alone. H's condition number is ‖B‖²/λ ≈ 10¹⁰ at λ = 1e-9, so a Cholesky solve fixes that
+//! component only to about 10⁻⁶ N, and the wrench keeps an O(λ/σ²) bias (2·10⁻⁸ of τ; σ² ≈ 0.06, the
+//! smallest eigenvalue of BQBᵀ).
 //!
 //! # The constrained solver: primal active set on eight variables
 //!
@@ -57,8 +59,8 @@
 //! Termination: step 3 can repeat at most eight times before a full step (each adds a held variable);
 //! after step 4 releases a variable with a strictly wrong-signed multiplier the next step strictly
 //! lowers J, so a working set is never revisited and the method ends after finitely many of the
-//! 3⁸ possible working sets. `max_iterations` guards degenerate ties; if it
-//! is reached the last iterate (feasible, and no worse than the start) is returned. Along the null
+//! 3⁸ possible working sets. `max_iterations` guards degenerate ties; if it is reached the last
+//! iterate (feasible, and no worse than the start) is returned. Along the null
 //! directions left free by the held forces the curvature is λ, so there the forces are fixed only to
 //! about 10⁻⁶ N at the default λ; the wrench, the thing that matters when saturated, is well defined.
 //!
