@@ -2,20 +2,20 @@
 //! (brute-force KKT enumeration over all 3⁸ active sets, and clarabel), and the comparison with
 //! pseudo-inverse + clip on concrete wrenches.
 
+mod common;
+
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    SupportedConeT, ZeroConeT,
 };
+use common::{shipped_curves, shipped_geometry as geometry};
 use nalgebra::{DMatrix, DVector, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rovctl::actuation::{
     Allocation, Allocator, ConstrainedSettings, Matrix6x8, Strategy, ThrustLimits, Vector8,
 };
-
-fn geometry() -> rovctl::actuation::ThrusterGeometry {
-    rovctl::config::actuation::load(None).unwrap().geometry
-}
 
 fn allocator(strategy: Strategy) -> Allocator {
     Allocator::new(&geometry(), strategy).unwrap()
@@ -66,10 +66,9 @@ fn feasible_wrenches_are_reproduced_exactly_by_both_strategies() {
             }
             let out = a.allocate(&tau, &l);
             assert!(!out.saturated);
-            // pseudo_inverse: B⁺τ itself. constrained: the regularised optimum, O(λ/σ²) ≈ 2e-8 of τ
-            // away from exact, and within O(λ) of the minimum-norm forces B⁺τ.
-            assert!((out.achieved_wrench - tau).amax() < 1e-7 * (1.0 + tau.amax()));
-            assert!((out.forces_n - f).amax() < 1e-6 * (1.0 + tau.amax()));
+            // Both: B⁺τ itself (within the limits it is the least-norm exact solution), to round-off.
+            assert!((out.achieved_wrench - tau).amax() < 1e-9, "{tau}");
+            assert!((out.forces_n - f).amax() < 1e-9, "{tau}");
             checked += 1;
         }
     }
@@ -97,14 +96,14 @@ fn null_space_is_used_to_reproduce_a_wrench_pinv_cannot() {
     let out = a.allocate(&tau, &l);
     within(&out, &l);
     assert!(!out.saturated);
-    // Exact up to the regularisation's O(λ/σ²) ≈ 2e-8 relative (σ² ≈ 0.06: B's weakest direction).
+    // Exact: along B's null space from B⁺τ, to round-off.
     assert!(
-        (out.achieved_wrench - tau).amax() < 1e-7 * 120.0,
+        (out.achieved_wrench - tau).amax() < 1e-9,
         "{}",
         out.achieved_wrench
     );
     assert!(
-        (out.forces_n - expected).amax() < 1e-4,
+        (out.forces_n - expected).amax() < 1e-9,
         "{} vs {expected}",
         out.forces_n
     );
@@ -176,7 +175,7 @@ fn p_b() -> Matrix6x8 {
 #[test]
 fn forces_always_within_limits_for_any_wrench_and_voltage_limits() {
     let mut rng = StdRng::seed_from_u64(11);
-    let curves = rovctl::config::actuation::load(None).unwrap().curves;
+    let curves = shipped_curves();
     for strategy in [Strategy::PseudoInverse, Strategy::Constrained] {
         let a = allocator(strategy);
         for _ in 0..2000 {
@@ -281,7 +280,7 @@ fn constrained_solution_matches_brute_force_enumeration() {
         },
         ConstrainedSettings::default(),
     ];
-    let curves = rovctl::config::actuation::load(None).unwrap().curves;
+    let curves = shipped_curves();
     for s in settings {
         let a = Allocator::with_settings(&geometry(), Strategy::Constrained, s).unwrap();
         for _ in 0..25 {
@@ -291,6 +290,12 @@ fn constrained_solution_matches_brute_force_enumeration() {
             });
             let l = curves.limits(rng.random_range(10.0..20.0));
             let out = a.allocate(&tau, &l);
+            if !out.saturated {
+                // Within reach: the λ → 0⁺ answer, the least-norm exact forces (not J's minimiser
+                // at this λ, which trades O(λ/σ²) of the wrench for smaller forces).
+                exact_least_norm(&a, &out, &tau, &l);
+                continue;
+            }
             let f_bf = brute_force(&a, &tau, &l);
             let (j, j_bf) = (a.objective(&out.forces_n, &tau), a.objective(&f_bf, &tau));
             assert!(
@@ -311,6 +316,19 @@ fn constrained_solution_matches_brute_force_enumeration() {
             }
         }
     }
+}
+
+/// A wrench within reach: reproduced to 1e-9 N, and the forces are the least-norm ones that do it,
+/// as clarabel finds them independently (min ½‖f‖² s.t. B f = τ, l ≤ f ≤ u).
+fn exact_least_norm(a: &Allocator, out: &Allocation, tau: &Vector6<f64>, l: &ThrustLimits) {
+    within(out, l);
+    assert!((out.achieved_wrench - tau).amax() < 1e-9, "τ {tau}");
+    let x = clarabel_least_norm(&a.b, tau, l);
+    assert!(
+        (out.forces_n - x).amax() < 1e-6,
+        "τ {tau}: allocator {} vs clarabel {x}",
+        out.forces_n
+    );
 }
 
 /// KKT conditions of the allocator's own answer: primal feasible, ∇J = 0 on free forces, ≥ 0 at the
@@ -395,6 +413,19 @@ fn clarabel_solve(a: &Allocator, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector
     let am = CscMatrix::from(a_rows.iter().map(|r| r.iter()));
     let mut bv = vec![l.max_forward_n; 8];
     bv.extend([-l.max_reverse_n; 8]);
+    let x = clarabel_run(&p, g.as_slice(), &am, &bv, &[NonnegativeConeT(16)]);
+    // Clip clarabel's interior point onto the box (it may sit 1e-12 outside).
+    Vector8::from_fn(|i, _| x[i].clamp(l.max_reverse_n, l.max_forward_n))
+}
+
+/// min ½xᵀPx + qᵀx s.t. A x + s = b, s in `cones`, to 1e-12; the solution x.
+fn clarabel_run(
+    p: &CscMatrix<f64>,
+    q: &[f64],
+    a: &CscMatrix<f64>,
+    b: &[f64],
+    cones: &[SupportedConeT<f64>],
+) -> Vec<f64> {
     let settings = DefaultSettingsBuilder::default()
         .verbose(false)
         .tol_gap_abs(1e-12)
@@ -403,8 +434,7 @@ fn clarabel_solve(a: &Allocator, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector
         .max_iter(200)
         .build()
         .unwrap();
-    let cones = [NonnegativeConeT(16)];
-    let mut solver = DefaultSolver::new(&p, g.as_slice(), &am, &bv, &cones, settings).unwrap();
+    let mut solver = DefaultSolver::new(p, q, a, b, cones, settings).unwrap();
     solver.solve();
     assert!(
         matches!(
@@ -414,8 +444,82 @@ fn clarabel_solve(a: &Allocator, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector
         "{:?}",
         solver.solution.status
     );
-    // Clip clarabel's interior point onto the box (it may sit 1e-12 outside).
-    Vector8::from_fn(|i, _| solver.solution.x[i].clamp(l.max_reverse_n, l.max_forward_n))
+    solver.solution.x
+}
+
+/// min ½‖f‖² s.t. B f = τ (zero cone), f ≤ u, −f ≤ −l, by clarabel's interior point method.
+fn clarabel_least_norm(b: &Matrix6x8, tau: &Vector6<f64>, l: &ThrustLimits) -> Vector8 {
+    let identity: Vec<Vec<f64>> = (0..8)
+        .map(|r| (0..8).map(|c| f64::from(u8::from(r == c))).collect())
+        .collect();
+    let p = CscMatrix::from(identity.iter().map(|r| r.iter()));
+    let a_rows: Vec<Vec<f64>> = (0..6)
+        .map(|r| (0..8).map(|c| b[(r, c)]).collect())
+        .chain(identity.iter().cloned())
+        .chain(identity.iter().map(|r| r.iter().map(|v| -v).collect()))
+        .collect();
+    let am = CscMatrix::from(a_rows.iter().map(|r| r.iter()));
+    let mut bv: Vec<f64> = tau.iter().copied().collect();
+    bv.extend([l.max_forward_n; 8]);
+    bv.extend([-l.max_reverse_n; 8]);
+    let x = clarabel_run(
+        &p,
+        &[0.0; 8],
+        &am,
+        &bv,
+        &[ZeroConeT(6), NonnegativeConeT(16)],
+    );
+    Vector8::from_column_slice(&x)
+}
+
+#[test]
+fn null_space_basis_is_exact_and_orthonormal() {
+    let a = allocator(Strategy::Constrained);
+    let n = a.null_space();
+    for k in 0..2 {
+        let bn = a.b * n.column(k);
+        assert!(bn.amax() < 1e-12 * a.b.amax(), "B n{k} = {bn}");
+    }
+    let gram = n.transpose() * n;
+    assert!(
+        (gram - nalgebra::Matrix2::identity()).amax() < 1e-12,
+        "{gram}"
+    );
+    // It contains the direction the Heavy's symmetry gives (the four horizontals all pushing alike,
+    // checked against B in the test above).
+    let horizontal = Vector8::from_row_slice(&[1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+    let projected = n * (n.transpose() * horizontal);
+    assert!((projected - horizontal).amax() < 1e-12, "{projected}");
+}
+
+#[test]
+fn wrenches_within_reach_beyond_pinv_are_exact_and_least_norm() {
+    // Wrenches whose B⁺τ leaves the limits but which B's null space brings back inside: the
+    // allocator must reproduce them to 1e-9 N with the least-norm forces (clarabel, independently).
+    let mut rng = StdRng::seed_from_u64(13);
+    let l = limits_16v();
+    let a = allocator(Strategy::Constrained);
+    let mut checked = 0;
+    for _ in 0..4000 {
+        let tau = Vector6::from_fn(|i, _| {
+            let s = if i < 3 { 120.0 } else { 12.0 };
+            rng.random_range(-s..s)
+        });
+        let f_pinv = pinv_svd(&a.b) * tau;
+        if f_pinv.max() <= l.max_forward_n && f_pinv.min() >= l.max_reverse_n {
+            continue;
+        }
+        let out = a.allocate(&tau, &l);
+        if out.saturated {
+            continue;
+        }
+        exact_least_norm(&a, &out, &tau, &l);
+        checked += 1;
+    }
+    assert!(
+        checked >= 20,
+        "only {checked} wrenches within reach beyond B⁺"
+    );
 }
 
 #[test]
