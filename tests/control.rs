@@ -357,9 +357,11 @@ fn integrator_stays_bounded_when_the_thrusters_saturate() {
         i60 <= i30 + 0.01 * horizontal_max_n,
         "still winding: {i30} → {i60} N"
     );
-    // Without anti-windup the same run winds far beyond what the thrusters could ever deliver.
+    // Without anti-windup the same run winds far beyond what the thrusters could ever deliver. How far is
+    // chaotic (the body-frame integral rotates as the swept vehicle yaws: a 1e-9 change in the forces
+    // moves the 60 s value between ≈ 1100 and 2100 N), so the bound is a factor that every run clears.
     let (_, wound) = swept_away(AntiWindup::None);
-    assert!(wound > 10.0 * horizontal_max_n, "{wound} N");
+    assert!(wound > 4.0 * horizontal_max_n, "{wound} N");
 }
 
 #[test]
