@@ -183,3 +183,21 @@ fn plots_are_png_files() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The two lag flags are checked like every other: out of range is bad input (exit 2) naming the flag
+/// and the range, before anything runs.
+#[test]
+fn lag_flags_out_of_range_are_bad_input() {
+    for (flag, value) in [("--thruster-lag", "2.5"), ("--mpc-thruster-lag", "-0.1")] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_rovctl"))
+            .args(["bench", "--quiet", "--no-plots", flag, value])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag}: {stderr}");
+        assert!(
+            stderr.contains(flag) && stderr.contains("[0, 2]"),
+            "{flag}: {stderr}"
+        );
+    }
+}

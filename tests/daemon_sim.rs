@@ -50,11 +50,10 @@ fn assert_holds_two_metres(s: &Scenario) {
     );
 }
 
-/// The MPC holds 2 m within ±5 cm against the plant (T200s with a 0.1 s lag, noisy sensors, the
-/// estimator in the loop). Ignored while it does not: with the MPC of a5321ae the vehicle pitches by
-/// ±0.6 rad and sinks past 5 m; with a 5 ms thruster lag in the plant it holds ±2 cm.
+/// The MPC holds 2 m within ±5 cm against the plant (T200s with a first-order lag, config/sim.toml;
+/// noisy sensors, the estimator in the loop). Before the MPC modelled the lag (mpc.toml
+/// `thruster_lag_s`) the vehicle pitched by ±0.6 rad and sank past 5 m here.
 #[test]
-#[ignore = "MPC unstable against the plant's 0.1 s thruster lag (run with --ignored)"]
 fn mpc_holds_depth() {
     let s = Scenario::start("mpc", "[control]\ncontroller = \"mpc\"\n", &[]);
     s.arm_and_go(2.0);

@@ -42,9 +42,15 @@ struct RunArgs {
     /// Duration of every scenario (s, 1..3600), replacing the configured one.
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
-    /// Thruster first-order time constant of the plant (s, 0..2), replacing bench.toml's.
+    /// Thruster first-order time constant of the PLANT (s, 0..2), replacing bench.toml's. The MPC's
+    /// model keeps mpc.toml's `thruster_lag_s` (a controller's model need not equal the plant): give
+    /// --mpc-thruster-lag the same value for a matched model.
     #[arg(long, value_name = "S")]
     thruster_lag: Option<f64>,
+    /// Thruster lag the MPC MODELS in its prediction (s, 0..2; 0 = instantaneous thrust), replacing
+    /// mpc.toml's `thruster_lag_s`. The plant's lag is --thruster-lag.
+    #[arg(long, value_name = "S")]
+    mpc_thruster_lag: Option<f64>,
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -208,11 +214,16 @@ fn run_bench(a: &RunArgs) -> ExitCode {
             ));
         }
     }
-    if let Some(t) = a.thruster_lag {
-        if !(t.is_finite() && (0.0..=2.0).contains(&t)) {
-            return super::bad_input(format!(
-                "--thruster-lag: {t} is outside the allowed range [0, 2] s"
-            ));
+    for (flag, lag) in [
+        ("--thruster-lag", a.thruster_lag),
+        ("--mpc-thruster-lag", a.mpc_thruster_lag),
+    ] {
+        if let Some(t) = lag {
+            if !(t.is_finite() && (0.0..=2.0).contains(&t)) {
+                return super::bad_input(format!(
+                    "{flag}: {t} is outside the allowed range [0, 2] s"
+                ));
+            }
         }
     }
     if a.jobs == Some(0) {
@@ -224,6 +235,9 @@ fn run_bench(a: &RunArgs) -> ExitCode {
     };
     if let Some(t) = a.thruster_lag {
         inputs.bench.plant.thruster_time_constant_s = t;
+    }
+    if let Some(t) = a.mpc_thruster_lag {
+        inputs.mpc.thruster_lag_s = t;
     }
     let opts = BenchOptions {
         scenarios: if a.scenario.is_empty() {

@@ -122,7 +122,7 @@ pub struct RawOutput {
     pub servo_mismatch_limit: i64,
     pub servo_tolerance_us: i64,
     pub deadman_check_s: f64,
-    pub nominal_battery_v: f64,
+    pub nominal_battery_v: Option<f64>,
 }
 
 impl Default for RawOutput {
@@ -133,7 +133,7 @@ impl Default for RawOutput {
             servo_mismatch_limit: 10,
             servo_tolerance_us: 10,
             deadman_check_s: 3.0,
-            nominal_battery_v: 14.8,
+            nominal_battery_v: None,
         }
     }
 }
@@ -162,6 +162,8 @@ pub struct RawFailsafe {
     pub operator_timeout_s: f64,
     pub operator_lost_action: OperatorLostAction,
     pub operator_lost_hold_s: f64,
+    pub max_tilt_deg: f64,
+    pub max_tilt_s: f64,
 }
 
 impl Default for RawFailsafe {
@@ -172,6 +174,8 @@ impl Default for RawFailsafe {
             operator_timeout_s: 5.0,
             operator_lost_action: OperatorLostAction::Hold,
             operator_lost_hold_s: 30.0,
+            max_tilt_deg: 45.0,
+            max_tilt_s: 1.0,
         }
     }
 }
@@ -361,8 +365,9 @@ pub struct OutputConfig {
     pub servo_tolerance_us: u16,
     /// How long start-up waits for the deadman script to show life before saying it is missing (s).
     pub deadman_check_s: f64,
-    /// Battery voltage assumed for the T200 curves until the autopilot reports one (V).
-    pub nominal_battery_v: f64,
+    /// Battery voltage assumed for the T200 curves while the autopilot reports none that is plausible
+    /// (V); `None`: the highest tabulated voltage, the least thrust per µs (the safe side).
+    pub nominal_battery_v: Option<f64>,
 }
 
 /// Requested message rates (Hz); 0 leaves a stream as the autopilot has it.
@@ -567,14 +572,10 @@ pub fn resolve(
             60.0,
             "s",
         )?,
-        nominal_battery_v: check_range(
-            o,
-            "output.nominal_battery_v",
-            out.nominal_battery_v,
-            10.0,
-            20.0,
-            "V",
-        )?,
+        nominal_battery_v: out
+            .nominal_battery_v
+            .map(|v| check_range(o, "output.nominal_battery_v", v, 10.0, 20.0, "V"))
+            .transpose()?,
     };
     let f = &raw.failsafe;
     let failsafe = FailsafeLimits {
@@ -612,6 +613,9 @@ pub fn resolve(
             "s",
         )?,
         servo_mismatch_limit: output.servo_mismatch_limit,
+        max_tilt_rad: check_range(o, "failsafe.max_tilt_deg", f.max_tilt_deg, 5.0, 90.0, "deg")?
+            .to_radians(),
+        max_tilt_s: check_range(o, "failsafe.max_tilt_s", f.max_tilt_s, 0.0, 10.0, "s")?,
     };
     let e = &raw.envelope;
     let envelope = Envelope {
@@ -794,17 +798,51 @@ mod tests {
         resolve(raw, &doc.origin, Path::new(""), &Overrides::default())
     }
 
+    /// The shipped file documents the defaults, except the two vehicle figures of `[estimate]`, which
+    /// it sets to what the built-in plant simulates (the estimator's own defaults differ).
     #[test]
     fn shipped_file_equals_the_defaults() {
         let shipped = load(None, &Overrides::default()).unwrap();
         let empty = parse("").unwrap();
+        let sim = crate::config::sim::load(None).unwrap();
+        assert_eq!(
+            shipped.estimate.water_density_kg_m3,
+            sim.environment.water_density_kg_m3
+        );
+        assert_eq!(
+            shipped.estimate.dvl_lever_arm_m,
+            [0.0, 0.0, sim.dvl.mount_below_co_m]
+        );
+        let estimate = EstimatorSettings {
+            water_density_kg_m3: empty.estimate.water_density_kg_m3,
+            dvl_lever_arm_m: empty.estimate.dvl_lever_arm_m,
+            ..shipped.estimate.clone()
+        };
         assert_eq!(
             DaemonConfig {
                 origin: empty.origin.clone(),
+                estimate,
                 ..shipped
             },
             empty
         );
+    }
+
+    #[test]
+    fn tilt_limit_is_checked() {
+        let e = parse("[failsafe]\nmax_tilt_deg = 120.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("failsafe.max_tilt_deg") && e.contains("90"),
+            "{e}"
+        );
+        let e = parse("[failsafe]\nmax_tilt_s = -1.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("failsafe.max_tilt_s"), "{e}");
+        let c = parse("[failsafe]\nmax_tilt_deg = 30.0\n").unwrap();
+        assert!((c.failsafe.max_tilt_rad - 30f64.to_radians()).abs() < 1e-12);
     }
 
     #[test]

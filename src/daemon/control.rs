@@ -112,6 +112,12 @@ impl Controllers {
         self.pid.settings()
     }
 
+    /// The T200 tables' voltage range (V): the curves are valid only inside it.
+    pub fn voltage_range_v(&self) -> (f64, f64) {
+        let v = self.actuation.curves.voltages_v();
+        (v[0], v[v.len() - 1])
+    }
+
     pub fn mpc(&self) -> &Mpc {
         &self.mpc
     }

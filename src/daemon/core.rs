@@ -117,6 +117,48 @@ struct Autopilot {
     origin: Option<telemetry::GeoOrigin>,
 }
 
+/// The battery voltage the T200 curves are evaluated at, and where it came from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatteryVoltage {
+    pub voltage_v: f64,
+    pub source: VoltageSource,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VoltageSource {
+    /// A plausible report (SYS_STATUS, else BATTERY_STATUS).
+    Reported,
+    /// Nothing reported yet: the assumed voltage.
+    NoReport,
+    /// Only implausible reports (non-finite or outside the T200 tables, e.g. SYS_STATUS's 0 V without a
+    /// power module): the assumed voltage. The tables would clamp such a value to their end, and a low
+    /// end gives more thrust per µs than asked for if the battery is fuller.
+    Implausible { reported_v: f64 },
+}
+
+/// The voltage for the T200 curves: the first of `reports` (SYS_STATUS, BATTERY_STATUS) that is finite
+/// and within the tables' `range_v`, else `assumed_v`.
+pub fn battery_voltage(
+    reports: [Option<f64>; 2],
+    range_v: (f64, f64),
+    assumed_v: f64,
+) -> BatteryVoltage {
+    let plausible = |v: &f64| v.is_finite() && (range_v.0..=range_v.1).contains(v);
+    if let Some(v) = reports.iter().flatten().copied().find(plausible) {
+        return BatteryVoltage {
+            voltage_v: v,
+            source: VoltageSource::Reported,
+        };
+    }
+    BatteryVoltage {
+        voltage_v: assumed_v,
+        source: match reports.iter().flatten().next() {
+            Some(&reported_v) => VoltageSource::Implausible { reported_v },
+            None => VoltageSource::NoReport,
+        },
+    }
+}
+
 /// SERVO_OUTPUT_RAW older than this says nothing about the deadman script (s).
 const SERVO_REPORT_MAX_AGE_S: f64 = 2.0;
 
@@ -160,6 +202,10 @@ pub struct Core {
     next_status_s: f64,
     deadman_reported: Option<bool>,
     rejected_telemetry: u64,
+    /// The T200 tables' voltage range and the voltage assumed when none plausible is reported (V).
+    voltage_range_v: (f64, f64),
+    assumed_voltage_v: f64,
+    battery: BatteryVoltage,
 }
 
 /// Names of rovctl's parameters (component 191).
@@ -238,6 +284,12 @@ impl Core {
     ) -> Result<Self, LinkError> {
         let us = Ident::new(cfg.link.system_id, cfg.link.component_id);
         let params = param_table(&cfg, &controllers)?;
+        let voltage_range_v = controllers.voltage_range_v();
+        // Unknown voltage: the configured nominal, else the highest table (least thrust per µs).
+        let assumed_voltage_v = cfg.output.nominal_battery_v.unwrap_or(voltage_range_v.1);
+        tracing::info!(
+            "battery voltage: T200 curves at {assumed_voltage_v:.1} V until the autopilot reports one"
+        );
         Ok(Self {
             us,
             autopilot,
@@ -272,6 +324,9 @@ impl Core {
             next_status_s: start_s,
             deadman_reported: None,
             rejected_telemetry: 0,
+            voltage_range_v,
+            assumed_voltage_v,
+            battery: battery_voltage([None, None], voltage_range_v, assumed_voltage_v),
             controllers,
             cfg,
         })
@@ -445,8 +500,14 @@ impl Core {
                 t_s: now_s,
                 altitude_m: d.distance_m,
             }),
-            T::Power(p) if from_autopilot => self.ap.sys_voltage_v = p.voltage_v,
-            T::Battery(b) if from_autopilot && b.id == 0 => self.ap.battery_voltage_v = b.voltage_v,
+            T::Power(p) if from_autopilot => {
+                self.ap.sys_voltage_v = p.voltage_v;
+                self.update_battery();
+            }
+            T::Battery(b) if from_autopilot && b.id == 0 => {
+                self.ap.battery_voltage_v = b.voltage_v;
+                self.update_battery();
+            }
             T::ServoOutputs(s) if from_autopilot && s.port == 0 => self.on_servo(&s.pwm_us, now_s),
             T::GlobalOrigin(g) if from_autopilot => self.ap.origin = Some(g),
             T::StatusText(t) if from_autopilot && t.is_deadman_announcement() => {
@@ -1021,6 +1082,8 @@ impl Core {
             } else {
                 0
             },
+            roll_rad: est.eta()[3],
+            pitch_rad: est.eta()[4],
         };
         let before = self.supervisor.mode();
         if let Some(after) = self.supervisor.tick(&obs) {
@@ -1052,10 +1115,36 @@ impl Core {
     }
 
     fn voltage_v(&self) -> f64 {
-        self.ap
-            .sys_voltage_v
-            .or(self.ap.battery_voltage_v)
-            .unwrap_or(self.cfg.output.nominal_battery_v)
+        self.battery.voltage_v
+    }
+
+    /// Re-resolves the battery voltage after a report; logs when its source changes (not per report).
+    fn update_battery(&mut self) {
+        let next = battery_voltage(
+            [self.ap.sys_voltage_v, self.ap.battery_voltage_v],
+            self.voltage_range_v,
+            self.assumed_voltage_v,
+        );
+        let (was, now) = (self.battery.source, next.source);
+        let changed = std::mem::discriminant(&was) != std::mem::discriminant(&now);
+        self.battery = next;
+        if !changed {
+            return;
+        }
+        let (lo, hi) = self.voltage_range_v;
+        match now {
+            VoltageSource::Implausible { reported_v } => tracing::warn!(
+                "battery voltage: {reported_v:.2} V reported, outside the T200 tables' {lo}..{hi} V: \
+                 treated as unknown, T200 curves at {:.1} V (the safe side: least thrust per µs \
+                 unless output.nominal_battery_v says otherwise)",
+                next.voltage_v
+            ),
+            VoltageSource::Reported => tracing::info!(
+                "battery voltage: {:.2} V reported; T200 curves follow it",
+                next.voltage_v
+            ),
+            VoltageSource::NoReport => {}
+        }
     }
 
     /// Horizontal validity and frame changes while engaged.
@@ -1764,5 +1853,144 @@ mod tests {
             0.0,
         );
         assert_eq!(c.controller(), ControllerKind::Mpc);
+    }
+
+    fn attitude_rp(t_ms: u32, roll_rad: f32, pitch_rad: f32) -> MavMessage {
+        MavMessage::ATTITUDE(d::ATTITUDE_DATA {
+            time_boot_ms: t_ms,
+            roll: roll_rad,
+            pitch: pitch_rad,
+            ..d::ATTITUDE_DATA::DEFAULT
+        })
+    }
+
+    /// Engaged at 0.5 m, then the vehicle rolls over (ATTITUDE ramps to 60° in 0.5 s and stays):
+    /// neutral once it has lasted failsafe.max_tilt_s, with a critical STATUSTEXT; latched.
+    #[test]
+    fn sustained_roll_goes_neutral_with_a_statustext() {
+        let mut c = core("[failsafe]\nmax_tilt_deg = 45.0\nmax_tilt_s = 1.0\n");
+        fly(&mut c, 0.0, 1.0, true, 0.5, 1500);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 0.5)), 1.0);
+        fly(&mut c, 1.0, 2.0, true, 0.5, 1500);
+        assert_eq!(c.mode(), Mode::Engaged);
+        let _ = texts(&mut c);
+        let mut t: f64 = 2.0;
+        let mut pwm = None;
+        let mut outputs = [1500u16; 8];
+        let mut faulted_at = None;
+        while t < 5.0 {
+            let ms = (t * 1e3) as u32;
+            let roll = (60f64.to_radians() * ((t - 2.0) / 0.5).min(1.0)) as f32;
+            if ((t * 20.0).round() as u64) % 20 == 0 {
+                c.on_frame(LinkId::Autopilot, &frame(AP, heartbeat(true)), t);
+                c.on_frame(LinkId::Operator, &frame(GCS, gcs_heartbeat()), t);
+            }
+            c.on_frame(LinkId::Autopilot, &frame(AP, attitude_rp(ms, roll, 0.0)), t);
+            c.on_frame(LinkId::Autopilot, &frame(AP, pressure(ms, 0.5)), t);
+            c.on_frame(LinkId::Autopilot, &frame(AP, servo(outputs)), t);
+            c.on_frame(LinkId::Autopilot, &frame(AP, local_position(ms, 0.5)), t);
+            pwm = c.tick(t);
+            if let Some(p) = pwm {
+                outputs = p;
+            }
+            if faulted_at.is_none() && matches!(c.mode(), Mode::Faulted(_)) {
+                faulted_at = Some(t);
+            }
+            t += 0.05;
+        }
+        assert!(
+            matches!(
+                c.mode(),
+                Mode::Faulted(super::super::supervisor::Fault::Tilt { .. })
+            ),
+            "{:?}",
+            c.mode()
+        );
+        // Beyond 45° from about t = 2.37 s; the fault one max_tilt_s later, not before.
+        let at = faulted_at.unwrap();
+        assert!((3.3..3.6).contains(&at), "faulted at {at:.2} s");
+        assert_eq!(pwm, Some(ALL_NEUTRAL_US));
+        let t = texts(&mut c).join("|");
+        assert!(t.contains("tilt") && t.contains("roll 60"), "{t}");
+    }
+
+    /// The voltage for the T200 curves: implausible reports are unknown, and unknown takes the safe
+    /// side. Judged on Blue Robotics' data: the PWM chosen for a force, applied to a full 4S battery
+    /// (16.8 V), must deliver no more than the force asked, and be no farther from 1500 µs than that
+    /// battery's own curve asks. Both up to the published data's scatter: between 1600 and 1670 µs the
+    /// 20 V sheet lies up to ~3 % below the 16 and 18 V ones (0.01 kgf resolution), which is 3 µs, 0.3 N.
+    /// The old behaviour, 0 V clamped to the 10 V curve, delivers 1.8x the force there.
+    #[test]
+    fn implausible_battery_voltage_is_unknown_and_safe() {
+        let actuation = crate::config::actuation::load(None)
+            .unwrap()
+            .build()
+            .unwrap();
+        let c = core("");
+        let (lo, hi) = c.voltage_range_v;
+        assert_eq!((lo, hi), (10.0, 20.0), "the shipped T200 tables");
+        assert_eq!(
+            c.assumed_voltage_v, hi,
+            "no nominal configured: the highest table"
+        );
+        for reported in [
+            Some(0.0),
+            Some(f64::NAN),
+            Some(f64::INFINITY),
+            Some(5.0),
+            Some(25.2),
+            None,
+        ] {
+            let b = battery_voltage([reported, None], (lo, hi), c.assumed_voltage_v);
+            assert_eq!(b.voltage_v, hi, "{reported:?}");
+            assert_ne!(b.source, VoltageSource::Reported, "{reported:?}");
+            for k in -16..=20 {
+                let force_n = 2.5 * f64::from(k);
+                let pwm = actuation.curves.pwm_us(force_n, b.voltage_v);
+                let used = i32::from(pwm) - 1500;
+                let full = i32::from(actuation.curves.pwm_us(force_n, 16.8)) - 1500;
+                assert!(
+                    used.abs() <= full.abs() + 3,
+                    "{reported:?}, {force_n} N: {used} µs vs {full} µs at 16.8 V"
+                );
+                let delivered_n = actuation.curves.force_n(f64::from(pwm), 16.8);
+                assert!(
+                    delivered_n.abs() <= 1.03 * force_n.abs() + 0.05,
+                    "{reported:?}: {force_n} N asked, {delivered_n:.2} N on a full battery"
+                );
+            }
+        }
+        // A plausible SYS_STATUS wins; an implausible one falls to BATTERY_STATUS.
+        let b = battery_voltage([Some(15.8), Some(15.9)], (lo, hi), hi);
+        assert_eq!((b.voltage_v, b.source), (15.8, VoltageSource::Reported));
+        let b = battery_voltage([Some(0.0), Some(15.9)], (lo, hi), hi);
+        assert_eq!((b.voltage_v, b.source), (15.9, VoltageSource::Reported));
+        // A configured nominal is the assumption instead.
+        let c = core("[output]\nnominal_battery_v = 16.8\n");
+        assert_eq!(c.assumed_voltage_v, 16.8);
+        assert_eq!(c.voltage_v(), 16.8);
+    }
+
+    /// Through the link: SYS_STATUS at 0 V (no power module) is refused by the decoder, 5 V passes it
+    /// but is outside the tables: both leave the safe assumption; 15.8 V is used.
+    #[test]
+    fn sys_status_voltage_reaches_the_curves_only_when_plausible() {
+        let mut c = core("");
+        let sys = |mv: u16| {
+            MavMessage::SYS_STATUS(d::SYS_STATUS_DATA {
+                voltage_battery: mv,
+                current_battery: -1,
+                battery_remaining: -1,
+                ..d::SYS_STATUS_DATA::DEFAULT
+            })
+        };
+        for (mv, want_v) in [(0, 20.0), (5000, 20.0), (15_800, 15.8), (5000, 20.0)] {
+            c.on_frame(LinkId::Autopilot, &frame(AP, sys(mv)), 0.1);
+            assert!(
+                (c.voltage_v() - want_v).abs() < 1e-9,
+                "{mv} mV: {}",
+                c.voltage_v()
+            );
+        }
     }
 }

@@ -43,6 +43,10 @@ pub struct FailsafeLimits {
     pub autopilot_timeout_s: f64,
     /// Consecutive SERVO_OUTPUT_RAW reports that disagree with what we sent before it is a fault.
     pub servo_mismatch_limit: u32,
+    /// |roll| or |pitch| beyond this while driving the thrusters is a control divergence (rad)...
+    pub max_tilt_rad: f64,
+    /// ...once it has lasted this long (s): a wave or a bump passes, a runaway does not.
+    pub max_tilt_s: f64,
 }
 
 /// Everything the supervisor looks at in one tick.
@@ -66,18 +70,48 @@ pub struct Observation {
     pub control_finite: bool,
     /// Consecutive SERVO_OUTPUT_RAW mismatches so far.
     pub servo_mismatches: u32,
+    /// Estimated roll φ and pitch θ (rad).
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+}
+
+impl Observation {
+    /// max(|φ|, |θ|) (rad); NaN if either is.
+    fn tilt_rad(&self) -> f64 {
+        if self.roll_rad.is_nan() || self.pitch_rad.is_nan() {
+            f64::NAN
+        } else {
+            self.roll_rad.abs().max(self.pitch_rad.abs())
+        }
+    }
 }
 
 /// Why the loop went neutral on its own.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Fault {
-    AutopilotLost { age_s: f64 },
-    AttitudeStale { age_s: f64 },
-    DepthStale { age_s: f64 },
+    AutopilotLost {
+        age_s: f64,
+    },
+    AttitudeStale {
+        age_s: f64,
+    },
+    DepthStale {
+        age_s: f64,
+    },
     EstimateNotFinite,
     ControlNotFinite,
-    OperatorLost { age_s: f64 },
-    OutputMismatch { reports: u32 },
+    OperatorLost {
+        age_s: f64,
+    },
+    OutputMismatch {
+        reports: u32,
+    },
+    /// Roll or pitch beyond `max_tilt_rad` for `for_s` while driving: the control diverged.
+    Tilt {
+        roll_rad: f64,
+        pitch_rad: f64,
+        for_s: f64,
+    },
 }
 
 impl fmt::Display for Fault {
@@ -92,6 +126,16 @@ impl fmt::Display for Fault {
             Fault::OutputMismatch { reports } => {
                 write!(f, "SERVO_OUTPUT_RAW disagrees with our overrides ({reports} reports): someone else drives the outputs")
             }
+            Fault::Tilt {
+                roll_rad,
+                pitch_rad,
+                for_s,
+            } => write!(
+                f,
+                "tilt: roll {:.0} deg, pitch {:.0} deg for {for_s:.1} s (control diverged?)",
+                roll_rad.to_degrees(),
+                pitch_rad.to_degrees()
+            ),
         }
     }
 }
@@ -135,6 +179,9 @@ impl fmt::Display for Mode {
 pub struct Supervisor {
     pub limits: FailsafeLimits,
     mode: Mode,
+    /// When the tilt first went beyond the limit while driving (cleared when it comes back or the
+    /// thrusters are not ours).
+    tilt_since_s: Option<f64>,
 }
 
 impl Supervisor {
@@ -142,6 +189,7 @@ impl Supervisor {
         Self {
             limits,
             mode: Mode::Idle,
+            tilt_since_s: None,
         }
     }
 
@@ -151,6 +199,7 @@ impl Supervisor {
 
     /// Advances one tick; returns the new mode when it changed (the caller logs and announces it).
     pub fn tick(&mut self, obs: &Observation) -> Option<Mode> {
+        self.watch_tilt(obs);
         let next = self.next_mode(obs);
         if next != self.mode {
             self.mode = next;
@@ -158,6 +207,19 @@ impl Supervisor {
         } else {
             None
         }
+    }
+
+    /// Times how long the tilt has been beyond the limit while the controller drives. Only while
+    /// driving: a vehicle that lists while idle is not the controller's doing, and engaging it gives
+    /// the controller `max_tilt_s` to right it. NaN counts as beyond (the estimate check also trips).
+    fn watch_tilt(&mut self, obs: &Observation) {
+        let tilt_rad = obs.tilt_rad();
+        let beyond = tilt_rad.is_nan() || tilt_rad > self.limits.max_tilt_rad;
+        self.tilt_since_s = if self.mode.drives_thrusters() && beyond {
+            Some(self.tilt_since_s.unwrap_or(obs.now_s))
+        } else {
+            None
+        };
     }
 
     fn next_mode(&self, obs: &Observation) -> Mode {
@@ -208,6 +270,16 @@ impl Supervisor {
         }
         if !obs.control_finite {
             return Some(Fault::ControlNotFinite);
+        }
+        if let Some(since_s) = self.tilt_since_s {
+            let for_s = obs.now_s - since_s;
+            if for_s >= l.max_tilt_s {
+                return Some(Fault::Tilt {
+                    roll_rad: obs.roll_rad,
+                    pitch_rad: obs.pitch_rad,
+                    for_s,
+                });
+            }
         }
         if obs.servo_mismatches >= l.servo_mismatch_limit {
             return Some(Fault::OutputMismatch {
@@ -261,6 +333,8 @@ mod tests {
             operator_lost_hold_s: 30.0,
             autopilot_timeout_s: 3.0,
             servo_mismatch_limit: 20,
+            max_tilt_rad: 45f64.to_radians(),
+            max_tilt_s: 1.0,
         }
     }
 
@@ -277,6 +351,8 @@ mod tests {
             pilot_active: false,
             control_finite: true,
             servo_mismatches: 0,
+            roll_rad: 0.02,
+            pitch_rad: -0.01,
         }
     }
 
@@ -477,5 +553,76 @@ mod tests {
             ..healthy(1.0)
         });
         assert_eq!(s.mode(), Mode::Idle);
+    }
+
+    fn tilted(now_s: f64, roll_deg: f64, pitch_deg: f64) -> Observation {
+        Observation {
+            roll_rad: roll_deg.to_radians(),
+            pitch_rad: pitch_deg.to_radians(),
+            ..healthy(now_s)
+        }
+    }
+
+    #[test]
+    fn sustained_tilt_goes_neutral_and_latches() {
+        let mut s = engaged();
+        // 50° of roll from t = 1 s: still engaged until it has lasted max_tilt_s (1 s).
+        for t in [1.0, 1.5, 1.95] {
+            s.tick(&tilted(t, 50.0, 0.0));
+            assert_eq!(s.mode(), Mode::Engaged, "t = {t}");
+        }
+        s.tick(&tilted(2.0, 50.0, 0.0));
+        assert!(
+            matches!(s.mode(), Mode::Faulted(Fault::Tilt { for_s, .. }) if (for_s - 1.0).abs() < 1e-9),
+            "{:?}",
+            s.mode()
+        );
+        assert!(!s.mode().drives_thrusters());
+        // Upright again: still neutral until the operator engages.
+        s.tick(&healthy(3.0));
+        assert!(matches!(s.mode(), Mode::Faulted(Fault::Tilt { .. })));
+        s.tick(&Observation {
+            intent: Some(OperatorIntent::Engage),
+            ..healthy(4.0)
+        });
+        assert_eq!(s.mode(), Mode::Engaged);
+    }
+
+    #[test]
+    fn pitch_counts_and_a_short_excursion_does_not() {
+        // A 0.8 s excursion to −60° pitch, then upright: no fault; the timer restarts.
+        let mut s = engaged();
+        s.tick(&tilted(1.0, 0.0, -60.0));
+        s.tick(&tilted(1.8, 0.0, -60.0));
+        s.tick(&healthy(1.85));
+        s.tick(&tilted(1.9, 0.0, -60.0));
+        s.tick(&tilted(2.5, 0.0, -60.0));
+        assert_eq!(s.mode(), Mode::Engaged);
+        s.tick(&tilted(2.9, 0.0, -60.0));
+        assert!(matches!(s.mode(), Mode::Faulted(Fault::Tilt { .. })));
+        // Just inside the limit never trips.
+        let mut s = engaged();
+        for k in 0..100 {
+            s.tick(&tilted(1.0 + 0.05 * f64::from(k), 44.9, -44.9));
+        }
+        assert_eq!(s.mode(), Mode::Engaged);
+    }
+
+    #[test]
+    fn tilt_while_idle_is_not_a_fault_and_engaging_gives_time_to_right_it() {
+        let mut s = Supervisor::new(limits());
+        for k in 0..40 {
+            s.tick(&tilted(0.05 * f64::from(k), 70.0, 0.0));
+        }
+        assert_eq!(s.mode(), Mode::Idle);
+        s.tick(&Observation {
+            intent: Some(OperatorIntent::Engage),
+            ..tilted(2.0, 70.0, 0.0)
+        });
+        assert_eq!(s.mode(), Mode::Engaged);
+        s.tick(&tilted(2.5, 70.0, 0.0));
+        assert_eq!(s.mode(), Mode::Engaged);
+        s.tick(&tilted(3.6, 70.0, 0.0));
+        assert!(matches!(s.mode(), Mode::Faulted(Fault::Tilt { .. })));
     }
 }
