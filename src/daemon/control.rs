@@ -361,6 +361,38 @@ mod tests {
         }
     }
 
+    /// Net wrench of the thrusters for a PWM vector: T200 curves then B (independent of the controller).
+    fn wrench_of_pwm(c: &Controllers, pwm: &[u16; 8], voltage_v: f64) -> Vector6<f64> {
+        let f = Vector8::from_fn(|k, _| c.actuation.curves.force_n(f64::from(pwm[k]), voltage_v));
+        c.actuation.allocator.b * f
+    }
+
+    /// Thruster order and signs on the daemon's MPC path: a vehicle rolled or pitched away from level
+    /// is pushed back (moment of the PWMs, through the T200 curves and B, opposes the angle), as the
+    /// PID does. A sign or channel-order slip between the MPC's B and the PWM channels would push
+    /// it further over (the roll runaway once seen with τ_K > 0).
+    #[test]
+    fn both_controllers_right_a_tilted_vehicle() {
+        for kind in [ControllerKind::Pid, ControllerKind::Mpc] {
+            for (axis, angle) in [(3, 0.2), (3, -0.2), (4, 0.2), (4, -0.2)] {
+                let mut c = controllers(kind);
+                let mut eta = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+                c.engage(&Vector6::from_row_slice(&eta), 0.0);
+                eta[axis] = angle;
+                let est = estimate_at(eta, ALL);
+                let out = c.step(&est, 0.05, 16.0);
+                assert!(out.finite, "{kind:?}");
+                let w = wrench_of_pwm(&c, &out.pwm_us, 16.0);
+                assert!(
+                    w[axis] * angle < 0.0,
+                    "{kind:?}: angle {angle} rad on axis {axis}: moment {:.3} N m, pwm {:?}",
+                    w[axis],
+                    out.pwm_us
+                );
+            }
+        }
+    }
+
     #[test]
     fn invalid_horizontal_position_is_not_controlled() {
         let mut c = controllers(ControllerKind::Pid);
