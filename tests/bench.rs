@@ -190,7 +190,8 @@ fn plots_are_png_files() {
 fn lag_flags_out_of_range_are_bad_input() {
     for (flag, value) in [("--thruster-lag", "2.5"), ("--mpc-thruster-lag", "-0.1")] {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_rovctl"))
-            .args(["bench", "--quiet", "--no-plots", flag, value])
+            .args(["bench", "--quiet", "--no-plots"])
+            .arg(format!("{flag}={value}"))
             .output()
             .unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
