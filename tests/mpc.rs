@@ -645,8 +645,10 @@ fn terminal_weight_is_the_validated_dare_solution() {
     assert!(d.closed_loop_radius < 1.0);
     assert!(d.p.clone().cholesky().is_some());
     assert!((&d.p - d.p.transpose()).amax() < 1e-9 * d.p.amax());
-    // with the thrust lag the terminal weight covers the 6 delivered-wrench states too
-    let nx = if mpc.settings().thruster_lag_s > 0.0 {
+    // the terminal weight covers the 6 delivered-wrench states too when the lag state reaches the
+    // terminal stage (lag modelled and carried over the whole horizon)
+    let s = mpc.settings();
+    let nx = if s.thruster_lag_s > 0.0 && s.thruster_lag_stages >= s.horizon {
         18
     } else {
         12

@@ -22,6 +22,7 @@ struct RawMpc {
     horizon: usize,
     dt_s: f64,
     integrator: Integrator,
+    integrator_stages: usize,
     variant: Variant,
     actuator: RawActuator,
     weights: RawWeights,
@@ -47,6 +48,7 @@ struct RawWeights {
 #[serde(deny_unknown_fields)]
 struct RawActuator {
     thruster_lag_s: f64,
+    lag_stages: usize,
 }
 
 #[derive(Debug, Deserialize)]
@@ -111,8 +113,10 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         horizon: raw.horizon,
         dt_s: raw.dt_s,
         integrator: raw.integrator,
+        integrator_stages: raw.integrator_stages,
         variant: raw.variant,
         thruster_lag_s: raw.actuator.thruster_lag_s,
+        thruster_lag_stages: raw.actuator.lag_stages,
         q_pose: Vector6::from(raw.weights.pose),
         q_velocity: Vector6::from(raw.weights.velocity),
         r_thrust: raw.weights.thrust,

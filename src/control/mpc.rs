@@ -46,14 +46,14 @@ use nalgebra::{DMatrix, Vector6};
 
 use crate::actuation::{Matrix6x8, Matrix8x6, ThrustLimits, Vector8};
 use crate::control::{ControlOutput, RefPoint};
-use crate::model::{self, Environment, State, Vehicle};
+use crate::model::{self, Environment, Integrator, State, Vehicle};
 
 pub use qp::{QpReport, QpStatus};
 pub use riccati::{DareError, DareSolution};
 pub use settings::{MpcSettings, ObserverSettings, SettingsError, SolverSettings, Variant};
 
 use qp::{LtvQp, QpCost, QpData, QpShape};
-use stage::{Lag, StageModel, NX_BODY};
+use stage::{Lag, StageKind, StageModel, NX_BODY};
 
 /// Why a fresh solution could not be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -224,7 +224,12 @@ impl Mpc {
             settings::Variant::Thrusters => b_thr.as_slice().to_vec(),
             settings::Variant::Wrench => nalgebra::Matrix6::<f64>::identity().as_slice().to_vec(),
         };
-        let stage = StageModel::new(Lag::new(settings.thruster_lag_s, settings.dt_s), &g, nu);
+        let stage = StageModel::new(
+            Lag::new(settings.thruster_lag_s, settings.dt_s),
+            &g,
+            nu,
+            settings.thruster_lag_stages.min(n),
+        );
         let nx = stage.nx();
 
         // Hover: level at the origin, at rest, holding against g(η) with the minimum-norm forces
@@ -233,15 +238,31 @@ impl Mpc {
         let x_h = State::zeros();
         let f0 = vehicle.xdot(&x_h, &Vector6::zeros(), &env);
         let tau_h: Vector6<f64> = -(vehicle.m * f0.fixed_rows::<6>(0));
-        let (a_h, btau_h) =
-            vehicle.discrete_jacobians(&x_h, &tau_h, &env, settings.dt_s, settings.integrator);
-        let x_h_next = vehicle.step(&x_h, &tau_h, &env, settings.dt_s, settings.integrator);
-        if a_h.iter().chain(btau_h.iter()).any(|v| !v.is_finite()) {
+        // the hover stage matrices (and residual) of each stage kind and integrator
+        let hover = |kind: StageKind, method: model::Integrator| {
+            let (a_h, btau_h) =
+                vehicle.discrete_jacobians(&x_h, &tau_h, &env, settings.dt_s, method);
+            let x_h_next = vehicle.step(&x_h, &tau_h, &env, settings.dt_s, method);
+            let mut a = vec![0.0; nx * nx];
+            let mut b = vec![0.0; nx * nu];
+            stage.compose(kind, &a_h, &btau_h, &mut a, &mut b);
+            let mut c = vec![0.0; nx];
+            let c_x = x_h_next - a_h * x_h - btau_h * tau_h;
+            c[..NX_BODY].copy_from_slice(c_x.as_slice());
+            let finite = a.iter().chain(&b).chain(&c).all(|v| v.is_finite());
+            (a, b, c, finite)
+        };
+        // the terminal state's model for the DARE: the configured integrator
+        let terminal_kind = if stage.nx_at(n) > NX_BODY {
+            StageKind::Lag
+        } else {
+            StageKind::Body
+        };
+        let nx_n = stage.nx_at(n);
+        let (a_term_h, b_term_h, _, finite) = hover(terminal_kind, settings.integrator);
+        if !finite {
             return Err(MpcError::NonFiniteModel);
         }
-        let mut a_aug_h = vec![0.0; nx * nx];
-        let mut b_aug_h = vec![0.0; nx * nu];
-        stage.compose(&a_h, &btau_h, &mut a_aug_h, &mut b_aug_h);
         let (r, r_delta) = match settings.variant {
             settings::Variant::Thrusters => (
                 DMatrix::identity(8, 8) * settings.r_thrust,
@@ -258,20 +279,28 @@ impl Mpc {
         q_diag[..6].copy_from_slice(settings.q_velocity.as_slice());
         q_diag[6..12].copy_from_slice(settings.q_pose.as_slice());
         let dare = riccati::solve_dare(
-            &DMatrix::from_column_slice(nx, nx, &a_aug_h),
-            &DMatrix::from_column_slice(nx, nu, &b_aug_h),
-            &DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&q_diag)),
+            &DMatrix::from_column_slice(nx_n, nx_n, &a_term_h[..nx_n * nx_n]),
+            &DMatrix::from_column_slice(nx_n, nu, &b_term_h[..nx_n * nu]),
+            &DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&q_diag[..nx_n])),
             &r,
             settings.dare_max_iter,
             settings.dare_tol,
         )?;
 
-        let (a_mask_x, b_tau_mask) =
-            structure::structural_masks(vehicle, settings.dt_s, settings.integrator);
-        let (a_mask, b_mask) = stage.masks(&a_mask_x, &b_tau_mask);
+        let masks_near = structure::structural_masks(vehicle, settings.dt_s, settings.integrator);
+        let masks_far = structure::structural_masks(vehicle, settings.dt_s, Integrator::Euler);
+        let (a_mask, b_mask): (Vec<Vec<bool>>, Vec<Vec<bool>>) = (0..n)
+            .map(|k| {
+                let (a_m, b_m) = match settings.integrator_at(k) {
+                    Integrator::Euler => &masks_far,
+                    Integrator::Rk4 => &masks_near,
+                };
+                stage.masks(stage.kind(k), a_m, b_m)
+            })
+            .unzip();
         let shape = QpShape {
             horizon: n,
-            nx,
+            nx: (0..=n).map(|k| stage.nx_at(k)).collect(),
             nu,
             delta_stages: settings.rate_stages,
             rate_rows: settings.thrust_rate_limit_n_per_s.is_some(),
@@ -292,14 +321,15 @@ impl Mpc {
             settings::Variant::Wrench => tau_h.as_slice().to_vec(),
         };
         let mut x0_h = vec![0.0; nx];
-        let mut c_h = vec![0.0; nx];
-        let c_x = x_h_next - a_h * x_h - btau_h * tau_h;
-        c_h[..NX_BODY].copy_from_slice(c_x.as_slice());
         if nx > NX_BODY {
             x0_h[NX_BODY..].copy_from_slice(tau_h.as_slice());
         }
         for k in 0..n {
-            data.set_stage(k, &a_aug_h, &b_aug_h, &c_h, &x0_h);
+            let (a_k, b_k, c_k, finite) = hover(stage.kind(k), settings.integrator_at(k));
+            if !finite {
+                return Err(MpcError::NonFiniteModel);
+            }
+            data.set_stage(k, &a_k, &b_k, &c_k, &x0_h);
         }
         let (lo, hi): (Vec<f64>, Vec<f64>) = match settings.variant {
             settings::Variant::Thrusters => (vec![-40.0; nu], vec![50.0; nu]),
@@ -676,7 +706,6 @@ impl Mpc {
         let n = self.settings.horizon;
         let (nx, nu) = (self.nx, self.nu);
         let dt = self.settings.dt_s;
-        let method = self.settings.integrator;
         let env = self.env();
         let w_hat = self.w_hat.unwrap_or_else(Vector6::zeros);
         self.x_bar[0] = *x_hat;
@@ -687,12 +716,15 @@ impl Mpc {
         }
         let mut finite = true;
         for k in 0..n {
+            let kind = self.stage.kind(k);
             let cmd = self.stage.command_wrench(&self.u_bar[k * nu..(k + 1) * nu]);
-            let tau = self.stage.acting_wrench(&self.w_bar[k], &cmd);
+            let tau = self.stage.acting_wrench_of(kind, &self.w_bar[k], &cmd);
             let x = self.x_bar[k];
+            let method = self.settings.integrator_at(k);
             let (a, b_tau) = self.vehicle.discrete_jacobians(&x, &tau, &env, dt, method);
             let next = self.vehicle.step(&x, &tau, &env, dt, method);
             self.stage.compose(
+                kind,
                 &a,
                 &b_tau,
                 &mut self.a_k[k * nx * nx..(k + 1) * nx * nx],
@@ -707,9 +739,10 @@ impl Mpc {
                 .all(|v| v.is_finite());
             self.c_k[k * nx..k * nx + NX_BODY].copy_from_slice(c.as_slice());
             self.x_bar[k + 1] = next;
-            self.w_bar[k + 1] = match &self.stage.lag {
-                Some(lag) => lag.next(&self.w_bar[k], &cmd),
-                None => cmd,
+            // beyond the lag stages w̄ is not a state; it tracks the command (instantaneous thrust)
+            self.w_bar[k + 1] = match (&self.stage.lag, kind) {
+                (Some(lag), StageKind::Lag) => lag.next(&self.w_bar[k], &cmd),
+                _ => cmd,
             };
         }
         finite

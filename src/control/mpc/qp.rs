@@ -48,25 +48,34 @@ const NORTH: usize = 6;
 const EAST: usize = 7;
 
 /// The fixed structure of the problem: horizon, state and input sizes, which optional rows exist,
-/// and the structural patterns of A_k (nx×nx) and B_k (nx×nu).
+/// and the structural patterns of A_k and B_k. The stage state size may vary along the horizon
+/// (the thruster-lag state is carried only over the first stages).
 #[derive(Debug, Clone)]
 pub struct QpShape {
     pub horizon: usize,
-    /// Stage state size: 12 (x = [ν; η]) or 18 with the delivered-wrench lag state.
-    pub nx: usize,
+    /// Stage state size nx_k of x_k, k = 0..=N: 12 (x = [ν; η]) or 18 with the delivered-wrench
+    /// lag state. x₀ is data.
+    pub nx: Vec<usize>,
     pub nu: usize,
     /// Stages k < `delta_stages` carry the Δu terms (u_k − u_{k−1}, u₋₁ = u_prev): the R_Δ cost
     /// and, with `rate_rows`, the rate limit rows.
     pub delta_stages: usize,
     pub rate_rows: bool,
-    /// Column-major structural mask of A_k (index r + nx c), length nx².
-    pub a_mask: Vec<bool>,
-    /// Column-major structural mask of B_k (index r + nx c), length nx·nu.
-    pub b_mask: Vec<bool>,
+    /// Per stage k: column-major structural mask of A_k (nx_{k+1}×nx_k, index r + nx_{k+1} c).
+    pub a_mask: Vec<Vec<bool>>,
+    /// Per stage k: column-major structural mask of B_k (nx_{k+1}×nu).
+    pub b_mask: Vec<Vec<bool>>,
 }
 
-/// Constant cost data: Q (diagonal, nx), terminal P at yaw 0 (nx×nx, rotated per cycle), R and
-/// R_Δ (nu×nu).
+impl QpShape {
+    /// Largest stage state size (the stride of the state references handed to `set_tracking`).
+    pub fn nx_max(&self) -> usize {
+        self.nx.iter().copied().max().unwrap_or(0)
+    }
+}
+
+/// Constant cost data: Q (diagonal, nx_max; stage k uses its first nx_k entries), terminal P at
+/// yaw 0 (nx_N×nx_N, rotated per cycle), R and R_Δ (nu×nu).
 #[derive(Debug, Clone)]
 pub struct QpCost {
     pub q_diag: Vec<f64>,
@@ -183,12 +192,17 @@ pub struct QpData {
     pub b: Vec<f64>,
     pub cones: Vec<SupportedConeT<f64>>,
     cost: QpCost,
-    /// Structural (row, col) entries of A_k / B_k, column-major order.
-    a_entries: Vec<(usize, usize)>,
-    b_entries: Vec<(usize, usize)>,
-    /// slots in A.nzval: `a_slots[k · |a_entries| + e]` for stages k ≥ 1 (stage 0 unused).
-    a_slots: Vec<usize>,
-    b_slots: Vec<usize>,
+    /// Per stage: structural (row, col) entries of A_k / B_k, column-major order, and their
+    /// slots in A.nzval (`a_slots[0]` is empty: A₀ x₀ is data).
+    a_entries: Vec<Vec<(usize, usize)>>,
+    b_entries: Vec<Vec<(usize, usize)>>,
+    a_slots: Vec<Vec<usize>>,
+    b_slots: Vec<Vec<usize>>,
+    /// Index of u_k in z (k = 0..N−1), of x_k (k = 1..=N; `x_off[0]` unused), first dynamics row
+    /// of stage k (k = 0..=N, the last one is the number of equality rows).
+    u_off: Vec<usize>,
+    x_off: Vec<usize>,
+    eq_off: Vec<usize>,
     /// slots of the terminal block in P.nzval, upper triangle column-major.
     p_terminal_slots: Vec<usize>,
     /// The terminal weight as last written (rotated), nx×nx.
@@ -198,15 +212,15 @@ pub struct QpData {
 impl QpData {
     /// Index of u_k in z.
     pub fn u_index(&self, k: usize) -> usize {
-        k * (self.shape.nu + self.shape.nx)
+        self.u_off[k]
     }
     /// Index of x_k (k = 1..N) in z.
     pub fn x_index(&self, k: usize) -> usize {
-        (k - 1) * (self.shape.nu + self.shape.nx) + self.shape.nu
+        self.x_off[k]
     }
     /// Number of equality rows (the dynamics) at the top of A.
     pub fn n_eq(&self) -> usize {
-        self.shape.nx * self.shape.horizon
+        self.eq_off[self.shape.horizon]
     }
     fn box_base(&self, k: usize) -> usize {
         self.n_eq() + 2 * self.shape.nu * k
@@ -218,36 +232,55 @@ impl QpData {
     /// Lays out P, A and the cones once; numbers are zero until the `set_*` calls fill them.
     pub fn new(shape: QpShape, cost: QpCost) -> Self {
         let n = shape.horizon;
-        let nx = shape.nx;
+        let nx = shape.nx.clone();
         let nu = shape.nu;
-        let a_entries: Vec<(usize, usize)> = (0..nx)
-            .flat_map(|c| (0..nx).map(move |r| (r, c)))
-            .filter(|&(r, c)| shape.a_mask[r + nx * c])
+        debug_assert!(nx.len() == n + 1 && shape.a_mask.len() == n && shape.b_mask.len() == n);
+        let entries = |mask: &[bool], rows: usize, cols: usize| -> Vec<(usize, usize)> {
+            (0..cols)
+                .flat_map(|c| (0..rows).map(move |r| (r, c)))
+                .filter(|&(r, c)| mask[r + rows * c])
+                .collect()
+        };
+        let a_entries: Vec<Vec<(usize, usize)>> = (0..n)
+            .map(|k| entries(&shape.a_mask[k], nx[k + 1], nx[k]))
             .collect();
-        let b_entries: Vec<(usize, usize)> = (0..nu)
-            .flat_map(|c| (0..nx).map(move |r| (r, c)))
-            .filter(|&(r, c)| shape.b_mask[r + nx * c])
+        let b_entries: Vec<Vec<(usize, usize)>> = (0..n)
+            .map(|k| entries(&shape.b_mask[k], nx[k + 1], nu))
             .collect();
         let nd = shape.delta_stages.min(n);
         let n_rate = if shape.rate_rows { 2 * nu * nd } else { 0 };
         let nineq = 2 * nu * n + n_rate;
-        let m = nx * n + nineq;
-        let n_var = n * (nu + nx);
-        let u_index = |k: usize| k * (nu + nx);
-        let x_index = |k: usize| (k - 1) * (nu + nx) + nu;
-        let box_base = |k: usize| nx * n + 2 * nu * k;
-        let rate_base = |k: usize| nx * n + 2 * nu * (n + k);
+        let mut u_off = vec![0; n];
+        let mut x_off = vec![0; n + 1];
+        let mut eq_off = vec![0; n + 1];
+        let mut next = 0;
+        for k in 0..n {
+            u_off[k] = next;
+            x_off[k + 1] = next + nu;
+            next += nu + nx[k + 1];
+            eq_off[k + 1] = eq_off[k] + nx[k + 1];
+        }
+        let n_var = next;
+        let n_eq = eq_off[n];
+        let m = n_eq + nineq;
+        let box_base = |k: usize| n_eq + 2 * nu * k;
+        let rate_base = |k: usize| n_eq + 2 * nu * (n + k);
 
         // ---- A ----
-        let mut a_slots = vec![usize::MAX; n * a_entries.len()];
-        let mut b_slots = vec![usize::MAX; n * b_entries.len()];
+        let mut a_slots: Vec<Vec<usize>> = (0..n)
+            .map(|k| vec![usize::MAX; if k == 0 { 0 } else { a_entries[k].len() }])
+            .collect();
+        let mut b_slots: Vec<Vec<usize>> = b_entries
+            .iter()
+            .map(|e| vec![usize::MAX; e.len()])
+            .collect();
         let mut ab = CscBuilder::new(m);
         for k in 0..n {
             for i in 0..nu {
                 // column u_{k,i}
-                for (e, &(r, c)) in b_entries.iter().enumerate() {
+                for (e, &(r, c)) in b_entries[k].iter().enumerate() {
                     if c == i {
-                        b_slots[k * b_entries.len() + e] = ab.push(nx * k + r, 0.0);
+                        b_slots[k][e] = ab.push(eq_off[k] + r, 0.0);
                     }
                 }
                 ab.push(box_base(k) + i, 1.0);
@@ -264,13 +297,13 @@ impl QpData {
                 }
                 ab.end_column();
             }
-            for j in 0..nx {
+            for j in 0..nx[k + 1] {
                 // column x_{k+1, j}
-                ab.push(nx * k + j, 1.0);
+                ab.push(eq_off[k] + j, 1.0);
                 if k + 1 < n {
-                    for (e, &(r, c)) in a_entries.iter().enumerate() {
+                    for (e, &(r, c)) in a_entries[k + 1].iter().enumerate() {
                         if c == j {
-                            a_slots[(k + 1) * a_entries.len() + e] = ab.push(nx * (k + 1) + r, 0.0);
+                            a_slots[k + 1][e] = ab.push(eq_off[k + 1] + r, 0.0);
                         }
                     }
                 }
@@ -282,7 +315,7 @@ impl QpData {
 
         // ---- P (upper triangle) ----
         let mut pb = CscBuilder::new(n_var);
-        let mut p_terminal_slots = Vec::with_capacity(nx * (nx + 1) / 2);
+        let mut p_terminal_slots = Vec::with_capacity(nx[n] * (nx[n] + 1) / 2);
         for k in 0..n {
             // Δu terms touching u_k: its own (k < nd) and the next stage's (k + 1 < nd)
             let delta_terms = f64::from(u8::from(k < nd)) + f64::from(u8::from(k + 1 < nd));
@@ -291,25 +324,25 @@ impl QpData {
                     for ip in 0..nu {
                         let rd = cost.r_delta[(ip, i)];
                         if rd != 0.0 {
-                            pb.push(u_index(k - 1) + ip, -2.0 * rd);
+                            pb.push(u_off[k - 1] + ip, -2.0 * rd);
                         }
                     }
                 }
                 for ip in 0..=i {
                     let v = 2.0 * cost.r[(ip, i)] + delta_terms * 2.0 * cost.r_delta[(ip, i)];
                     if v != 0.0 || ip == i {
-                        pb.push(u_index(k) + ip, v);
+                        pb.push(u_off[k] + ip, v);
                     }
                 }
                 pb.end_column();
             }
-            for j in 0..nx {
+            for j in 0..nx[k + 1] {
                 let xk = k + 1;
                 if xk < n {
-                    pb.push(x_index(xk) + j, 2.0 * cost.q_diag[j]);
+                    pb.push(x_off[xk] + j, 2.0 * cost.q_diag[j]);
                 } else {
                     for jp in 0..=j {
-                        p_terminal_slots.push(pb.push(x_index(xk) + jp, 0.0));
+                        p_terminal_slots.push(pb.push(x_off[xk] + jp, 0.0));
                     }
                 }
                 pb.end_column();
@@ -318,7 +351,7 @@ impl QpData {
         let p = pb.finish();
 
         let cones = vec![
-            SupportedConeT::ZeroConeT(nx * n),
+            SupportedConeT::ZeroConeT(n_eq),
             SupportedConeT::NonnegativeConeT(nineq),
         ];
 
@@ -335,16 +368,19 @@ impl QpData {
             b_entries,
             a_slots,
             b_slots,
+            u_off,
+            x_off,
+            eq_off,
             p_terminal_slots,
         };
         data.set_terminal_yaw(0.0);
         data
     }
 
-    /// Writes stage k's dynamics x_{k+1} = A_k x_k + B_k u_k + c_k (`a_k` nx×nx, `b_k` nx×nu,
-    /// column-major). For k = 0, x₀ = `x0` is data: A₀ x₀ + c₀ goes to b. Returns how many
-    /// non-zero entries fell outside the structural pattern (and were dropped): zero unless the
-    /// pattern is wrong.
+    /// Writes stage k's dynamics x_{k+1} = A_k x_k + B_k u_k + c_k (`a_k` nx_{k+1}×nx_k, `b_k`
+    /// nx_{k+1}×nu, column-major; `c_k` nx_{k+1}). For k = 0, x₀ = `x0` (nx₀) is data: A₀ x₀ + c₀
+    /// goes to b. Returns how many non-zero entries fell outside the structural pattern (and were
+    /// dropped): zero unless the pattern is wrong.
     pub fn set_stage(
         &mut self,
         k: usize,
@@ -353,29 +389,31 @@ impl QpData {
         c_k: &[f64],
         x0: &[f64],
     ) -> usize {
-        let nx = self.shape.nx;
+        let rows = self.shape.nx[k + 1];
+        let cols = self.shape.nx[k];
+        let row0 = self.eq_off[k];
+        let a_k = &a_k[..rows * cols];
+        let b_k = &b_k[..rows * self.shape.nu];
         let mut misses = 0;
         if k == 0 {
-            for r in 0..nx {
+            for r in 0..rows {
                 let mut v = c_k[r];
-                for (c, x) in x0.iter().enumerate() {
-                    v += a_k[r + nx * c] * x;
+                for (c, x) in x0[..cols].iter().enumerate() {
+                    v += a_k[r + rows * c] * x;
                 }
-                self.b[r] = v;
+                self.b[row0 + r] = v;
             }
         } else {
-            let len = self.a_entries.len();
-            for (e, &(r, c)) in self.a_entries.iter().enumerate() {
-                self.a.nzval[self.a_slots[k * len + e]] = -a_k[r + nx * c];
+            for (&(r, c), &slot) in self.a_entries[k].iter().zip(&self.a_slots[k]) {
+                self.a.nzval[slot] = -a_k[r + rows * c];
             }
-            misses += count_misses(a_k, &self.shape.a_mask);
-            self.b[nx * k..nx * (k + 1)].copy_from_slice(c_k);
+            misses += count_misses(a_k, &self.shape.a_mask[k]);
+            self.b[row0..row0 + rows].copy_from_slice(&c_k[..rows]);
         }
-        let len = self.b_entries.len();
-        for (e, &(r, c)) in self.b_entries.iter().enumerate() {
-            self.a.nzval[self.b_slots[k * len + e]] = -b_k[r + nx * c];
+        for (&(r, c), &slot) in self.b_entries[k].iter().zip(&self.b_slots[k]) {
+            self.a.nzval[slot] = -b_k[r + rows * c];
         }
-        misses + count_misses(b_k, &self.shape.b_mask)
+        misses + count_misses(b_k, &self.shape.b_mask[k])
     }
 
     /// Box limits `lo ≤ u_k ≤ hi`, rate limit |u_k − u_{k−1}| ≤ `du` and u₋₁ = `u_prev`.
@@ -400,11 +438,12 @@ impl QpData {
         }
     }
 
-    /// The linear cost: state references r_k (`x_ref`, (N + 1)×nx stage-major, r₀ unused), input
-    /// references ū^s_k (`u_ref`, N×nu) and u_prev for the first Δu term.
+    /// The linear cost: state references r_k (`x_ref`, (N + 1) rows of stride nx_max, stage k
+    /// using its first nx_k entries, r₀ unused), input references ū^s_k (`u_ref`, N×nu) and u_prev
+    /// for the first Δu term.
     pub fn set_tracking(&mut self, x_ref: &[f64], u_ref: &[f64], u_prev: &[f64]) {
         let n = self.shape.horizon;
-        let nx = self.shape.nx;
+        let stride = self.shape.nx_max();
         let nu = self.shape.nu;
         for k in 0..n {
             let ui = self.u_index(k);
@@ -420,7 +459,8 @@ impl QpData {
             }
             let xk = k + 1;
             let xi = self.x_index(xk);
-            let r = &x_ref[xk * nx..(xk + 1) * nx];
+            let nx = self.shape.nx[xk];
+            let r = &x_ref[xk * stride..xk * stride + nx];
             if xk < n {
                 for (j, (qd, rv)) in self.cost.q_diag.iter().zip(r).enumerate() {
                     self.q[xi + j] = -2.0 * qd * rv;
@@ -442,7 +482,7 @@ impl QpData {
     /// horizontal position error into the heading frame (identity elsewhere). Call before
     /// `set_tracking`. No allocation: the rotation touches two rows and two columns in place.
     pub fn set_terminal_yaw(&mut self, psi_rad: f64) {
-        let nx = self.shape.nx;
+        let nx = self.shape.nx[self.shape.horizon];
         let (s, c) = psi_rad.sin_cos();
         // T restricted to (north, east): R₂ᵀ = [[c, s], [−s, c]]
         let (t00, t01, t10, t11) = (c, s, -s, c);
@@ -673,12 +713,12 @@ mod tests {
         let b_mask: Vec<bool> = b.iter().map(|v| *v != 0.0).collect();
         let shape = QpShape {
             horizon,
-            nx: NX,
+            nx: vec![NX; horizon + 1],
             nu,
             delta_stages: horizon,
             rate_rows: rate,
-            a_mask,
-            b_mask,
+            a_mask: vec![a_mask; horizon],
+            b_mask: vec![b_mask; horizon],
         };
         let mut q_diag = vec![1.0; NX];
         q_diag[6..].fill(10.0);

@@ -59,10 +59,18 @@ pub struct MpcSettings {
     /// assume it).
     pub dt_s: f64,
     pub integrator: Integrator,
+    /// Stages k < this use `integrator`; later ones explicit Euler (sparser Jacobians). 1..=200;
+    /// ≥ N: `integrator` over the whole horizon.
+    pub integrator_stages: usize,
     pub variant: Variant,
     /// First-order time constant of the thrust a T200 delivers behind its command (s); 0 models
     /// instantaneous thrust. With a lag the QP carries the delivered wrench as 6 more states.
     pub thruster_lag_s: f64,
+    /// How many leading stage states carry the lag (1..=200; ≥ N: the whole horizon, as the
+    /// terminal state). x̃_k = [x_k; w_k] for k ≤ L, x_k alone after: stages k < L integrate the
+    /// lag, stage L acts with the delivered wrench w_L, stages beyond with the commanded one
+    /// (instantaneous thrust). See `control::mpc::stage`.
+    pub thruster_lag_stages: usize,
     /// Q on the pose error [x y z φ θ ψ] (1/m², 1/rad²).
     pub q_pose: Vector6<f64>,
     /// Q on the velocity error [u v w p q r] (s²/m², s²/rad²).
@@ -125,8 +133,10 @@ impl Default for MpcSettings {
             horizon: 20,
             dt_s: 0.05,
             integrator: Integrator::Rk4,
+            integrator_stages: 200,
             variant: Variant::Thrusters,
             thruster_lag_s: 0.15,
+            thruster_lag_stages: 8,
             q_pose: Vector6::new(100.0, 100.0, 100.0, 10000.0, 10000.0, 1000.0),
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-3,
@@ -181,6 +191,15 @@ fn check6(
 }
 
 impl MpcSettings {
+    /// The integrator of prediction stage k.
+    pub fn integrator_at(&self, k: usize) -> Integrator {
+        if k < self.integrator_stages {
+            self.integrator
+        } else {
+            Integrator::Euler
+        }
+    }
+
     /// Checks every value against its allowed range.
     pub fn validate(&self) -> Result<(), SettingsError> {
         check("horizon", self.horizon as f64, 2.0, 200.0, "stages")?;
@@ -191,6 +210,20 @@ impl MpcSettings {
             0.0,
             2.0,
             "s",
+        )?;
+        check(
+            "integrator_stages",
+            self.integrator_stages as f64,
+            1.0,
+            200.0,
+            "stages",
+        )?;
+        check(
+            "actuator.lag_stages",
+            self.thruster_lag_stages as f64,
+            1.0,
+            200.0,
+            "stages",
         )?;
         check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
         check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;

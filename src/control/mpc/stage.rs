@@ -79,6 +79,27 @@ impl Lag {
     }
 }
 
+/// Which states a stage maps between: with the lag truncated after L stages (see the module doc),
+/// stages k < L map [x; w] → [x; w], stage L maps [x; w] → x, and stages beyond map x → x.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StageKind {
+    /// x̃ = [x; w] on both sides (the lag integrated).
+    Lag,
+    /// [x; w] → x: the stage acts with the delivered wrench, its successor drops it.
+    LagToBody,
+    /// x → x: the commanded wrench acts at once (no lag, or beyond the lag stages).
+    Body,
+}
+
+impl StageKind {
+    fn lag_in(self) -> bool {
+        matches!(self, Self::Lag | Self::LagToBody)
+    }
+    fn lag_out(self) -> bool {
+        matches!(self, Self::Lag)
+    }
+}
+
 /// Composes the QP's stage matrices from the vehicle's Jacobians.
 #[derive(Debug, Clone)]
 pub struct StageModel {
@@ -86,24 +107,45 @@ pub struct StageModel {
     /// G (6×nu, column-major): commanded wrench per unit input.
     g: Vec<f64>,
     pub nu: usize,
+    /// L: stage states x̃_k with k ≤ L carry w (≥ N: all of them). Unused without lag.
+    lag_stages: usize,
 }
 
 impl StageModel {
-    pub fn new(lag: Option<Lag>, g_col_major: &[f64], nu: usize) -> Self {
+    pub fn new(lag: Option<Lag>, g_col_major: &[f64], nu: usize, lag_stages: usize) -> Self {
         debug_assert_eq!(g_col_major.len(), 6 * nu);
         Self {
             lag,
             g: g_col_major.to_vec(),
             nu,
+            lag_stages,
         }
     }
 
-    /// Stage state size: 12, or 18 with the lag state.
+    /// Largest stage state size: 12, or 18 with the lag state.
     pub fn nx(&self) -> usize {
         if self.lag.is_some() {
             NX_BODY + 6
         } else {
             NX_BODY
+        }
+    }
+
+    /// Size of the stage state x̃_k (k = 0..=N).
+    pub fn nx_at(&self, k: usize) -> usize {
+        if self.lag.is_some() && k <= self.lag_stages {
+            NX_BODY + 6
+        } else {
+            NX_BODY
+        }
+    }
+
+    /// What stage k (x̃_k → x̃_{k+1}) maps between.
+    pub fn kind(&self, k: usize) -> StageKind {
+        match (self.lag.is_some(), k.cmp(&self.lag_stages)) {
+            (false, _) | (true, std::cmp::Ordering::Greater) => StageKind::Body,
+            (true, std::cmp::Ordering::Equal) => StageKind::LagToBody,
+            (true, std::cmp::Ordering::Less) => StageKind::Lag,
         }
     }
 
@@ -126,26 +168,49 @@ impl StageModel {
         }
     }
 
-    /// Writes Ã (nx×nx) and B̃ (nx×nu), column-major, from A (12×12) and B^τ (12×6).
-    pub fn compose(&self, a: &Matrix12, b_tau: &Matrix12x6, a_out: &mut [f64], b_out: &mut [f64]) {
-        let nx = self.nx();
+    /// The wrench acting over stage `kind` (the lag's mean while the stage carries w).
+    pub fn acting_wrench_of(
+        &self,
+        kind: StageKind,
+        w: &Vector6<f64>,
+        cmd: &Vector6<f64>,
+    ) -> Vector6<f64> {
+        if kind.lag_in() {
+            self.acting_wrench(w, cmd)
+        } else {
+            *cmd
+        }
+    }
+
+    /// Writes Ã (nx_out×nx_in) and B̃ (nx_out×nu), column-major with leading dimension nx_out,
+    /// from A (12×12) and B^τ (12×6), for a stage of `kind`.
+    pub fn compose(
+        &self,
+        kind: StageKind,
+        a: &Matrix12,
+        b_tau: &Matrix12x6,
+        a_out: &mut [f64],
+        b_out: &mut [f64],
+    ) {
+        let (nx_in, nx_out) = self.sizes(kind);
         let nu = self.nu;
-        a_out.fill(0.0);
+        debug_assert!(a_out.len() >= nx_out * nx_in && b_out.len() >= nx_out * nu);
+        a_out[..nx_out * nx_in].fill(0.0);
         for c in 0..NX_BODY {
             for r in 0..NX_BODY {
-                a_out[r + nx * c] = a[(r, c)];
+                a_out[r + nx_out * c] = a[(r, c)];
             }
         }
-        let (gain_u, lag) = match &self.lag {
-            Some(l) => (1.0 - l.beta, Some(*l)),
-            None => (1.0, None),
-        };
+        let lag = self.lag.filter(|_| kind.lag_in());
+        let gain_u = lag.map_or(1.0, |l| 1.0 - l.beta);
         if let Some(l) = lag {
             for c in 0..6 {
                 for r in 0..NX_BODY {
-                    a_out[r + nx * (NX_BODY + c)] = l.beta * b_tau[(r, c)];
+                    a_out[r + nx_out * (NX_BODY + c)] = l.beta * b_tau[(r, c)];
                 }
-                a_out[(NX_BODY + c) + nx * (NX_BODY + c)] = l.a;
+                if kind.lag_out() {
+                    a_out[(NX_BODY + c) + nx_out * (NX_BODY + c)] = l.a;
+                }
             }
         }
         for c in 0..nu {
@@ -154,44 +219,62 @@ impl StageModel {
                 for j in 0..6 {
                     v += b_tau[(r, j)] * self.g[j + 6 * c];
                 }
-                b_out[r + nx * c] = gain_u * v;
+                b_out[r + nx_out * c] = gain_u * v;
             }
-            if let Some(l) = lag {
+            if let (Some(l), true) = (lag, kind.lag_out()) {
                 for j in 0..6 {
-                    b_out[(NX_BODY + j) + nx * c] = (1.0 - l.a) * self.g[j + 6 * c];
+                    b_out[(NX_BODY + j) + nx_out * c] = (1.0 - l.a) * self.g[j + 6 * c];
                 }
             }
         }
     }
 
-    /// Structural masks of Ã and B̃ from those of A and B^τ.
-    pub fn masks(&self, a_mask: &[bool], b_tau_mask: &[bool]) -> (Vec<bool>, Vec<bool>) {
-        let nx = self.nx();
+    /// (nx_in, nx_out) of a stage of `kind`.
+    pub fn sizes(&self, kind: StageKind) -> (usize, usize) {
+        let full = NX_BODY + 6;
+        match kind {
+            StageKind::Lag => (full, full),
+            StageKind::LagToBody => (full, NX_BODY),
+            StageKind::Body => (NX_BODY, NX_BODY),
+        }
+    }
+
+    /// Structural masks of Ã and B̃ (as laid out by `compose`) from those of A and B^τ.
+    pub fn masks(
+        &self,
+        kind: StageKind,
+        a_mask: &[bool],
+        b_tau_mask: &[bool],
+    ) -> (Vec<bool>, Vec<bool>) {
+        let (nx_in, nx_out) = self.sizes(kind);
         let nu = self.nu;
-        let mut am = vec![false; nx * nx];
-        let mut bm = vec![false; nx * nu];
+        let mut am = vec![false; nx_out * nx_in];
+        let mut bm = vec![false; nx_out * nu];
         for c in 0..NX_BODY {
             for r in 0..NX_BODY {
-                am[r + nx * c] = a_mask[r + NX_BODY * c];
+                am[r + nx_out * c] = a_mask[r + NX_BODY * c];
             }
         }
-        if self.lag.is_some() {
+        let lag = self.lag.filter(|_| kind.lag_in());
+        if lag.is_some() {
             for c in 0..6 {
                 for r in 0..NX_BODY {
-                    am[r + nx * (NX_BODY + c)] = b_tau_mask[r + NX_BODY * c];
+                    am[r + nx_out * (NX_BODY + c)] = b_tau_mask[r + NX_BODY * c];
                 }
-                am[(NX_BODY + c) + nx * (NX_BODY + c)] = true;
+                if kind.lag_out() {
+                    am[(NX_BODY + c) + nx_out * (NX_BODY + c)] = true;
+                }
             }
         }
-        let direct = self.lag.map_or(true, |l| l.beta < 1.0);
+        let direct = lag.map_or(true, |l| l.beta < 1.0);
         for c in 0..nu {
             for r in 0..NX_BODY {
-                bm[r + nx * c] = direct
+                bm[r + nx_out * c] = direct
                     && (0..6).any(|j| b_tau_mask[r + NX_BODY * j] && self.g[j + 6 * c] != 0.0);
             }
-            if self.lag.is_some() {
+            if lag.is_some() && kind.lag_out() {
                 for j in 0..6 {
-                    bm[(NX_BODY + j) + nx * c] = self.g[j + 6 * c] != 0.0;
+                    bm[(NX_BODY + j) + nx_out * c] = self.g[j + 6 * c] != 0.0;
                 }
             }
         }
