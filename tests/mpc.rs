@@ -669,6 +669,19 @@ fn bad_settings_are_rejected_with_the_field() {
         .err()
         .expect("no yaw weight");
     assert!(err.to_string().contains("weights.pose"), "{err}");
+    let mut s = settings();
+    s.thruster_lag_stages = 0;
+    let err = Mpc::new(&rig.vehicle, &rig.b, s)
+        .err()
+        .expect("no lag stage");
+    assert!(err.to_string().contains("actuator.lag_stages"), "{err}");
+    assert!(err.to_string().contains("[1, 200]"), "{err}");
+    let mut s = settings();
+    s.integrator_stages = 0;
+    let err = Mpc::new(&rig.vehicle, &rig.b, s)
+        .err()
+        .expect("no integrator stage");
+    assert!(err.to_string().contains("integrator_stages"), "{err}");
 }
 
 #[test]
@@ -817,4 +830,99 @@ fn the_leash_keeps_attitude_when_the_setpoint_is_far_away() {
         );
         worst.push((yaw, tilt, pos_err(&plant.x, &r[0])));
     }
+}
+
+/// Over the first `steps` stages, the largest position (m) and attitude (rad) distance between the
+/// last plan's predicted states and the plant run from the same state under the planned forces.
+fn plan_vs_plant(rig: &Rig, mpc: &Mpc, plant: &Plant, steps: usize) -> (f64, f64) {
+    let dt = mpc.settings().dt_s;
+    let nu = 8;
+    // the prediction model has no current: its external wrench is the disturbance estimate
+    let env = Environment {
+        nu_c: Vector6::zeros(),
+        tau_ext: *mpc.disturbance_estimate(),
+    };
+    let mut truth = Plant {
+        vehicle: plant.vehicle,
+        b: rig.b,
+        lag_s: plant.lag_s,
+        x: plant.x,
+        delivered: plant.delivered,
+    };
+    let (plan_x, plan_u) = (mpc.predicted_states(), mpc.predicted_inputs());
+    let (mut pos, mut att): (f64, f64) = (0.0, 0.0);
+    for k in 0..steps {
+        let u = Vector8::from_column_slice(&plan_u[k * nu..(k + 1) * nu]);
+        truth.step(&u, &env, dt);
+        let p = &plan_x[k + 1];
+        pos = pos.max(
+            (model::eta(&truth.x) - model::eta(p))
+                .fixed_rows::<3>(0)
+                .norm(),
+        );
+        for i in 9..12 {
+            att = att.max(model::wrap_pi(truth.x[i] - p[i]).abs());
+        }
+    }
+    (pos, att)
+}
+
+#[test]
+fn lag_truncated_prediction_matches_the_lagging_plant_over_the_lag_stages() {
+    // The QP carries the thrusters' lag only over the first L stages (instantaneous thrust after).
+    // Over those stages the plan, made in a transient where the lag matters (a 1.2 m, 17° step,
+    // thrust still building up), must predict what the lagging plant does under the planned
+    // forces about as well as the full model (lag over the whole horizon, RK4 throughout) does.
+    // The truncation alone (RK4 throughout) may add at most the full model's error again plus
+    // 1 mm; with Euler beyond `integrator_stages` as well (the shipped settings), the error
+    // must stay below 1 cm and 3° over the 0.4 s of a ~0.5 m/s move (the attitude part is the
+    // linearisation error of one real-time iteration along the shifted nominal, the same for all
+    // three models).
+    let rig = rig();
+    let limits = rig.curves.limits(16.0);
+    let base = settings();
+    let n = base.horizon;
+    let l = base.thruster_lag_stages;
+    assert!(
+        l < n,
+        "the shipped settings truncate the lag ({l} of {n} stages)"
+    );
+    let r = hold(n, 1.0, 0.5, 0.5, 0.3);
+    let mut errors = Vec::new();
+    for (lag_stages, integrator_stages) in [(l, base.integrator_stages), (l, n), (n, n)] {
+        let mut s = base.clone();
+        s.thruster_lag_stages = lag_stages;
+        s.integrator_stages = integrator_stages;
+        let dt = s.dt_s;
+        let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
+        let mut plant = Plant::new(
+            &rig.vehicle,
+            rig.b,
+            mpc.settings().thruster_lag_s,
+            State::zeros(),
+        );
+        let mut u = Vector8::zeros();
+        for _ in 0..8 {
+            let o = mpc.step(&plant.x, &r, &limits, &u);
+            u = o.output().and_then(|o| o.forces_n).expect("fresh");
+            plant.step(&u, &Environment::default(), dt);
+        }
+        let o = mpc.step(&plant.x, &r, &limits, &u);
+        assert!(matches!(o.command, MpcCommand::Fresh(_)));
+        errors.push(plan_vs_plant(&rig, &mpc, &plant, l));
+    }
+    let (shipped, truncated, full) = (errors[0], errors[1], errors[2]);
+    println!("plan vs plant over {l} stages: shipped {shipped:?}, lag truncated {truncated:?}, full {full:?}");
+    assert!(
+        shipped.0 < 0.01 && shipped.1 < 3_f64.to_radians(),
+        "{shipped:?}"
+    );
+    assert!(
+        truncated.0 <= 1.5 * full.0 + 1e-3,
+        "{truncated:?} vs {full:?}"
+    );
+    assert!(
+        truncated.1 <= 1.5 * full.1 + 1e-3,
+        "{truncated:?} vs {full:?}"
+    );
 }

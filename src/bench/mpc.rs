@@ -75,6 +75,10 @@ pub struct TimingResult {
     pub p99_ms: f64,
     pub max_ms: f64,
     pub iterations_median: f64,
+    /// The most interior-point iterations of one solve (the long solves behind the p99).
+    pub iterations_max: f64,
+    /// Cycles without a fresh solution (late or not converged: shifted or fallback).
+    pub not_fresh: u64,
 }
 
 /// `{"results": [...]}` as printed by `rovctl bench mpc --json`.
@@ -294,6 +298,8 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
             p99_ms: percentile(&mut times_ms, 99.0),
             max_ms: times_ms.iter().copied().fold(0.0, f64::max),
             iterations_median: percentile(&mut iterations, 50.0),
+            iterations_max: iterations.iter().copied().fold(0.0, f64::max),
+            not_fresh: stats.cycles - stats.fresh,
         });
     }
     Ok(results)
@@ -303,10 +309,16 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
 /// `<path>.solution.json` beside it: `{"x", "obj_val", "status"}` plus the duals `"z"` and slacks
 /// `"s"` for KKT checks.
 pub fn export_qp(path: &Path) -> anyhow::Result<()> {
-    let mut s = setup(None, None, None, 16.0)?;
-    // the export is about the problem, not the clock: a loaded machine must not make it a late solve
-    s.settings.time_budget_s = 1.0;
+    let s = setup(None, None, None, 16.0)?;
     let mut lp = Loop::new(s.settings, &s.vehicle, &s.b_thr, s.limits)?;
+    // The export is about the problem, not the clock: the real-time guards (time budget, iteration
+    // cap) are lifted to their largest valid values for every cycle of this run, so a loaded
+    // machine can neither make a solve late nor stop one early, and the exported cycle (and the
+    // state that leads to it) is the same on every run.
+    anyhow::ensure!(
+        lp.mpc.set_guards(EXPORT_MAX_ITER, EXPORT_TIME_BUDGET_S),
+        "could not lift the MPC's real-time guards for the export"
+    );
     // a few cycles into the start-up transient, where thrust limits are active
     for _ in 0..10 {
         lp.cycle();
@@ -330,6 +342,10 @@ pub fn export_qp(path: &Path) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", sol_path.display()))?;
     Ok(())
 }
+
+/// Real-time guards during `export_qp`: the largest values `MpcSettings::validate` accepts.
+const EXPORT_MAX_ITER: u32 = 1000;
+const EXPORT_TIME_BUDGET_S: f64 = 1.0;
 
 /// `<path>.solution.json`.
 pub fn solution_path(path: &Path) -> PathBuf {

@@ -18,7 +18,17 @@
 //!    nominal trajectory. With a thruster lag configured (default 0.15 s) the stage state also
 //!    carries the delivered wrench w, a first-order lag of the commanded one (module `stage`);
 //!    ŵ now is the lag model run on the forces applied, so the prediction starts from the thrust
-//!    the propellers actually give.
+//!    the propellers actually give. Two approximations keep the QP small (both configurable, both
+//!    checked in the closed-loop bench and in tests/mpc.rs):
+//!    - the lag state is carried only over the first L = `thruster_lag_stages` stages (default 8,
+//!      0.4 s ≈ 2.7 time constants, by which the delivered thrust has followed a step to 93 %);
+//!      beyond, thrust is taken as instantaneous (module `stage`). The lag matters for the first
+//!      steps (unmodelled it makes the MPC chatter at the sampling rate); the far plan is
+//!      re-planned every cycle. With L = 6 the controller limit-cycles at ~0.3 m against the
+//!      Wu 2018 plant; 7 and 8 settle (tests/mpc.rs checks the shipped value);
+//!    - stages k ≥ `integrator_stages` (default 4) are linearised with explicit Euler instead of
+//!      RK4: cheaper Jacobians. Euler over the whole horizon limit-cycles against the Wu 2018
+//!      plant; RK4 over the first 2 or more stages settles.
 //! 3. **One QP** (module `qp`) with the thruster forces (or the wrench) as inputs, solved once by
 //!    clarabel on a problem whose sparsity was fixed at start-up. Yaw references are unwrapped
 //!    onto the nominal yaw (within π of it), so the cost never asks for the long way round.
@@ -721,8 +731,8 @@ impl Mpc {
             let tau = self.stage.acting_wrench_of(kind, &self.w_bar[k], &cmd);
             let x = self.x_bar[k];
             let method = self.settings.integrator_at(k);
-            let (a, b_tau) = self.vehicle.discrete_jacobians(&x, &tau, &env, dt, method);
-            let next = self.vehicle.step(&x, &tau, &env, dt, method);
+            // one pass: x̄⁺ and its Jacobians share the integrator's stage evaluations
+            let (next, a, b_tau) = self.vehicle.step_with_jacobians(&x, &tau, &env, dt, method);
             self.stage.compose(
                 kind,
                 &a,
@@ -732,11 +742,8 @@ impl Mpc {
             );
             // c = x̄⁺ − A x̄ − B^τ τ̄ (the lag rows are linear: no residual)
             let c = next - a * x - b_tau * tau;
-            finite &= a
-                .iter()
-                .chain(b_tau.iter())
-                .chain(c.iter())
-                .all(|v| v.is_finite());
+            // a NaN or ±∞ anywhere makes the sum non-finite (one pass, no branches per entry)
+            finite &= (a.sum() + b_tau.sum() + c.sum()).is_finite();
             self.c_k[k * nx..k * nx + NX_BODY].copy_from_slice(c.as_slice());
             self.x_bar[k + 1] = next;
             // beyond the lag stages w̄ is not a state; it tracks the command (instantaneous thrust)

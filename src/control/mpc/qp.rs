@@ -1,12 +1,14 @@
 //! The linear-time-varying MPC quadratic program in clarabel's standard form
 //!
 //! ```text
-//! minimise ½ zᵀ P z + qᵀ z   subject to   A z + s = b,   s ∈ {0}^(12N) × R₊^m
+//! minimise ½ zᵀ P z + qᵀ z   subject to   A z + s = b,   s ∈ {0}^(Σ nx_k) × R₊^m
 //! ```
 //!
 //! in the sparse ("multiple shooting") form: the decision vector z stacks, stage by stage,
 //! z = [u₀ x₁ u₁ x₂ … u_{N−1} x_N], inputs u_k ∈ R^nu (nu = 8 thruster forces or 6 wrench
-//! components) and states x_k ∈ R¹² (x₀ = x̂ is data, not a variable). Rows of A, in cone order:
+//! components) and stage states x_k ∈ R^{nx_k} (12, or 18 while x_k carries the thruster-lag state;
+//! the size may change along the horizon, `QpShape::nx`; x₀ = x̂ is data, not a variable). Rows of
+//! A, in cone order:
 //!
 //! ```text
 //! dynamics   x_{k+1} − A_k x_k − B_k u_k = c_k          (zero cone; k = 0 moves A₀ x̂ into b)
@@ -198,6 +200,9 @@ pub struct QpData {
     b_entries: Vec<Vec<(usize, usize)>>,
     a_slots: Vec<Vec<usize>>,
     b_slots: Vec<Vec<usize>>,
+    /// Per stage: column-major indices outside the patterns of A_k / B_k (checked for misses).
+    a_off: Vec<Vec<usize>>,
+    b_off: Vec<Vec<usize>>,
     /// Index of u_k in z (k = 0..N−1), of x_k (k = 1..=N; `x_off[0]` unused), first dynamics row
     /// of stage k (k = 0..=N, the last one is the number of equality rows).
     u_off: Vec<usize>,
@@ -349,6 +354,8 @@ impl QpData {
             }
         }
         let p = pb.finish();
+        let a_off_all: Vec<Vec<usize>> = shape.a_mask.iter().map(|m| off_pattern(m)).collect();
+        let b_off_all: Vec<Vec<usize>> = shape.b_mask.iter().map(|m| off_pattern(m)).collect();
 
         let cones = vec![
             SupportedConeT::ZeroConeT(n_eq),
@@ -368,6 +375,8 @@ impl QpData {
             b_entries,
             a_slots,
             b_slots,
+            a_off: a_off_all,
+            b_off: b_off_all,
             u_off,
             x_off,
             eq_off,
@@ -404,16 +413,22 @@ impl QpData {
                 self.b[row0 + r] = v;
             }
         } else {
+            let mut scale = 0.0_f64;
             for (&(r, c), &slot) in self.a_entries[k].iter().zip(&self.a_slots[k]) {
-                self.a.nzval[slot] = -a_k[r + rows * c];
+                let v = a_k[r + rows * c];
+                scale = scale.max(v.abs());
+                self.a.nzval[slot] = -v;
             }
-            misses += count_misses(a_k, &self.shape.a_mask[k]);
+            misses += count_misses(a_k, &self.a_off[k], scale);
             self.b[row0..row0 + rows].copy_from_slice(&c_k[..rows]);
         }
+        let mut scale = 0.0_f64;
         for (&(r, c), &slot) in self.b_entries[k].iter().zip(&self.b_slots[k]) {
-            self.a.nzval[slot] = -b_k[r + rows * c];
+            let v = b_k[r + rows * c];
+            scale = scale.max(v.abs());
+            self.a.nzval[slot] = -v;
         }
-        misses + count_misses(b_k, &self.shape.b_mask[k])
+        misses + count_misses(b_k, &self.b_off[k], scale)
     }
 
     /// Box limits `lo ≤ u_k ≤ hi`, rate limit |u_k − u_{k−1}| ≤ `du` and u₋₁ = `u_prev`.
@@ -512,14 +527,16 @@ impl QpData {
     }
 }
 
-/// Entries of a column-major block outside its structural mask that are not negligible.
-fn count_misses(block: &[f64], mask: &[bool]) -> usize {
-    let scale = 1e-12 * (1.0 + block.iter().fold(0.0_f64, |m, v| m.max(v.abs())));
-    block
-        .iter()
-        .zip(mask)
-        .filter(|(v, m)| !**m && v.abs() > scale)
-        .count()
+/// Entries of a block at the indices outside its structural pattern (`off`) that are not
+/// negligible next to `scale` (the largest entry in the pattern).
+fn count_misses(block: &[f64], off: &[usize], scale: f64) -> usize {
+    let tol = 1e-12 * (1.0 + scale);
+    off.iter().filter(|&&i| block[i].abs() > tol).count()
+}
+
+/// Column-major indices of the entries outside a structural mask.
+fn off_pattern(mask: &[bool]) -> Vec<usize> {
+    (0..mask.len()).filter(|&i| !mask[i]).collect()
 }
 
 /// Clarabel settings for the real-time problem: presolve off (data updates need the original

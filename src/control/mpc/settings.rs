@@ -133,7 +133,7 @@ impl Default for MpcSettings {
             horizon: 20,
             dt_s: 0.05,
             integrator: Integrator::Rk4,
-            integrator_stages: 200,
+            integrator_stages: 4,
             variant: Variant::Thrusters,
             thruster_lag_s: 0.15,
             thruster_lag_stages: 8,

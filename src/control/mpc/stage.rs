@@ -24,6 +24,21 @@
 //! Without the lag (T = 0) the stage state is x alone: Ã = A, B̃ = B^τ G. Ignoring a lag of a few
 //! control periods makes an MPC tuned for instantaneous thrust oscillate at the sampling rate; with
 //! it in the model the plan respects how fast the thrust can follow.
+//!
+//! **Truncated lag.** The 6 lag states cost ~40 % of the cycle when carried over the whole horizon,
+//! yet only the first few steps of the plan need them: the far plan is re-planned every cycle and
+//! after ~3 time constants the delivered thrust has all but followed the command. So the stage
+//! state carries w only for k ≤ L (`MpcSettings::thruster_lag_stages`):
+//!
+//! ```text
+//! k < L   [x; w] → [x; w]   as above                                 (StageKind::Lag)
+//! k = L   [x; w] → x        x_{L+1} = F(x_L, w̄_L), the lag row dropped (StageKind::LagToBody)
+//! k > L   x → x             x_{k+1} = F(x_k, G u_k): instantaneous   (StageKind::Body)
+//! ```
+//!
+//! With β = 1 the input u_L of the junction stage drives only the dropped w_{L+1}: it has no
+//! effect on the prediction and the QP sets it to its holding value (it is never applied unless
+//! the solution is shifted L cycles). L ≥ N is the full model, terminal state included.
 
 use nalgebra::Vector6;
 
