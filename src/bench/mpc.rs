@@ -19,12 +19,27 @@
 //!   one stage's inputs to the next and widens the factorisation's fronts from ~12 to ~20);
 //! - tolerance 1e-5 instead of 1e-6, `max_step_fraction` 0.995: ~3 instead of ~5 iterations, u₀
 //!   within 0.06 N (mean) of a 1e-10 re-solve;
-//! - Euler instead of RK4 saves ~20 % without the lag model (nothing with it) and is less robust to
-//!   model mismatch (see `config/mpc.toml`); dense condensing was not pursued (measured 5× slower in
-//!   the crate notes);
-//! - the thrusters' lag in the model (6 more states per stage) costs ~40 %, and is not optional:
-//!   against a plant whose thrust lags by 0.15 s an MPC without it chatters at the sampling rate
-//!   (tests/mpc.rs); taking the within-step mean of the lag as its start value saves 16 % of that.
+//! - dense condensing was not pursued (measured 5× slower in the crate notes);
+//! - the thrusters' lag in the model (6 more states per stage) is not optional: against a plant
+//!   whose thrust lags by 0.15 s an MPC without it chatters at the sampling rate (tests/mpc.rs);
+//!   taking the within-step mean of the lag as its start value saves 16 % of its cost. Carrying the
+//!   lag state only over the first 8 stages (`thruster_lag_stages`, instantaneous thrust beyond)
+//!   and linearising stages ≥ 4 with Euler (`integrator_stages`), plus one `step_with_jacobians`
+//!   pass per stage and cheaper pattern checks: −26 % instructions per cycle at N = 20 (callgrind,
+//!   budget lifted: 16.1 M → 11.8 M; the factorisation 8.6 M → 6.4 M), about −20 % to −25 % wall
+//!   time in interleaved runs (1.9 → ~1.5 ms median). At N = 40 it also removes the long solves
+//!   (iterations max 13 → 7). The closed-loop bench is unchanged within ±3 % (both plants);
+//!   L = 6 already limit-cycles against the Wu 2018 plant.
+//!
+//! Not reached: issue #3's median ≤ 1 ms at N = 20. What remains is clarabel itself (factorisation
+//! ~55 %, triangular solves ~13 %, bookkeeping ~25 %, ~4 factorisations per cycle); even the
+//! smallest honest model (no lag, Euler) was 1.08 ms. Measured and not pursued: clarabel's AMD is
+//! the best ordering found (stage-wise orderings give 2-3× the fill), the `faer` direct solver
+//! and LTO gain < 5 %, looser tolerances save no time.
+//!
+//! Time the cycle with the budget in mind: under `valgrind` every solve is over the 10 ms budget
+//! and is stopped after its first iteration, so compare instruction counts with a settings file
+//! whose `deadline.time_budget_s` is lifted (e.g. 1.0).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -328,4 +328,51 @@ mod tests {
         assert_eq!(long.beta, 1.0);
         assert!((long.a - (-1.0_f64 / 3.0).exp()).abs() < 1e-15);
     }
+
+    /// The junction stage is the lag stage with the lag rows dropped; a stage beyond is the
+    /// instantaneous-thrust model (Ã = A, B̃ = B^τ G), whatever the lag.
+    #[test]
+    fn truncated_stages_are_the_full_stage_without_the_lag_rows() {
+        let nu = 2;
+        let g: Vec<f64> = (0..6 * nu).map(|i| 0.1 * i as f64 - 0.3).collect();
+        let model = StageModel::new(Lag::new(0.05, 0.05), &g, nu, 3);
+        let a = Matrix12::from_fn(|r, c| 1.0 + r as f64 + 0.01 * c as f64);
+        let b_tau = Matrix12x6::from_fn(|r, c| 0.5 - 0.1 * r as f64 + c as f64);
+        let (mut a_full, mut b_full) = (vec![0.0; 18 * 18], vec![0.0; 18 * nu]);
+        model.compose(StageKind::Lag, &a, &b_tau, &mut a_full, &mut b_full);
+        let (mut a_j, mut b_j) = (vec![0.0; 12 * 18], vec![0.0; 12 * nu]);
+        model.compose(StageKind::LagToBody, &a, &b_tau, &mut a_j, &mut b_j);
+        for c in 0..18 {
+            for r in 0..12 {
+                assert_eq!(a_j[r + 12 * c], a_full[r + 18 * c]);
+            }
+        }
+        for c in 0..nu {
+            for r in 0..12 {
+                assert_eq!(b_j[r + 12 * c], b_full[r + 18 * c]);
+            }
+        }
+        let (mut a_b, mut b_b) = (vec![0.0; 12 * 12], vec![0.0; 12 * nu]);
+        model.compose(StageKind::Body, &a, &b_tau, &mut a_b, &mut b_b);
+        assert_eq!(a_b.as_slice(), a.as_slice());
+        let gm = nalgebra::DMatrix::from_column_slice(6, nu, &g);
+        let bg = nalgebra::DMatrix::from_fn(12, 6, |r, c| b_tau[(r, c)]) * gm;
+        for (x, y) in b_b.iter().zip(bg.iter()) {
+            assert!((x - y).abs() < 1e-12);
+        }
+        assert_eq!(
+            (0..6).map(|k| model.nx_at(k)).collect::<Vec<_>>(),
+            vec![18, 18, 18, 18, 12, 12]
+        );
+        assert_eq!(
+            (0..5).map(|k| model.kind(k)).collect::<Vec<_>>(),
+            vec![
+                StageKind::Lag,
+                StageKind::Lag,
+                StageKind::Lag,
+                StageKind::LagToBody,
+                StageKind::Body
+            ]
+        );
+    }
 }
