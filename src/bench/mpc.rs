@@ -27,8 +27,8 @@
 //!   and linearising stages ≥ 4 with Euler (`integrator_stages`), plus one `step_with_jacobians`
 //!   pass per stage and cheaper pattern checks: −26 % instructions per cycle at N = 20 (callgrind,
 //!   budget lifted: 16.1 M → 11.8 M; the factorisation 8.6 M → 6.4 M), about −20 % to −25 % wall
-//!   time in interleaved runs (1.9 → ~1.5 ms median). At N = 40 it also removes the long solves
-//!   (iterations max 13 → 7). The closed-loop bench is unchanged within ±3 % (both plants);
+//!   time in interleaved runs (1.9 → ~1.5 ms median). At N = 40: 32.0 M → 20.3 M instructions
+//!   (−37 %), and the long solves shrink (iterations max 13 → 7). The closed-loop bench is unchanged within ±3 % (both plants);
 //!   L = 6 already limit-cycles against the Wu 2018 plant.
 //!
 //! Not reached: issue #3's median ≤ 1 ms at N = 20. What remains is clarabel itself (factorisation
