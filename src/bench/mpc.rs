@@ -19,12 +19,27 @@
 //!   one stage's inputs to the next and widens the factorisation's fronts from ~12 to ~20);
 //! - tolerance 1e-5 instead of 1e-6, `max_step_fraction` 0.995: ~3 instead of ~5 iterations, u₀
 //!   within 0.06 N (mean) of a 1e-10 re-solve;
-//! - Euler instead of RK4 saves ~20 % without the lag model (nothing with it) and is less robust to
-//!   model mismatch (see `config/mpc.toml`); dense condensing was not pursued (measured 5× slower in
-//!   the crate notes);
-//! - the thrusters' lag in the model (6 more states per stage) costs ~40 %, and is not optional:
-//!   against a plant whose thrust lags by 0.15 s an MPC without it chatters at the sampling rate
-//!   (tests/mpc.rs); taking the within-step mean of the lag as its start value saves 16 % of that.
+//! - dense condensing was not pursued (measured 5× slower in the crate notes);
+//! - the thrusters' lag in the model (6 more states per stage) is not optional: against a plant
+//!   whose thrust lags by 0.15 s an MPC without it chatters at the sampling rate (tests/mpc.rs);
+//!   taking the within-step mean of the lag as its start value saves 16 % of its cost. Carrying the
+//!   lag state only over the first 8 stages (`thruster_lag_stages`, instantaneous thrust beyond)
+//!   and linearising stages ≥ 4 with Euler (`integrator_stages`), plus one `step_with_jacobians`
+//!   pass per stage and cheaper pattern checks: −26 % instructions per cycle at N = 20 (callgrind,
+//!   budget lifted: 16.1 M → 11.8 M; the factorisation 8.6 M → 6.4 M), about −20 % to −25 % wall
+//!   time in interleaved runs (1.9 → ~1.5 ms median). At N = 40: 32.0 M → 20.3 M instructions
+//!   (−37 %), and the long solves shrink (iterations max 13 → 7). The closed-loop bench is unchanged within ±3 % (both plants);
+//!   L = 6 already limit-cycles against the Wu 2018 plant.
+//!
+//! Not reached: issue #3's median ≤ 1 ms at N = 20. What remains is clarabel itself (factorisation
+//! ~55 %, triangular solves ~13 %, bookkeeping ~25 %, ~4 factorisations per cycle); even the
+//! smallest honest model (no lag, Euler) was 1.08 ms. Measured and not pursued: clarabel's AMD is
+//! the best ordering found (stage-wise orderings give 2-3× the fill), the `faer` direct solver
+//! and LTO gain < 5 %, looser tolerances save no time.
+//!
+//! Time the cycle with the budget in mind: under `valgrind` every solve is over the 10 ms budget
+//! and is stopped after its first iteration, so compare instruction counts with a settings file
+//! whose `deadline.time_budget_s` is lifted (e.g. 1.0).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -75,6 +90,10 @@ pub struct TimingResult {
     pub p99_ms: f64,
     pub max_ms: f64,
     pub iterations_median: f64,
+    /// The most interior-point iterations of one solve (the long solves behind the p99).
+    pub iterations_max: f64,
+    /// Cycles without a fresh solution (late or not converged: shifted or fallback).
+    pub not_fresh: u64,
 }
 
 /// `{"results": [...]}` as printed by `rovctl bench mpc --json`.
@@ -294,6 +313,8 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
             p99_ms: percentile(&mut times_ms, 99.0),
             max_ms: times_ms.iter().copied().fold(0.0, f64::max),
             iterations_median: percentile(&mut iterations, 50.0),
+            iterations_max: iterations.iter().copied().fold(0.0, f64::max),
+            not_fresh: stats.cycles - stats.fresh,
         });
     }
     Ok(results)
@@ -303,10 +324,16 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
 /// `<path>.solution.json` beside it: `{"x", "obj_val", "status"}` plus the duals `"z"` and slacks
 /// `"s"` for KKT checks.
 pub fn export_qp(path: &Path) -> anyhow::Result<()> {
-    let mut s = setup(None, None, None, 16.0)?;
-    // the export is about the problem, not the clock: a loaded machine must not make it a late solve
-    s.settings.time_budget_s = 1.0;
+    let s = setup(None, None, None, 16.0)?;
     let mut lp = Loop::new(s.settings, &s.vehicle, &s.b_thr, s.limits)?;
+    // The export is about the problem, not the clock: the real-time guards (time budget, iteration
+    // cap) are lifted to their largest valid values for every cycle of this run, so a loaded
+    // machine can neither make a solve late nor stop one early, and the exported cycle (and the
+    // state that leads to it) is the same on every run.
+    anyhow::ensure!(
+        lp.mpc.set_guards(EXPORT_MAX_ITER, EXPORT_TIME_BUDGET_S),
+        "could not lift the MPC's real-time guards for the export"
+    );
     // a few cycles into the start-up transient, where thrust limits are active
     for _ in 0..10 {
         lp.cycle();
@@ -330,6 +357,10 @@ pub fn export_qp(path: &Path) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", sol_path.display()))?;
     Ok(())
 }
+
+/// Real-time guards during `export_qp`: the largest values `MpcSettings::validate` accepts.
+const EXPORT_MAX_ITER: u32 = 1000;
+const EXPORT_TIME_BUDGET_S: f64 = 1.0;
 
 /// `<path>.solution.json`.
 pub fn solution_path(path: &Path) -> PathBuf {

@@ -24,6 +24,21 @@
 //! Without the lag (T = 0) the stage state is x alone: Ã = A, B̃ = B^τ G. Ignoring a lag of a few
 //! control periods makes an MPC tuned for instantaneous thrust oscillate at the sampling rate; with
 //! it in the model the plan respects how fast the thrust can follow.
+//!
+//! **Truncated lag.** The 6 lag states cost ~40 % of the cycle when carried over the whole horizon,
+//! yet only the first few steps of the plan need them: the far plan is re-planned every cycle and
+//! after ~3 time constants the delivered thrust has all but followed the command. So the stage
+//! state carries w only for k ≤ L (`MpcSettings::thruster_lag_stages`):
+//!
+//! ```text
+//! k < L   [x; w] → [x; w]   as above                                 (StageKind::Lag)
+//! k = L   [x; w] → x        x_{L+1} = F(x_L, w̄_L), the lag row dropped (StageKind::LagToBody)
+//! k > L   x → x             x_{k+1} = F(x_k, G u_k): instantaneous   (StageKind::Body)
+//! ```
+//!
+//! With β = 1 the input u_L of the junction stage drives only the dropped w_{L+1}: it has no
+//! effect on the prediction and the QP sets it to its holding value (it is never applied unless
+//! the solution is shifted L cycles). L ≥ N is the full model, terminal state included.
 
 use nalgebra::Vector6;
 
@@ -79,6 +94,27 @@ impl Lag {
     }
 }
 
+/// Which states a stage maps between: with the lag truncated after L stages (see the module doc),
+/// stages k < L map [x; w] → [x; w], stage L maps [x; w] → x, and stages beyond map x → x.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StageKind {
+    /// x̃ = [x; w] on both sides (the lag integrated).
+    Lag,
+    /// [x; w] → x: the stage acts with the delivered wrench, its successor drops it.
+    LagToBody,
+    /// x → x: the commanded wrench acts at once (no lag, or beyond the lag stages).
+    Body,
+}
+
+impl StageKind {
+    fn lag_in(self) -> bool {
+        matches!(self, Self::Lag | Self::LagToBody)
+    }
+    fn lag_out(self) -> bool {
+        matches!(self, Self::Lag)
+    }
+}
+
 /// Composes the QP's stage matrices from the vehicle's Jacobians.
 #[derive(Debug, Clone)]
 pub struct StageModel {
@@ -86,24 +122,45 @@ pub struct StageModel {
     /// G (6×nu, column-major): commanded wrench per unit input.
     g: Vec<f64>,
     pub nu: usize,
+    /// L: stage states x̃_k with k ≤ L carry w (≥ N: all of them). Unused without lag.
+    lag_stages: usize,
 }
 
 impl StageModel {
-    pub fn new(lag: Option<Lag>, g_col_major: &[f64], nu: usize) -> Self {
+    pub fn new(lag: Option<Lag>, g_col_major: &[f64], nu: usize, lag_stages: usize) -> Self {
         debug_assert_eq!(g_col_major.len(), 6 * nu);
         Self {
             lag,
             g: g_col_major.to_vec(),
             nu,
+            lag_stages,
         }
     }
 
-    /// Stage state size: 12, or 18 with the lag state.
+    /// Largest stage state size: 12, or 18 with the lag state.
     pub fn nx(&self) -> usize {
         if self.lag.is_some() {
             NX_BODY + 6
         } else {
             NX_BODY
+        }
+    }
+
+    /// Size of the stage state x̃_k (k = 0..=N).
+    pub fn nx_at(&self, k: usize) -> usize {
+        if self.lag.is_some() && k <= self.lag_stages {
+            NX_BODY + 6
+        } else {
+            NX_BODY
+        }
+    }
+
+    /// What stage k (x̃_k → x̃_{k+1}) maps between.
+    pub fn kind(&self, k: usize) -> StageKind {
+        match (self.lag.is_some(), k.cmp(&self.lag_stages)) {
+            (false, _) | (true, std::cmp::Ordering::Greater) => StageKind::Body,
+            (true, std::cmp::Ordering::Equal) => StageKind::LagToBody,
+            (true, std::cmp::Ordering::Less) => StageKind::Lag,
         }
     }
 
@@ -126,26 +183,49 @@ impl StageModel {
         }
     }
 
-    /// Writes Ã (nx×nx) and B̃ (nx×nu), column-major, from A (12×12) and B^τ (12×6).
-    pub fn compose(&self, a: &Matrix12, b_tau: &Matrix12x6, a_out: &mut [f64], b_out: &mut [f64]) {
-        let nx = self.nx();
+    /// The wrench acting over stage `kind` (the lag's mean while the stage carries w).
+    pub fn acting_wrench_of(
+        &self,
+        kind: StageKind,
+        w: &Vector6<f64>,
+        cmd: &Vector6<f64>,
+    ) -> Vector6<f64> {
+        if kind.lag_in() {
+            self.acting_wrench(w, cmd)
+        } else {
+            *cmd
+        }
+    }
+
+    /// Writes Ã (nx_out×nx_in) and B̃ (nx_out×nu), column-major with leading dimension nx_out,
+    /// from A (12×12) and B^τ (12×6), for a stage of `kind`.
+    pub fn compose(
+        &self,
+        kind: StageKind,
+        a: &Matrix12,
+        b_tau: &Matrix12x6,
+        a_out: &mut [f64],
+        b_out: &mut [f64],
+    ) {
+        let (nx_in, nx_out) = self.sizes(kind);
         let nu = self.nu;
-        a_out.fill(0.0);
+        debug_assert!(a_out.len() >= nx_out * nx_in && b_out.len() >= nx_out * nu);
+        a_out[..nx_out * nx_in].fill(0.0);
         for c in 0..NX_BODY {
             for r in 0..NX_BODY {
-                a_out[r + nx * c] = a[(r, c)];
+                a_out[r + nx_out * c] = a[(r, c)];
             }
         }
-        let (gain_u, lag) = match &self.lag {
-            Some(l) => (1.0 - l.beta, Some(*l)),
-            None => (1.0, None),
-        };
+        let lag = self.lag.filter(|_| kind.lag_in());
+        let gain_u = lag.map_or(1.0, |l| 1.0 - l.beta);
         if let Some(l) = lag {
             for c in 0..6 {
                 for r in 0..NX_BODY {
-                    a_out[r + nx * (NX_BODY + c)] = l.beta * b_tau[(r, c)];
+                    a_out[r + nx_out * (NX_BODY + c)] = l.beta * b_tau[(r, c)];
                 }
-                a_out[(NX_BODY + c) + nx * (NX_BODY + c)] = l.a;
+                if kind.lag_out() {
+                    a_out[(NX_BODY + c) + nx_out * (NX_BODY + c)] = l.a;
+                }
             }
         }
         for c in 0..nu {
@@ -154,44 +234,62 @@ impl StageModel {
                 for j in 0..6 {
                     v += b_tau[(r, j)] * self.g[j + 6 * c];
                 }
-                b_out[r + nx * c] = gain_u * v;
+                b_out[r + nx_out * c] = gain_u * v;
             }
-            if let Some(l) = lag {
+            if let (Some(l), true) = (lag, kind.lag_out()) {
                 for j in 0..6 {
-                    b_out[(NX_BODY + j) + nx * c] = (1.0 - l.a) * self.g[j + 6 * c];
+                    b_out[(NX_BODY + j) + nx_out * c] = (1.0 - l.a) * self.g[j + 6 * c];
                 }
             }
         }
     }
 
-    /// Structural masks of Ã and B̃ from those of A and B^τ.
-    pub fn masks(&self, a_mask: &[bool], b_tau_mask: &[bool]) -> (Vec<bool>, Vec<bool>) {
-        let nx = self.nx();
+    /// (nx_in, nx_out) of a stage of `kind`.
+    pub fn sizes(&self, kind: StageKind) -> (usize, usize) {
+        let full = NX_BODY + 6;
+        match kind {
+            StageKind::Lag => (full, full),
+            StageKind::LagToBody => (full, NX_BODY),
+            StageKind::Body => (NX_BODY, NX_BODY),
+        }
+    }
+
+    /// Structural masks of Ã and B̃ (as laid out by `compose`) from those of A and B^τ.
+    pub fn masks(
+        &self,
+        kind: StageKind,
+        a_mask: &[bool],
+        b_tau_mask: &[bool],
+    ) -> (Vec<bool>, Vec<bool>) {
+        let (nx_in, nx_out) = self.sizes(kind);
         let nu = self.nu;
-        let mut am = vec![false; nx * nx];
-        let mut bm = vec![false; nx * nu];
+        let mut am = vec![false; nx_out * nx_in];
+        let mut bm = vec![false; nx_out * nu];
         for c in 0..NX_BODY {
             for r in 0..NX_BODY {
-                am[r + nx * c] = a_mask[r + NX_BODY * c];
+                am[r + nx_out * c] = a_mask[r + NX_BODY * c];
             }
         }
-        if self.lag.is_some() {
+        let lag = self.lag.filter(|_| kind.lag_in());
+        if lag.is_some() {
             for c in 0..6 {
                 for r in 0..NX_BODY {
-                    am[r + nx * (NX_BODY + c)] = b_tau_mask[r + NX_BODY * c];
+                    am[r + nx_out * (NX_BODY + c)] = b_tau_mask[r + NX_BODY * c];
                 }
-                am[(NX_BODY + c) + nx * (NX_BODY + c)] = true;
+                if kind.lag_out() {
+                    am[(NX_BODY + c) + nx_out * (NX_BODY + c)] = true;
+                }
             }
         }
-        let direct = self.lag.map_or(true, |l| l.beta < 1.0);
+        let direct = lag.map_or(true, |l| l.beta < 1.0);
         for c in 0..nu {
             for r in 0..NX_BODY {
-                bm[r + nx * c] = direct
+                bm[r + nx_out * c] = direct
                     && (0..6).any(|j| b_tau_mask[r + NX_BODY * j] && self.g[j + 6 * c] != 0.0);
             }
-            if self.lag.is_some() {
+            if lag.is_some() && kind.lag_out() {
                 for j in 0..6 {
-                    bm[(NX_BODY + j) + nx * c] = self.g[j + 6 * c] != 0.0;
+                    bm[(NX_BODY + j) + nx_out * c] = self.g[j + 6 * c] != 0.0;
                 }
             }
         }
@@ -229,5 +327,52 @@ mod tests {
         let long = Lag::new(0.15, dt).expect("lag");
         assert_eq!(long.beta, 1.0);
         assert!((long.a - (-1.0_f64 / 3.0).exp()).abs() < 1e-15);
+    }
+
+    /// The junction stage is the lag stage with the lag rows dropped; a stage beyond is the
+    /// instantaneous-thrust model (Ã = A, B̃ = B^τ G), whatever the lag.
+    #[test]
+    fn truncated_stages_are_the_full_stage_without_the_lag_rows() {
+        let nu = 2;
+        let g: Vec<f64> = (0..6 * nu).map(|i| 0.1 * i as f64 - 0.3).collect();
+        let model = StageModel::new(Lag::new(0.05, 0.05), &g, nu, 3);
+        let a = Matrix12::from_fn(|r, c| 1.0 + r as f64 + 0.01 * c as f64);
+        let b_tau = Matrix12x6::from_fn(|r, c| 0.5 - 0.1 * r as f64 + c as f64);
+        let (mut a_full, mut b_full) = (vec![0.0; 18 * 18], vec![0.0; 18 * nu]);
+        model.compose(StageKind::Lag, &a, &b_tau, &mut a_full, &mut b_full);
+        let (mut a_j, mut b_j) = (vec![0.0; 12 * 18], vec![0.0; 12 * nu]);
+        model.compose(StageKind::LagToBody, &a, &b_tau, &mut a_j, &mut b_j);
+        for c in 0..18 {
+            for r in 0..12 {
+                assert_eq!(a_j[r + 12 * c], a_full[r + 18 * c]);
+            }
+        }
+        for c in 0..nu {
+            for r in 0..12 {
+                assert_eq!(b_j[r + 12 * c], b_full[r + 18 * c]);
+            }
+        }
+        let (mut a_b, mut b_b) = (vec![0.0; 12 * 12], vec![0.0; 12 * nu]);
+        model.compose(StageKind::Body, &a, &b_tau, &mut a_b, &mut b_b);
+        assert_eq!(a_b.as_slice(), a.as_slice());
+        let gm = nalgebra::DMatrix::from_column_slice(6, nu, &g);
+        let bg = nalgebra::DMatrix::from_fn(12, 6, |r, c| b_tau[(r, c)]) * gm;
+        for (x, y) in b_b.iter().zip(bg.iter()) {
+            assert!((x - y).abs() < 1e-12);
+        }
+        assert_eq!(
+            (0..6).map(|k| model.nx_at(k)).collect::<Vec<_>>(),
+            vec![18, 18, 18, 18, 12, 12]
+        );
+        assert_eq!(
+            (0..5).map(|k| model.kind(k)).collect::<Vec<_>>(),
+            vec![
+                StageKind::Lag,
+                StageKind::Lag,
+                StageKind::Lag,
+                StageKind::LagToBody,
+                StageKind::Body
+            ]
+        );
     }
 }
