@@ -398,7 +398,7 @@ fn qp_solution_satisfies_its_constraints_and_kkt() {
             );
         }
     }
-    // Once the plan has settled, the nominal trajectory (the shifted plan rolled out through the
+    // Once the plan has settled (30 s more), the nominal trajectory (the shifted plan rolled out through the
     // nonlinear model) and the QP's plan coincide, so the QP's x₁ must match the nonlinear model
     // under u₀ and d̂ to solver accuracy: this checks A_k, B_k and the affine residuals c_k.
     let run = closed_loop(
@@ -408,7 +408,7 @@ fn qp_solution_satisfies_its_constraints_and_kkt() {
         &r,
         &limits,
         &Environment::default(),
-        300,
+        600,
     );
     assert!(matches!(
         run.outcomes.last().map(|o| o.command),
