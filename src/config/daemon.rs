@@ -174,7 +174,7 @@ impl Default for RawFailsafe {
             operator_timeout_s: 5.0,
             operator_lost_action: OperatorLostAction::Hold,
             operator_lost_hold_s: 30.0,
-            max_tilt_deg: 60.0,
+            max_tilt_deg: 45.0,
             max_tilt_s: 1.0,
         }
     }

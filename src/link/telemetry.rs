@@ -492,8 +492,10 @@ pub fn decode(msg: &MavMessage, limits: &Plausibility) -> Option<Result<Measurem
             let c = Check {
                 message: "SYS_STATUS",
             };
+            // UINT16_MAX is MAVLink's "not sent"; 0 mV is what an autopilot without a power module
+            // reports. Both are unknown, not an error: rejecting the message would also drop its leak flag.
             let voltage_v = match d.voltage_battery {
-                u16::MAX => None,
+                u16::MAX | 0 => None,
                 mv => Some(c.range(
                     "voltage_battery",
                     f64::from(mv) / 1000.0,
@@ -762,6 +764,20 @@ mod tests {
             (p.voltage_v, p.current_a, p.remaining_pct),
             (None, None, None)
         );
+        assert!(p.leak);
+    }
+
+    #[test]
+    fn sys_status_without_a_power_module_keeps_its_leak_flag() {
+        let mut d = SYS_STATUS_DATA::DEFAULT;
+        d.voltage_battery = 0; // no power module
+        let leak = MavSysStatusSensor::from_bits_retain(LEAK_SENSOR_BIT);
+        d.onboard_control_sensors_present = leak;
+        d.onboard_control_sensors_health = MavSysStatusSensor::empty();
+        let Some(Ok(Measurement::Power(p))) = decode(&MavMessage::SYS_STATUS(d), &lim()) else {
+            panic!("a 0 mV SYS_STATUS must still decode")
+        };
+        assert_eq!(p.voltage_v, None);
         assert!(p.leak);
     }
 

@@ -48,9 +48,12 @@ except ImportError:  # pragma: no cover
 B_RTOL = 1e-12
 PINV_RTOL = 1e-9
 # J(f) - (dual lower bound) for the constrained result, relative to the size of the terms the bound sums
-# (its round-off is ~1e-15 of that). lambda |f|^2 / 2 is ~1e-7 for the forces here, so a wrong choice in
-# B's null space shows far above this.
-GAP_RTOL = 1e-11
+# (its round-off is ~1e-15 of that). lambda |f|^2 / 2 is ~5e-6 for the forces here (~1e-9 of the terms),
+# so a wrong choice in B's null space shows far above this. Not 1e-11: for a wrench within reach rovctl
+# returns the exact least-norm forces (the lambda -> 0 limit: B f = tau, then min |f|), whose J exceeds the
+# lambda-regularised optimum by up to ~3e-11 of the terms when a force sits at its limit (the optimum
+# trades an O(lambda) wrench error for a smaller |f|).
+GAP_RTOL = 1e-10
 # Force error against the SVD Tikhonov solution when the box is inactive, in units of the forward-error
 # bound eps cond(H) |f| of any solve through H = B^T Q B + lambda I (cond(H) ~ 4e9 at lambda = 1e-9: the
 # two null-space directions of B are weighted by lambda alone). Typically ~5e-6 N; the T200 tables
