@@ -375,6 +375,21 @@ impl Check {
         self.range(field, f64::from(value), -bound, bound)
     }
 
+    /// `current_battery` of SYS_STATUS and BATTERY_STATUS: cA, −1 = not measured.
+    fn current_battery(&self, ca: i16, limits: &Plausibility) -> Result<Option<f64>, Rejected> {
+        if ca == -1 {
+            return Ok(None);
+        }
+        let a = f64::from(ca) / 100.0;
+        self.range(
+            "current_battery",
+            a,
+            -limits.max_current_a,
+            limits.max_current_a,
+        )
+        .map(Some)
+    }
+
     fn reject(&self, field: &'static str, value: f64, reason: RejectReason) -> Rejected {
         Rejected {
             message: self.message,
@@ -503,15 +518,7 @@ pub fn decode(msg: &MavMessage, limits: &Plausibility) -> Option<Result<Measurem
                     limits.max_voltage_v,
                 )?),
             };
-            let current_a = match d.current_battery {
-                -1 => None,
-                ca => Some(c.range(
-                    "current_battery",
-                    f64::from(ca) / 100.0,
-                    -limits.max_current_a,
-                    limits.max_current_a,
-                )?),
-            };
+            let current_a = c.current_battery(d.current_battery, limits)?;
             let leak_bit = MavSysStatusSensor::from_bits_retain(LEAK_SENSOR_BIT);
             let leak = d.onboard_control_sensors_present.contains(leak_bit)
                 && !d.onboard_control_sensors_health.contains(leak_bit);
@@ -631,15 +638,7 @@ fn battery(d: &BATTERY_STATUS_DATA, limits: &Plausibility) -> Result<Measurement
             limits.max_voltage_v,
         )?)
     };
-    let current_a = match d.current_battery {
-        -1 => None,
-        ca => Some(c.range(
-            "current_battery",
-            f64::from(ca) / 100.0,
-            -limits.max_current_a,
-            limits.max_current_a,
-        )?),
-    };
+    let current_a = c.current_battery(d.current_battery, limits)?;
     Ok(Measurement::Battery(Battery {
         id: d.id,
         voltage_v,
