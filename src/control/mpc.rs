@@ -341,6 +341,8 @@ impl Mpc {
             }
             data.set_stage(k, &a_k, &b_k, &c_k, &x0_h);
         }
+        // Bounds of a T200's magnitude, for the equilibration's scaling only: `set_limits` replaces
+        // them every cycle with the curves' limits at the measured voltage.
         let (lo, hi): (Vec<f64>, Vec<f64>) = match settings.variant {
             settings::Variant::Thrusters => (vec![-40.0; nu], vec![50.0; nu]),
             settings::Variant::Wrench => (
