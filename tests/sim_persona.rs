@@ -620,3 +620,80 @@ fn gcs_failsafe_disarms_after_the_gcs_falls_silent() {
     s.run_for(0.2);
     assert!(!s.persona().armed(), "FS_GCS_ENABLE 2, FS_GCS_TIMEOUT 5 s");
 }
+
+/// ArduPilot calibrates each barometer's ground pressure at boot and keeps it in BARO1/2_GND_PRESS,
+/// flagged internal: readable by name, absent from a full list (measured on SITL: BARO1_GND_PRESS
+/// 102104.7, BARO2_GND_PRESS 102968.1, BARO_PRIMARY 0; ../shared/reference/ardusub-sitl.md). Its depth
+/// (GLOBAL_POSITION_INT, VFR_HUD, LOCAL_POSITION_NED z) is relative to that boot, scaled by BARO_SPEC_GRAV.
+#[test]
+fn baro_ground_pressure_is_calibrated_at_boot_and_read_by_name_only() {
+    let rho_g = 1000.0 * 9.80665; // sim.toml: fresh water, ArduSub's BARO_SPEC_GRAV default 1.0
+    let read = |s: &mut Sim, name: &str| {
+        s.handle(
+            &GCS,
+            &MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                param_index: -1,
+                target_system: 1,
+                target_component: 1,
+                param_id: name.into(),
+            }),
+        );
+        param_values(&drain(s)).first().map(|p| p.param_value)
+    };
+    let mut s = sim_with(|c| c.start.depth_m = 10.0);
+    drain(&mut s);
+    // Booted at 10 m: the depth sensor's ground pressure is the water's there, the enclosure's is air.
+    let p10 = 101_325.0 + rho_g * 10.0;
+    assert!((f64::from(read(&mut s, "BARO2_GND_PRESS").unwrap()) - p10).abs() < 1.0);
+    assert!((f64::from(read(&mut s, "BARO1_GND_PRESS").unwrap()) - 101_325.0).abs() < 1.0);
+    assert_eq!(read(&mut s, "BARO_SPEC_GRAV"), Some(1.0));
+    assert_eq!(read(&mut s, "BARO_PRIMARY"), Some(0.0));
+    s.handle(
+        &GCS,
+        &MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        }),
+    );
+    let all = param_values(&drain(&mut s));
+    assert!(all
+        .iter()
+        .all(|p| !p.param_id.to_str().unwrap().ends_with("_GND_PRESS")));
+    assert!(all
+        .iter()
+        .any(|p| p.param_id.to_str().unwrap() == "BARO_SPEC_GRAV"));
+    assert!(all.iter().all(|p| p.param_count as usize == all.len()));
+    // Its own depth is relative to where it booted: about 0 m at 10 m.
+    s.run_for(1.0);
+    let depth = drain(&mut s).into_iter().find_map(|(_, m)| match m {
+        MavMessage::GLOBAL_POSITION_INT(d) => Some(-f64::from(d.relative_alt) / 1000.0),
+        _ => None,
+    });
+    assert!(depth.unwrap().abs() < 0.2, "{depth:?}");
+
+    // A start value stands for an autopilot that booted at the surface before: kept at the first boot,
+    // and its depth is then the true one.
+    let mut s = sim_with(|c| {
+        c.start.depth_m = 10.0;
+        c.persona.params.insert("BARO2_GND_PRESS".into(), 101_325.0);
+    });
+    drain(&mut s);
+    assert_eq!(read(&mut s, "BARO2_GND_PRESS"), Some(101_325.0));
+    s.run_for(1.0);
+    let depth = drain(&mut s).into_iter().find_map(|(_, m)| match m {
+        MavMessage::VFR_HUD(d) => Some(-f64::from(d.alt)),
+        _ => None,
+    });
+    assert!((depth.unwrap() - 10.0).abs() < 0.3, "{depth:?}");
+    // A reboot calibrates again where the vehicle is now (the start value is not re-applied).
+    let depth_now = s.plant().depth_m();
+    assert_eq!(reboot(&mut s), Some(MavResult::MAV_RESULT_ACCEPTED));
+    s.run_for(8.0);
+    drain(&mut s);
+    let gnd = f64::from(read(&mut s, "BARO2_GND_PRESS").unwrap());
+    let expected = 101_325.0 + rho_g * s.plant().depth_m();
+    assert!(
+        (gnd - expected).abs() < rho_g * 0.5,
+        "{gnd} vs {expected} (was at {depth_now} m)"
+    );
+}

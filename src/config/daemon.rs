@@ -60,6 +60,7 @@ pub struct RawDaemonFile {
     pub pilot: RawPilot,
     pub status: RawStatus,
     pub estimate: EstimatorSettings,
+    pub surface: RawSurface,
     pub state: RawState,
     pub telemetry: RawTelemetry,
 }
@@ -262,6 +263,35 @@ impl Default for RawStatus {
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+pub struct RawSurface {
+    pub agree_min_m: f64,
+    pub agree_fraction: f64,
+    pub autopilot_depth_wait_s: f64,
+    pub saved_max_age_h: f64,
+}
+
+impl Default for RawSurface {
+    fn default() -> Self {
+        Self {
+            agree_min_m: 0.3,
+            agree_fraction: 0.05,
+            autopilot_depth_wait_s: 2.0,
+            saved_max_age_h: 24.0,
+        }
+    }
+}
+
+/// The surface-pressure sources' agreement (see `daemon::surface`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceConfig {
+    pub agree_min_m: f64,
+    pub agree_fraction: f64,
+    pub autopilot_depth_wait_s: f64,
+    pub saved_max_age_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct RawState {
     pub file: String,
 }
@@ -441,6 +471,7 @@ pub struct DaemonConfig {
     /// Loop timing is logged this often (s).
     pub log_interval_s: f64,
     pub estimate: EstimatorSettings,
+    pub surface: SurfaceConfig,
     pub state_file: PathBuf,
     pub telemetry: TelemetryConfig,
 }
@@ -746,6 +777,34 @@ pub fn resolve(
                 .ok_or_else(|| ConfigError::new(o, "state.file", "empty; give a writable path"))?,
         ),
     };
+    let sf = &raw.surface;
+    let surface = SurfaceConfig {
+        agree_min_m: check_range(o, "surface.agree_min_m", sf.agree_min_m, 0.05, 10.0, "m")?,
+        agree_fraction: check_range(
+            o,
+            "surface.agree_fraction",
+            sf.agree_fraction,
+            0.0,
+            0.5,
+            "(fraction of depth)",
+        )?,
+        autopilot_depth_wait_s: check_range(
+            o,
+            "surface.autopilot_depth_wait_s",
+            sf.autopilot_depth_wait_s,
+            0.0,
+            30.0,
+            "s",
+        )?,
+        saved_max_age_s: check_range(
+            o,
+            "surface.saved_max_age_h",
+            sf.saved_max_age_h,
+            0.0,
+            8760.0,
+            "h",
+        )? * 3600.0,
+    };
     let v = &raw.vehicle;
     Ok(DaemonConfig {
         origin: o.clone(),
@@ -780,6 +839,7 @@ pub fn resolve(
             "s",
         )?,
         estimate: raw.estimate,
+        surface,
         state_file,
         telemetry,
     })

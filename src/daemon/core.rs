@@ -19,6 +19,7 @@ use std::f64::consts::PI;
 use super::control::{ControllerKind, Controllers, StepOutput, Used};
 use super::stats::LoopStats;
 use super::supervisor::{Mode, Observation, OperatorIntent, Supervisor};
+use super::surface::{self, SurfaceRef};
 use crate::actuation::ALL_NEUTRAL_US;
 use crate::config::daemon::{DaemonConfig, OutputMode};
 use crate::control::Setpoint;
@@ -159,6 +160,26 @@ pub fn battery_voltage(
     }
 }
 
+/// The surface reference from the config: the configured p₀ if any, the agreement bounds.
+fn surface_ref(cfg: &DaemonConfig) -> SurfaceRef {
+    let e = &cfg.estimate;
+    let physics = surface::Physics {
+        rho_g: e.water_density_kg_m3 * e.gravity_m_s2,
+        atmospheric_pa: (e.surface_pressure_min_pa, e.surface_pressure_max_pa),
+        samples: e.surface_calibration_samples.max(1),
+    };
+    let agreement = surface::Agreement {
+        min_m: cfg.surface.agree_min_m,
+        fraction: cfg.surface.agree_fraction,
+        autopilot_depth_wait_s: cfg.surface.autopilot_depth_wait_s,
+    };
+    SurfaceRef::new(physics, agreement, e.surface_pressure_pa)
+}
+
+/// ATTITUDE samples in a row on an earlier timeline that make a reboot (at 50 Hz: 60 ms; at SITL's
+/// unrequested 8 Hz: under 0.4 s). The heartbeat's gap is the other, independent evidence.
+const REWOUND_SAMPLES_FOR_REBOOT: u32 = 3;
+
 /// SERVO_OUTPUT_RAW older than this says nothing about the deadman script (s).
 const SERVO_REPORT_MAX_AGE_S: f64 = 2.0;
 
@@ -206,6 +227,10 @@ pub struct Core {
     voltage_range_v: (f64, f64),
     assumed_voltage_v: f64,
     battery: BatteryVoltage,
+    /// p₀ for depth: its sources and their agreement; depth samples reach the estimator once it is known.
+    surface: SurfaceRef,
+    /// A p₀ decided from a fresh source, for the driver to save for the next run.
+    surface_to_save: Option<surface::Candidate>,
 }
 
 /// Names of rovctl's parameters (component 191).
@@ -290,7 +315,10 @@ impl Core {
         tracing::info!(
             "battery voltage: T200 curves at {assumed_voltage_v:.1} V until the autopilot reports one"
         );
+        let surface = surface_ref(&cfg);
         Ok(Self {
+            surface,
+            surface_to_save: None,
             us,
             autopilot,
             gcs_sysid,
@@ -334,6 +362,16 @@ impl Core {
 
     pub fn us(&self) -> Ident {
         self.us
+    }
+
+    /// A surface-pressure source known before the first sample (the autopilot's, the saved one).
+    pub fn add_surface_candidate(&mut self, c: surface::Candidate) {
+        self.surface.add(c);
+    }
+
+    /// A p₀ to save for the next run (taken once).
+    pub fn take_surface_to_save(&mut self) -> Option<surface::Candidate> {
+        self.surface_to_save.take()
     }
 
     pub fn gcs_sysid(&self) -> u8 {
@@ -481,15 +519,30 @@ impl Core {
                     pqr_rad_s: [a.p_rad_s, a.q_rad_s, a.r_rad_s],
                 });
             }
-            T::Pressure(p) if from_autopilot && p.sensor == 2 => self.fuse(Measurement::Depth {
-                t_s: now_s,
-                pressure_pa: p.press_abs_hpa * 100.0,
-            }),
-            T::LocalPosition(p) if from_autopilot => self.fuse(Measurement::LocalPosition {
-                t_s: now_s,
-                pos_ned_m: [p.north_m, p.east_m, p.down_m],
-                vel_ned_m_s: [p.v_north_m_s, p.v_east_m_s, p.v_down_m_s],
-            }),
+            T::Pressure(p) if from_autopilot && p.sensor == 2 => {
+                self.on_depth_pressure(p.press_abs_hpa * 100.0, now_s)
+            }
+            T::LocalPosition(p) if from_autopilot => {
+                self.surface.on_autopilot_depth(
+                    surface::AutopilotDepth {
+                        message: "LOCAL_POSITION_NED z",
+                        depth_m: p.down_m,
+                    },
+                    now_s,
+                );
+                self.fuse(Measurement::LocalPosition {
+                    t_s: now_s,
+                    pos_ned_m: [p.north_m, p.east_m, p.down_m],
+                    vel_ned_m_s: [p.v_north_m_s, p.v_east_m_s, p.v_down_m_s],
+                })
+            }
+            T::AutopilotDepth(d) if from_autopilot => self.surface.on_autopilot_depth(
+                surface::AutopilotDepth {
+                    message: d.source,
+                    depth_m: d.depth_m,
+                },
+                now_s,
+            ),
             T::VisionDelta(v) => self.fuse(Measurement::DvlDelta {
                 t_s: now_s,
                 dt_s: v.dt_s,
@@ -516,6 +569,81 @@ impl Core {
             }
             _ => {}
         }
+    }
+
+    /// A depth-sensor sample: it decides p₀ until that is known, then it is a depth.
+    fn on_depth_pressure(&mut self, pressure_pa: f64, now_s: f64) {
+        if self.surface.known_pa().is_none() {
+            match self.surface.on_pressure(pressure_pa, now_s) {
+                Some(surface::Change::Known(c, note)) => {
+                    let depth_m = (pressure_pa - c.p0_pa) / self.surface_rho_g();
+                    tracing::info!(
+                        "surface pressure p0 {:.0} Pa from {} ({note}): depth now {depth_m:.2} m",
+                        c.p0_pa,
+                        c.source
+                    );
+                    self.estimator.set_surface_pressure_pa(c.p0_pa);
+                    if !matches!(c.source, surface::Source::Saved { .. }) {
+                        self.surface_to_save = Some(c);
+                    }
+                }
+                Some(surface::Change::Refused(why)) => {
+                    tracing::error!("depth refused: {why}");
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_ERROR,
+                        "rovctl: no depth: surface pressure sources disagree (see the log)",
+                    );
+                }
+                None => {}
+            }
+            if self.surface.known_pa().is_none() {
+                return;
+            }
+        }
+        self.fuse(Measurement::Depth {
+            t_s: now_s,
+            pressure_pa,
+        });
+    }
+
+    fn surface_rho_g(&self) -> f64 {
+        self.cfg.estimate.water_density_kg_m3 * self.cfg.estimate.gravity_m_s2
+    }
+
+    /// Whether an ATTITUDE sample continues the autopilot's timeline (fuse it). A sample more than 1 s
+    /// older than the newest is out of order, or the first of a rebooted autopilot's: it is not fused,
+    /// and only [`REWOUND_SAMPLES_FOR_REBOOT`] such samples in a row, each newer than the one before,
+    /// make a reboot (a single stray or replayed frame must not redo the start-up).
+    fn attitude_in_order(&mut self, t_ms: u32, now_s: f64) -> bool {
+        let Some(newest) = self.ap.boot_ms else {
+            self.ap.boot_ms = Some(t_ms);
+            return true;
+        };
+        if t_ms.saturating_add(1000) >= newest {
+            self.ap.rewound = None;
+            self.ap.boot_ms = Some(newest.max(t_ms));
+            return true;
+        }
+        self.stale_attitude += 1;
+        let run = match self.ap.rewound {
+            Some((last, n)) if t_ms > last => n + 1,
+            _ => 1,
+        };
+        self.ap.rewound = Some((t_ms, run));
+        if run < REWOUND_SAMPLES_FOR_REBOOT {
+            tracing::debug!(
+                "ATTITUDE time_boot_ms {t_ms} behind {newest}: not fused ({run} in a row)"
+            );
+            return false;
+        }
+        self.autopilot_restarted(
+            &format!(
+                "ATTITUDE.time_boot_ms restarted: {run} samples in a row at {t_ms} ms, behind {newest} ms"
+            ),
+            now_s,
+        );
+        self.ap.boot_ms = Some(t_ms);
+        true
     }
 
     fn fuse(&mut self, m: Measurement) {
@@ -713,6 +841,9 @@ impl Core {
         }
         if !self.ap.armed {
             return Some("autopilot disarmed: arm it first".into());
+        }
+        if let surface::Verdict::Refused(why) = self.surface.verdict() {
+            return Some(format!("no depth: {why}").into());
         }
         if !(est.valid.depth() && est.valid.attitude()) {
             return Some("no depth and attitude estimate yet".into());

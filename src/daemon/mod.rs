@@ -20,3 +20,4 @@ pub mod stack;
 pub mod state_file;
 pub mod stats;
 pub mod supervisor;
+pub mod surface;

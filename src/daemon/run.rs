@@ -239,13 +239,16 @@ pub async fn run(
         None => None,
     };
     let controllers = Controllers::new(stack, cfg.controller, 1.0 / cfg.rate_hz);
-    let core = Core::new(
+    let mut core = Core::new(
         cfg.clone(),
         controllers,
         session.autopilot(),
         gcs_sysid,
         0.0,
     )?;
+    for c in surface_sources(&session, &cfg).await {
+        core.add_surface_candidate(c);
+    }
 
     let saved = params::save_originals(&session, &cfg.state_file, &cfg.link.autopilot, gcs_sysid)
         .await
@@ -346,6 +349,70 @@ pub async fn run(
         (Exit::Fatal(why), Ok(())) => Err(RunError::Fault(why)),
         (Exit::Panic(why), Ok(())) => Err(RunError::Fault(format!("panic: {why}"))),
     }
+}
+
+/// The surface-pressure sources known before the first sample: the autopilot's ground pressure of the
+/// depth sensor (BARO2_GND_PRESS, internal: read by name) and the p₀ an earlier run saved.
+async fn surface_sources(
+    session: &ArduSubSession,
+    cfg: &DaemonConfig,
+) -> Vec<super::surface::Candidate> {
+    use super::surface::{self, Candidate, Source};
+    let mut out = Vec::with_capacity(2);
+    if cfg.estimate.surface_pressure_pa.is_some() {
+        tracing::info!("surface pressure: estimate.surface_pressure_pa is configured; not asking the autopilot");
+        return out;
+    }
+    // For the log: which barometer ArduSub's own depth uses, and the density it assumes.
+    for name in ["BARO_PRIMARY", "BARO_SPEC_GRAV"] {
+        match session.read_param(name).await {
+            Ok(v) => tracing::info!("autopilot {name} = {v}"),
+            Err(e) => tracing::info!("autopilot {name}: {e}"),
+        }
+    }
+    match session.read_param("BARO2_GND_PRESS").await {
+        Ok(v) => {
+            tracing::info!(
+                "autopilot BARO2_GND_PRESS = {v} Pa (its depth sensor's ground pressure)"
+            );
+            out.push(Candidate {
+                source: Source::Autopilot,
+                p0_pa: f64::from(v),
+            });
+        }
+        Err(e) => {
+            tracing::warn!("autopilot BARO2_GND_PRESS: {e}; no ground pressure from the autopilot")
+        }
+    }
+    let path = surface::saved_path(&cfg.state_file);
+    if let Some(c) = surface::read_saved(&path, cfg.surface.saved_max_age_s) {
+        tracing::info!(
+            "saved surface pressure {:.0} Pa in {}",
+            c.p0_pa,
+            path.display()
+        );
+        out.push(c);
+    }
+    out
+}
+
+/// Saves a freshly decided p₀ off the loop (a small fsync'd file).
+fn save_surface(ctx: &Ctx, core: &mut Core) {
+    let Some(c) = core.take_surface_to_save() else {
+        return;
+    };
+    let path = super::surface::saved_path(&ctx.cfg.state_file);
+    tokio::task::spawn_blocking(move || match super::surface::write_saved(&path, &c) {
+        Ok(()) => tracing::info!(
+            "surface pressure {:.0} Pa saved to {}",
+            c.p0_pa,
+            path.display()
+        ),
+        Err(e) => tracing::warn!(
+            "cannot save the surface pressure to {}: {e}",
+            path.display()
+        ),
+    });
 }
 
 fn panic_text(payload: Box<dyn std::any::Any + Send>) -> String {
@@ -483,6 +550,7 @@ async fn run_loop(
             }
         };
         flush(&ctx, &mut core).await;
+        save_surface(&ctx, &mut core);
         for job in core.jobs() {
             job_tasks.retain(|t| !t.is_finished());
             job_tasks.push(tokio::spawn(run_job(ctx.clone(), job, job_tx.clone())));

@@ -240,6 +240,12 @@ impl Estimator {
         Ok(Self::new(settings))
     }
 
+    /// Sets p₀ (Pa) from outside, e.g. the autopilot's ground pressure after a restart under water;
+    /// any calibration in progress ends.
+    pub fn set_surface_pressure_pa(&mut self, p0_pa: f64) {
+        self.surface = SurfacePressure::Known(p0_pa);
+    }
+
     /// The settings in use.
     pub fn settings(&self) -> &EstimatorSettings {
         &self.settings

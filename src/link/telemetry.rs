@@ -317,6 +317,16 @@ pub enum Measurement {
     ManualControl(ManualControl),
     StatusText(StatusText),
     GlobalOrigin(GeoOrigin),
+    /// The autopilot's own depth (GLOBAL_POSITION_INT relative_alt, VFR_HUD alt): a cross-check of the
+    /// surface pressure, never fused.
+    AutopilotDepth(AutopilotDepth),
+}
+
+/// The autopilot's depth (m, positive down) and the message and field it came from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AutopilotDepth {
+    pub source: &'static str,
+    pub depth_m: f64,
 }
 
 /// A message rejected by validation: which field, its value, and why.
@@ -502,6 +512,29 @@ pub fn decode(msg: &MavMessage, limits: &Plausibility) -> Option<Result<Measurem
                 confidence_pct: c.range("confidence", f64::from(d.confidence), 0.0, 100.0)?,
             }))
         })(),
+        MavMessage::GLOBAL_POSITION_INT(d) => Check {
+            message: "GLOBAL_POSITION_INT",
+        }
+        .range(
+            "relative_alt",
+            -f64::from(d.relative_alt) / 1000.0,
+            -limits.max_position_m,
+            limits.max_position_m,
+        )
+        .map(|depth_m| {
+            Measurement::AutopilotDepth(AutopilotDepth {
+                source: "GLOBAL_POSITION_INT relative_alt",
+                depth_m,
+            })
+        }),
+        MavMessage::VFR_HUD(d) => Check { message: "VFR_HUD" }
+            .sym("alt", -d.alt, limits.max_position_m)
+            .map(|depth_m| {
+                Measurement::AutopilotDepth(AutopilotDepth {
+                    source: "VFR_HUD alt",
+                    depth_m,
+                })
+            }),
         MavMessage::DISTANCE_SENSOR(d) => distance(d),
         MavMessage::SYS_STATUS(d) => (|| {
             let c = Check {

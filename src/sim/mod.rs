@@ -120,7 +120,9 @@ impl Sim {
         let mut sensors = Sensors::new(cfg, seed.wrapping_add(1), &plant);
         let mut outbox = Outbox::new(cfg.link.system_id);
         persona.boot(0, &mut outbox);
+        persona.calibrate_baro(sensors.baro_pressures_pa(&plant));
         sensors.scale = persona.noise_scale();
+        sensors.depth_reference = persona.depth_reference();
         Ok(Sim {
             plant,
             persona,
@@ -160,6 +162,11 @@ impl Sim {
     /// One physics step: the autopilot's outputs for now, the plant over dt, then what is due.
     pub fn step(&mut self) {
         self.persona.update(self.now_us, &mut self.outbox);
+        if self.persona.baro_calibration_due() {
+            let now_pa = self.sensors.baro_pressures_pa(&self.plant);
+            self.persona.calibrate_baro(now_pa);
+        }
+        self.sensors.depth_reference = self.persona.depth_reference();
         let knobs = self.persona.knobs();
         let dt_s = self.dt_us as f64 * 1e-6;
         self.plant.step(self.persona.servo_pwm_us(), &knobs, dt_s);

@@ -81,6 +81,9 @@ pub struct ParamDef {
     pub allowed: Allowed,
     /// This name is a second name for another entry (same value).
     pub alias_of: Option<usize>,
+    /// Flagged internal in ArduPilot: readable and settable by name, absent from PARAM_REQUEST_LIST
+    /// (these entries sit after every listed one, so the listed indices stay contiguous).
+    pub internal: bool,
 }
 
 /// Result of a `PARAM_SET`.
@@ -120,6 +123,9 @@ pub struct Ix {
     pub sim_seabed_d: usize,
     pub sim_rc_fail: usize,
     pub sim_reboot: usize,
+    /// BARO1_GND_PRESS, BARO2_GND_PRESS: the ground pressure each barometer calibrated at boot (Pa).
+    pub baro_gnd_press: [usize; 2],
+    pub baro_spec_grav: usize,
 }
 
 /// The parameter table: definitions, values, and name lookup.
@@ -159,8 +165,14 @@ impl Builder {
             default,
             allowed,
             alias_of: None,
+            internal: false,
         });
         self.defs.len() - 1
+    }
+    fn add_internal(&mut self, name: &str, kind: Kind, default: f32, allowed: Allowed) -> usize {
+        let i = self.add(name, kind, default, allowed);
+        self.defs[i].internal = true;
+        i
     }
     fn alias(&mut self, name: &str, of: usize) -> usize {
         let mut def = self.defs[of].clone();
@@ -279,6 +291,16 @@ impl ParamTable {
         // Test hook: 1 = reboot now (armed or not, like a brown-out), 2 = reboot with every parameter back
         // to its default. Reads 0 again after the boot.
         let sim_reboot = b.add("SIM_REBOOT", Int8, 0.0, Allowed::Range(0.0, 2.0));
+        // The barometers (1: the enclosure's, 2: the external depth sensor, SCALED_PRESSURE2) and how
+        // ArduSub turns pressure into depth. Listed parameters first: the internal ones come last.
+        b.add("BARO_PRIMARY", Int8, 0.0, Allowed::Range(0.0, 2.0));
+        let baro_spec_grav = b.add("BARO_SPEC_GRAV", Real32, 1.0, Allowed::Range(0.98, 1.05));
+        // ArduPilot calibrates these at every boot and flags them internal (absent from a full list).
+        let gnd = Allowed::Range(0.0, 2_000_000.0);
+        let baro_gnd_press = [
+            b.add_internal("BARO1_GND_PRESS", Real32, 0.0, gnd),
+            b.add_internal("BARO2_GND_PRESS", Real32, 0.0, gnd),
+        ];
         let ix = Ix {
             servo_function,
             servo_min,
@@ -303,6 +325,8 @@ impl ParamTable {
             sim_seabed_d,
             sim_rc_fail,
             sim_reboot,
+            baro_gnd_press,
+            baro_spec_grav,
         };
         let values = b.defs.iter().map(|d| d.default).collect();
         let by_name = b
@@ -351,6 +375,11 @@ impl ParamTable {
 
     pub fn is_empty(&self) -> bool {
         self.defs.is_empty()
+    }
+
+    /// Number of entries PARAM_REQUEST_LIST sends (the internal ones are not listed).
+    pub fn listed_len(&self) -> usize {
+        self.defs.iter().filter(|d| !d.internal).count()
     }
 
     pub fn def(&self, index: usize) -> &ParamDef {
@@ -414,7 +443,7 @@ impl ParamTable {
         let def = &self.defs[index];
         PARAM_VALUE_DATA {
             param_value: self.value(index),
-            param_count: self.defs.len() as u16,
+            param_count: self.listed_len() as u16,
             param_index: index as u16,
             param_id: def.name.as_str().into(),
             param_type: def.kind.wire(),
@@ -517,7 +546,7 @@ mod tests {
         assert_eq!(pv.param_id.to_str().unwrap(), "SERVO2_FUNCTION");
         assert_eq!(pv.param_type, MavParamType::MAV_PARAM_TYPE_INT16);
         assert_eq!(pv.param_index as usize, i);
-        assert_eq!(pv.param_count as usize, t.len());
+        assert_eq!(pv.param_count as usize, t.listed_len());
         assert_eq!(pv.param_value, 34.0);
     }
 }

@@ -149,6 +149,8 @@ pub struct Persona {
     last_gcs_us: Option<u64>,
     gcs_failsafe: bool,
     script_status_at_us: Option<u64>,
+    baro_calibration_due: bool,
+    first_boot: bool,
 }
 
 impl Persona {
@@ -173,6 +175,8 @@ impl Persona {
             last_gcs_us: None,
             gcs_failsafe: false,
             script_status_at_us: None,
+            baro_calibration_due: false,
+            first_boot: true,
         })
     }
 
@@ -236,6 +240,7 @@ impl Persona {
         self.storage_erased = false;
         self.reboot_resets = false;
         let _ = self.params.set("SIM_REBOOT", 0.0);
+        self.baro_calibration_due = true;
         self.boot_us = now_us;
         self.reboot_until_us = None;
         self.armed = false;
@@ -263,6 +268,34 @@ impl Persona {
             &format!("ArduSub V{maj}.{min}.{patch} (rovctl sim)"),
         );
         self.text(out, MavSeverity::MAV_SEVERITY_INFO, "Frame: VECTORED_6DOF");
+    }
+
+    /// Whether the barometers calibrate their ground pressure (the first step after a boot).
+    pub fn baro_calibration_due(&self) -> bool {
+        self.baro_calibration_due
+    }
+
+    /// ArduPilot's boot calibration: BARO1/2_GND_PRESS = what each barometer reads now (`now_pa`).
+    /// At the first boot a start value from `persona.params` is kept instead: it stands for an autopilot
+    /// that calibrated at the surface before the plant started (a daemon restarted under water).
+    pub fn calibrate_baro(&mut self, now_pa: [f64; 2]) {
+        self.baro_calibration_due = false;
+        for (k, &p_pa) in now_pa.iter().enumerate() {
+            let name = format!("BARO{}_GND_PRESS", k + 1);
+            if self.first_boot && self.cfg.params.contains_key(&name) {
+                continue;
+            }
+            let _ = self.params.set(&name, p_pa as f32);
+        }
+        self.first_boot = false;
+    }
+
+    /// ArduSub's depth reference: (BARO2_GND_PRESS Pa, BARO_SPEC_GRAV), once calibrated.
+    pub fn depth_reference(&self) -> Option<(f64, f64)> {
+        let p = &self.params;
+        let ground_pa = f64::from(p.value(p.ix.baro_gnd_press[1]));
+        let spec_grav = f64::from(p.value(p.ix.baro_spec_grav));
+        (ground_pa > 0.0).then_some((ground_pa, spec_grav))
     }
 
     /// Starts a reboot at `now_us`: silence for `reboot_s`, then [`Persona::boot`].
@@ -397,7 +430,7 @@ impl Persona {
         match msg {
             MavMessage::HEARTBEAT(_) if from_gcs => self.last_gcs_us = Some(now),
             MavMessage::PARAM_REQUEST_LIST(m) if me(m.target_system, m.target_component) => {
-                for i in 0..self.params.len() {
+                for i in 0..self.params.listed_len() {
                     let pv = self.params.param_value(i);
                     w.out.push(self.component_id, MavMessage::PARAM_VALUE(pv));
                 }

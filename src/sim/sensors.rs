@@ -48,6 +48,8 @@ pub struct Sensors {
     next_dvl_us: u64,
     /// SIM_NOISE.
     pub scale: f64,
+    /// ArduSub's depth reference: BARO2_GND_PRESS (Pa) and BARO_SPEC_GRAV; `None` before calibration.
+    pub depth_reference: Option<(f64, f64)>,
 }
 
 impl Sensors {
@@ -65,6 +67,28 @@ impl Sensors {
             },
             next_dvl_us: dvl_interval_us(cfg.dvl.rate_hz),
             scale: 1.0,
+            depth_reference: None,
+        }
+    }
+
+    /// What the two barometers read now without noise (Pa): the sealed enclosure stays at surface air
+    /// pressure, the external sensor reads the water at the vehicle's depth.
+    pub fn baro_pressures_pa(&self, plant: &Plant) -> [f64; 2] {
+        [
+            self.env.air_pressure_pa,
+            self.water_pressure_pa(plant.depth_m()),
+        ]
+    }
+
+    /// The depth ArduSub reports (m): (p − BARO2_GND_PRESS)/(BARO_SPEC_GRAV · 1000 · g), so it is
+    /// relative to where the autopilot booted and scaled by its water-density setting.
+    fn autopilot_depth_m(&self, depth_m: f64) -> f64 {
+        match self.depth_reference {
+            Some((ground_pa, spec_grav)) => {
+                (self.water_pressure_pa(depth_m) - ground_pa)
+                    / (spec_grav * 1000.0 * self.env.gravity_m_s2)
+            }
+            None => depth_m,
         }
     }
 
@@ -144,7 +168,7 @@ impl Sensors {
             time_boot_ms,
             x: (eta[0] + self.n(sp)) as f32,
             y: (eta[1] + self.n(sp)) as f32,
-            z: (eta[2] + self.n(sz)) as f32,
+            z: (self.autopilot_depth_m(eta[2]) + self.n(sz)) as f32,
             vx: (v.x + self.n(sv)) as f32,
             vy: (v.y + self.n(sv)) as f32,
             vz: (v.z + self.n(sv)) as f32,
@@ -164,7 +188,7 @@ impl Sensors {
     ) -> GLOBAL_POSITION_INT_DATA {
         let (eta, v) = (plant.eta(), plant.velocity_ned());
         let (sp, sv) = (self.noise.position_m, self.noise.velocity_m_s);
-        let depth_m = eta[2] + self.n(self.depth_sigma_m());
+        let depth_m = self.autopilot_depth_m(eta[2]) + self.n(self.depth_sigma_m());
         let hdg_deg = model::wrap_pi(eta[5] + self.n(self.noise.attitude_rad))
             .to_degrees()
             .rem_euclid(360.0);
@@ -203,7 +227,7 @@ impl Sensors {
         VFR_HUD_DATA {
             airspeed: 0.0,
             groundspeed: v.xy().norm() as f32,
-            alt: -(eta[2] + self.n(self.depth_sigma_m())) as f32,
+            alt: -(self.autopilot_depth_m(eta[2]) + self.n(self.depth_sigma_m())) as f32,
             climb: -v.z as f32,
             heading: (heading.round() as i16) % 360,
             throttle: throttle_pct,

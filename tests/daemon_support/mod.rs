@@ -63,6 +63,9 @@ pub struct Proc {
     pub name: String,
     pub child: Child,
     pub log: Arc<Mutex<Vec<String>>>,
+    /// When each line of `log` arrived.
+    pub log_at: Arc<Mutex<Vec<Instant>>>,
+    pub spawned: Instant,
 }
 
 impl Proc {
@@ -73,11 +76,15 @@ impl Proc {
             .stderr(Stdio::piped())
             .spawn()
             .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        let spawned = Instant::now();
         let log = Arc::new(Mutex::new(Vec::new()));
+        let log_at = Arc::new(Mutex::new(Vec::new()));
         let stderr = child.stderr.take().unwrap();
-        let sink = log.clone();
+        let (sink, sink_at) = (log.clone(), log_at.clone());
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                // Time first, so a reader that sees the line also sees its time.
+                sink_at.lock().unwrap().push(Instant::now());
                 sink.lock().unwrap().push(line);
             }
         });
@@ -87,6 +94,8 @@ impl Proc {
                 name: name.into(),
                 child,
                 log,
+                log_at,
+                spawned,
             },
             stdout,
         )
@@ -97,6 +106,14 @@ impl Proc {
         wait_until(timeout, || {
             self.log.lock().unwrap().iter().any(|l| l.contains(text))
         })
+    }
+
+    /// The first stderr line containing `text` and how long after the spawn it came.
+    pub fn log_line(&self, text: &str) -> Option<(Duration, String)> {
+        let log = self.log.lock().unwrap();
+        let at = self.log_at.lock().unwrap();
+        let i = log.iter().position(|l| l.contains(text))?;
+        Some((at[i].duration_since(self.spawned), log[i].clone()))
     }
 
     pub fn log_contains(&self, text: &str) -> bool {
@@ -900,10 +917,22 @@ pub struct Scenario {
 impl Scenario {
     /// Plant and daemon with `config` (appended to [`BASE_CONFIG`]), started and ready.
     pub fn start(name: &str, config: &str, sim_args: &[&str]) -> Self {
+        Self::start_full(name, &merge_config(BASE_CONFIG, config), sim_args, |_| {})
+    }
+
+    /// Plant and daemon with the whole daemon config `config_text`; `prepare` sees the daemon's files
+    /// before it starts (e.g. to leave a saved surface pressure).
+    pub fn start_full(
+        name: &str,
+        config_text: &str,
+        sim_args: &[&str],
+        prepare: impl FnOnce(&DaemonFiles),
+    ) -> Self {
         let dir = scratch(name);
         let plant = Plant::start(sim_args);
         let operator = Operator::new();
-        let files = DaemonFiles::new(&dir, &merge_config(BASE_CONFIG, config));
+        let files = DaemonFiles::new(&dir, config_text);
+        prepare(&files);
         let daemon = start_daemon(&files, plant.port, operator.port);
         let s = Scenario {
             name: name.into(),
