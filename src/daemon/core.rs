@@ -16,6 +16,7 @@
 use std::borrow::Cow;
 use std::f64::consts::PI;
 
+use super::battery::MedianFilter;
 use super::control::{ControllerKind, Controllers, StepOutput, Used};
 use super::stats::LoopStats;
 use super::supervisor::{Mode, Observation, OperatorIntent, Supervisor};
@@ -105,11 +106,17 @@ enum Pending {
 struct Autopilot {
     last_heartbeat_s: Option<f64>,
     armed: bool,
-    /// ATTITUDE.time_boot_ms of the last sample (a decrease is a reboot).
+    /// ATTITUDE.time_boot_ms of the newest sample on the autopilot's present timeline.
     boot_ms: Option<u32>,
-    /// SYS_STATUS battery voltage (V), preferred; BATTERY_STATUS as a fallback.
+    /// A run of ATTITUDE samples on a new, earlier timeline: (its latest time_boot_ms, how many). Enough
+    /// of them in a row is a reboot; one sample back on the old timeline ends the run (a stray frame).
+    rewound: Option<(u32, u32)>,
+    /// SYS_STATUS battery voltage (V), preferred; BATTERY_STATUS as a fallback: each the median of
+    /// its last reports.
     sys_voltage_v: Option<f64>,
     battery_voltage_v: Option<f64>,
+    sys_voltage_filter: MedianFilter,
+    battery_voltage_filter: MedianFilter,
     /// Last SERVO_OUTPUT_RAW outputs 1..8 and when it came.
     servo: Option<(f64, [u16; 8])>,
     /// The deadman script's start-up STATUSTEXT since the autopilot's last boot.
@@ -223,6 +230,10 @@ pub struct Core {
     next_status_s: f64,
     deadman_reported: Option<bool>,
     rejected_telemetry: u64,
+    /// MANUAL_CONTROL frames that were not the pilot's ground station addressing the autopilot.
+    ignored_manual_control: u64,
+    /// ATTITUDE samples older than the newest (out of order, or a reboot not yet confirmed): not fused.
+    stale_attitude: u64,
     /// The T200 tables' voltage range and the voltage assumed when none plausible is reported (V).
     voltage_range_v: (f64, f64),
     assumed_voltage_v: f64,
@@ -352,6 +363,8 @@ impl Core {
             next_status_s: start_s,
             deadman_reported: None,
             rejected_telemetry: 0,
+            ignored_manual_control: 0,
+            stale_attitude: 0,
             voltage_range_v,
             assumed_voltage_v,
             battery: battery_voltage([None, None], voltage_range_v, assumed_voltage_v),
@@ -466,14 +479,31 @@ impl Core {
                     self.operator_last_s = Some(now_s);
                 }
             }
-            MavMessage::MANUAL_CONTROL(d)
-                if d.target == self.us.system_id && self.stick_active(d.x, d.y, d.z, d.r) =>
-            {
-                self.pilot_seen = true;
-            }
+            MavMessage::MANUAL_CONTROL(d) => self.on_manual_control(d, source),
             _ => {}
         }
         self.on_operator(link, frame, now_s);
+    }
+
+    /// The pilot takes over only from the ground station ArduSub takes overrides from (MAV_GCS_SYSID)
+    /// and only with MANUAL_CONTROL addressed to the autopilot; anything else is counted and ignored.
+    fn on_manual_control(&mut self, d: &crate::link::dialect::MANUAL_CONTROL_DATA, source: Ident) {
+        let pilot = source.system_id == self.gcs_sysid && d.target == self.autopilot.system_id;
+        if !pilot {
+            self.ignored_manual_control += 1;
+            if self.ignored_manual_control == 1 {
+                tracing::warn!(
+                    "MANUAL_CONTROL from {source} to system {} ignored: only the pilot's ground station                      (system {}) addressing the autopilot (system {}) takes over; further ones are counted",
+                    d.target,
+                    self.gcs_sysid,
+                    self.autopilot.system_id
+                );
+            }
+            return;
+        }
+        if self.stick_active(d.x, d.y, d.z, d.r) {
+            self.pilot_seen = true;
+        }
     }
 
     fn stick_active(&self, x: i16, y: i16, z: i16, r: i16) -> bool {
@@ -505,14 +535,9 @@ impl Core {
                 self.on_heartbeat(h.armed, now_s)
             }
             T::Attitude(a) if from_autopilot => {
-                if self
-                    .ap
-                    .boot_ms
-                    .is_some_and(|b| a.time_boot_ms.saturating_add(1000) < b)
-                {
-                    self.autopilot_restarted("ATTITUDE.time_boot_ms went backwards", now_s);
+                if !self.attitude_in_order(a.time_boot_ms, now_s) {
+                    return;
                 }
-                self.ap.boot_ms = Some(a.time_boot_ms);
                 self.fuse(Measurement::Attitude {
                     t_s: now_s,
                     rpy_rad: [a.roll_rad, a.pitch_rad, a.yaw_rad],
@@ -554,11 +579,11 @@ impl Core {
                 altitude_m: d.distance_m,
             }),
             T::Power(p) if from_autopilot => {
-                self.ap.sys_voltage_v = p.voltage_v;
+                self.ap.sys_voltage_v = self.ap.sys_voltage_filter.push(p.voltage_v);
                 self.update_battery();
             }
             T::Battery(b) if from_autopilot && b.id == 0 => {
-                self.ap.battery_voltage_v = b.voltage_v;
+                self.ap.battery_voltage_v = self.ap.battery_voltage_filter.push(b.voltage_v);
                 self.update_battery();
             }
             T::ServoOutputs(s) if from_autopilot && s.port == 0 => self.on_servo(&s.pwm_us, now_s),
@@ -675,6 +700,7 @@ impl Core {
         self.ap.announced = false;
         self.ap.servo = None;
         self.ap.boot_ms = None;
+        self.ap.rewound = None;
         self.monitor.reset();
         self.restart_due = true;
         self.say(
@@ -1451,6 +1477,18 @@ impl Core {
                 self.rejected_telemetry
             ));
         }
+        if self.stale_attitude > 0 {
+            line.push_str(&format!(
+                " | {} out-of-order ATTITUDE not fused",
+                self.stale_attitude
+            ));
+        }
+        if self.ignored_manual_control > 0 {
+            line.push_str(&format!(
+                " | {} MANUAL_CONTROL ignored (not the pilot's)",
+                self.ignored_manual_control
+            ));
+        }
         line
     }
 
@@ -1874,8 +1912,14 @@ mod tests {
     fn a_reboot_is_detected_and_start_up_redone() {
         let mut c = core("");
         fly(&mut c, 0.0, 5.0, true, 0.5, 1500);
-        // time_boot_ms starts again near zero.
+        // time_boot_ms starts again near zero and counts on: three samples in a row make a reboot.
         c.on_frame(LinkId::Autopilot, &frame(AP, attitude(20)), 5.05);
+        c.on_frame(LinkId::Autopilot, &frame(AP, attitude(40)), 5.07);
+        assert!(
+            c.jobs().next().is_none(),
+            "two samples are not yet evidence"
+        );
+        c.on_frame(LinkId::Autopilot, &frame(AP, attitude(60)), 5.09);
         let jobs: Vec<_> = c.jobs().collect();
         assert_eq!(
             jobs,
@@ -2102,10 +2146,11 @@ mod tests {
         assert_eq!(c.voltage_v(), 16.8);
     }
 
-    /// Through the link: SYS_STATUS at 0 V (no power module) is refused by the decoder, 5 V passes it
-    /// but is outside the tables: both leave the safe assumption; 15.8 V is used.
+    /// Through the link: SYS_STATUS at 0 V (no power module) is unknown, 5 V passes the decoder but is
+    /// outside the tables: both leave the safe assumption; 15.8 V is used once three reports said so, and
+    /// then one outlier (5 V, 30 V) moves nothing: the curves follow the median of the last five.
     #[test]
-    fn sys_status_voltage_reaches_the_curves_only_when_plausible() {
+    fn sys_status_voltage_reaches_the_curves_only_when_plausible_and_filtered() {
         let mut c = core("");
         let sys = |mv: u16| {
             MavMessage::SYS_STATUS(d::SYS_STATUS_DATA {
@@ -2115,13 +2160,79 @@ mod tests {
                 ..d::SYS_STATUS_DATA::DEFAULT
             })
         };
-        for (mv, want_v) in [(0, 20.0), (5000, 20.0), (15_800, 15.8), (5000, 20.0)] {
-            c.on_frame(LinkId::Autopilot, &frame(AP, sys(mv)), 0.1);
-            assert!(
-                (c.voltage_v() - want_v).abs() < 1e-9,
-                "{mv} mV: {}",
-                c.voltage_v()
+        let feed = |c: &mut Core, mv: u16, n: usize| {
+            for _ in 0..n {
+                c.on_frame(LinkId::Autopilot, &frame(AP, sys(mv)), 0.1);
+            }
+            c.voltage_v()
+        };
+        assert_eq!(feed(&mut c, 0, 3), 20.0);
+        assert_eq!(feed(&mut c, 5000, 5), 20.0);
+        assert_eq!(feed(&mut c, 15_800, 2), 20.0, "two reports are a minority");
+        assert_eq!(feed(&mut c, 15_800, 3), 15.8);
+        for outlier_mv in [5000, 30_000, 11_000] {
+            assert_eq!(feed(&mut c, outlier_mv, 1), 15.8, "{outlier_mv} mV once");
+            assert_eq!(feed(&mut c, 15_800, 4), 15.8);
+        }
+        assert_eq!(
+            feed(&mut c, 5000, 3),
+            20.0,
+            "a majority of implausible reports"
+        );
+    }
+
+    /// MANUAL_CONTROL is the pilot only from the GCS system id ArduSub takes overrides from, addressed
+    /// to the autopilot; other senders or targets are counted and change nothing.
+    #[test]
+    fn manual_control_from_others_is_ignored_and_counted() {
+        let mut c = core("");
+        fly(&mut c, 0.0, 1.0, true, 0.5, 1500);
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 1.0);
+        fly(&mut c, 1.0, 1.5, true, 0.5, 1500);
+        assert_eq!(c.mode(), Mode::Engaged);
+        let stick = |target: u8| {
+            MavMessage::MANUAL_CONTROL(d::MANUAL_CONTROL_DATA {
+                target,
+                x: 800,
+                z: 500,
+                ..d::MANUAL_CONTROL_DATA::DEFAULT
+            })
+        };
+        for (from, target) in [(Ident::new(42, 190), 1), (GCS, 7), (Ident::new(1, 1), 1)] {
+            c.on_frame(LinkId::Operator, &frame(from, stick(target)), 1.5);
+            fly(&mut c, 1.5, 1.6, true, 0.5, 1500);
+            assert_eq!(c.mode(), Mode::Engaged, "{from} → {target}");
+        }
+        assert_eq!(c.ignored_manual_control, 3);
+        assert!(c.describe(1.6).contains("3 MANUAL_CONTROL ignored"));
+        c.on_frame(LinkId::Operator, &frame(GCS, stick(1)), 1.6);
+        fly(&mut c, 1.6, 1.7, true, 0.5, 1500);
+        assert_eq!(c.mode(), Mode::Yielded, "the pilot's stick takes over");
+    }
+
+    /// One ATTITUDE with time_boot_ms going backwards (a stray or replayed frame) is not fused and redoes
+    /// nothing; three in a row on a new timeline are a reboot.
+    #[test]
+    fn one_backwards_attitude_is_not_a_reboot_three_in_a_row_are() {
+        let mut c = core("");
+        fly(&mut c, 0.0, 3.0, true, 0.5, 1500);
+        c.on_frame(LinkId::Autopilot, &frame(AP, attitude(100)), 3.0);
+        fly(&mut c, 3.0, 3.5, true, 0.5, 1500);
+        assert!(
+            c.jobs().next().is_none(),
+            "no restart job for one stray frame"
+        );
+        assert!(!c.restart_due);
+        assert_eq!(c.stale_attitude, 1);
+        // A reboot: the autopilot's clock starts again and keeps counting.
+        for (k, t) in [3.50, 3.55, 3.60].iter().enumerate() {
+            c.on_frame(
+                LinkId::Autopilot,
+                &frame(AP, attitude(200 + 50 * k as u32)),
+                *t,
             );
         }
+        let jobs: Vec<Job> = c.jobs().collect();
+        assert!(matches!(jobs.as_slice(), [Job::Restart { .. }]), "{jobs:?}");
     }
 }

@@ -12,6 +12,7 @@
 //! | [`stats`] | loop timing windows (p50 / p99 / max) without allocation |
 //! | [`run`] | the async driver: start-up, the loop, shutdown, `rovctl neutral` |
 
+pub mod battery;
 pub mod control;
 pub mod core;
 pub mod params;
