@@ -37,7 +37,7 @@ enum Command {
     /// Operator: go to a pose.
     Goto(cli::operator::GotoArgs),
     /// Operator: hold the present pose.
-    Hold(cli::operator::ConnectArgs),
+    Hold(cli::operator::HoldArgs),
     /// Operator: release control (neutral thrust).
     Release(cli::operator::ConnectArgs),
     /// Operator: pick the controller (pid or mpc), live.

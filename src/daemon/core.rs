@@ -1432,8 +1432,17 @@ impl Core {
             if let Ok(m) = status::position_target(t_ms, &t) {
                 self.send(Dest::Everyone, m);
             }
+            // How far the estimate is from the target, for `rovctl goto --wait`'s progress line.
+            let (dist_m, heading_err_deg) = target_error(&t, est);
+            for (name, value) in [
+                (status::VALUE_DIST_M, dist_m),
+                (status::VALUE_HEADING_ERR_DEG, heading_err_deg),
+            ] {
+                if let Ok(m) = status::named_value_float(t_ms, name, value) {
+                    self.send(Dest::Everyone, m);
+                }
+            }
         }
-        let _ = est;
     }
 
     /// A line for the log: what the loop is doing.
@@ -1528,6 +1537,14 @@ impl Core {
         self.intent = Some(OperatorIntent::Release);
         self.target = None;
     }
+}
+
+/// Distance from the estimate to `t` (m) and the heading error, target minus estimate, in −180..180°.
+pub fn target_error(t: &TargetNed, est: &Estimate) -> (f64, f64) {
+    let eta = est.eta();
+    let d = [t.north_m - eta[0], t.east_m - eta[1], t.down_m - eta[2]];
+    let dist_m = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    (dist_m, model::wrap_pi(t.yaw_rad - eta[5]).to_degrees())
 }
 
 /// Columns of the controller CSV.

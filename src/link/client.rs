@@ -99,6 +99,11 @@ impl<'a> OperatorClient<'a> {
         }
     }
 
+    /// rovctl's identity (vehicle system, component 191).
+    pub fn daemon(&self) -> Ident {
+        self.settings.daemon
+    }
+
     fn time_boot_ms(&self) -> u32 {
         self.started.elapsed().as_millis().min(u128::from(u32::MAX)) as u32
     }

@@ -152,6 +152,11 @@ pub fn statustext(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage>
     out
 }
 
+/// NAMED_VALUE_FLOAT names of the distance from the estimate to the active target (m) and the heading
+/// error, target minus estimate (deg, −180..180), sent while a target is active.
+pub const VALUE_DIST_M: &str = "dist_m";
+pub const VALUE_HEADING_ERR_DEG: &str = "hdg_err";
+
 /// NAMED_VALUE_FLOAT `name` = `value` (name ≤ 10 ASCII bytes, value finite).
 pub fn named_value_float(
     time_boot_ms: u32,
