@@ -5,13 +5,17 @@
 //! ([`geometry`]). Internal thruster order is output-channel order: index k drives ArduSub output
 //! channel k + 1. [`allocate`] turns a wrench into eight forces within the thrusters' present limits,
 //! [`t200`] turns forces into pulse widths (and back, for the plant) from Blue Robotics' published
-//! curves at the measured battery voltage. [`Actuation::command`] is the whole chain in one call.
+//! curves at the measured battery voltage. [`bias`] adds a preload in B's null space that keeps each
+//! thruster off its dead band while its group is quiet. [`Actuation::command`] is the whole chain in
+//! one call.
 
 pub mod allocate;
+pub mod bias;
 pub mod geometry;
 pub mod t200;
 
 pub use allocate::{Allocation, Allocator, ConstrainedSettings, Strategy};
+pub use bias::{BiasSettings, ThrustBias};
 pub use geometry::{thruster_matrix, Thruster, ThrusterGeometry};
 pub use t200::{CurvesAt, T200Curves, T200Table};
 
@@ -55,7 +59,10 @@ impl ThrustLimits {
 /// One pass of the chain: τ → forces within the limits at `voltage_v` → eight PWMs (channel order).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Command {
+    /// The forces that produce the wrench (what controllers account for).
     pub allocation: Allocation,
+    /// Those forces plus the null-space bias: what the thrusters are asked for (B of both is equal).
+    pub applied_n: Vector8,
     pub pwm_us: [u16; N_THRUSTERS],
 }
 
@@ -68,15 +75,17 @@ impl Command {
                 achieved_wrench: Vector6::zeros(),
                 saturated: true,
             },
+            applied_n: Vector8::zeros(),
             pwm_us: ALL_NEUTRAL_US,
         }
     }
 }
 
-/// The whole actuation stage: allocator plus T200 curves.
+/// The whole actuation stage: allocator, null-space bias and T200 curves.
 #[derive(Debug, Clone)]
 pub struct Actuation {
     pub allocator: Allocator,
+    pub bias: ThrustBias,
     pub curves: T200Curves,
 }
 
@@ -89,20 +98,24 @@ impl Actuation {
             return Command::neutral();
         }
         let curves = self.curves.at_voltage(voltage_v);
-        let allocation = self.allocator.allocate(tau, &curves.limits());
+        let limits = curves.limits();
+        let allocation = self.allocator.allocate(tau, &limits);
+        let applied_n = self.bias.apply(&allocation.forces_n, &limits);
         Command {
             allocation,
-            pwm_us: pwm_for(&curves, &allocation.forces_n),
+            applied_n,
+            pwm_us: pwm_for(&curves, &applied_n),
         }
     }
 
-    /// Forces already within limits (e.g. from the MPC) → eight PWMs. Forces beyond the limits give
-    /// the extreme PWM; a non-finite force or voltage makes all eight neutral.
+    /// Forces already within limits (e.g. from the MPC) → bias → eight PWMs. Forces beyond the limits
+    /// give the extreme PWM; a non-finite force or voltage makes all eight neutral.
     pub fn pwm_for_forces(&self, forces_n: &Vector8, voltage_v: f64) -> [u16; N_THRUSTERS] {
         if !voltage_v.is_finite() || !forces_n.iter().all(|f| f.is_finite()) {
             return ALL_NEUTRAL_US;
         }
-        pwm_for(&self.curves.at_voltage(voltage_v), forces_n)
+        let curves = self.curves.at_voltage(voltage_v);
+        pwm_for(&curves, &self.bias.apply(forces_n, &curves.limits()))
     }
 
     /// The thrust limits at `voltage_v` (what the allocation and the MPC must respect).

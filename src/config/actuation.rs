@@ -14,8 +14,8 @@
 use super::{builtin, check_range, ConfigError, Document, Origin};
 use crate::actuation::t200::{grid_pwm_us, GRID_LEN};
 use crate::actuation::{
-    geometry, Actuation, ActuationError, Allocator, ConstrainedSettings, Matrix6x8, Strategy,
-    T200Curves, T200Table, Thruster, ThrusterGeometry, N_THRUSTERS,
+    geometry, Actuation, ActuationError, Allocator, BiasSettings, ConstrainedSettings, Matrix6x8,
+    Strategy, T200Curves, T200Table, ThrustBias, Thruster, ThrusterGeometry, N_THRUSTERS,
 };
 use nalgebra::{Vector3, Vector6};
 use std::path::Path;
@@ -67,6 +67,11 @@ const ITERATION_RANGE: (i64, i64) = (1, 1000);
 const VOLTAGE_RANGE_V: (f64, f64) = (1.0, 60.0);
 const THRUST_LIMIT_N: f64 = 1000.0;
 const CURRENT_RANGE_A: (f64, f64) = (0.0, 500.0);
+/// Upper bound of both `[bias]` forces (N): a fifth of a T200's thrust.
+const BIAS_LIMIT_N: f64 = 10.0;
+/// `[bias]` when a thrusters file has none: off, so a hand-written file means what it says; the
+/// shipped `thrusters.toml` sets it.
+const DEFAULT_BIAS: BiasSettings = BiasSettings::OFF;
 
 /// `thrusters.toml` as written.
 #[derive(Debug, Clone, serde::Deserialize)]
@@ -76,6 +81,16 @@ pub struct RawActuation {
     pub allocation: RawAllocation,
     pub thrusters: Vec<RawThruster>,
     pub t200: Option<RawT200>,
+    #[serde(default)]
+    pub bias: RawBias,
+}
+
+/// `[bias]`.
+#[derive(Debug, Clone, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawBias {
+    pub min_force_n: Option<f64>,
+    pub max_preload_n: Option<f64>,
 }
 
 /// `[allocation]`.
@@ -121,6 +136,7 @@ pub struct ActuationConfig {
     pub geometry: ThrusterGeometry,
     pub strategy: Strategy,
     pub constrained: ConstrainedSettings,
+    pub bias: BiasSettings,
     pub curves: T200Curves,
 }
 
@@ -129,8 +145,12 @@ impl ActuationConfig {
     pub fn build(&self) -> Result<Actuation, ConfigError> {
         let allocator = Allocator::with_settings(&self.geometry, self.strategy, self.constrained)
             .map_err(|e| ConfigError::new(&self.origin, "-", e.to_string()))?;
+        let vertical: [bool; N_THRUSTERS] =
+            std::array::from_fn(|i| self.geometry.thrusters[i].direction.z.abs() > 0.5);
+        let bias = ThrustBias::new(&allocator.b, &vertical, self.bias);
         Ok(Actuation {
             allocator,
+            bias,
             curves: self.curves.clone(),
         })
     }
@@ -152,6 +172,7 @@ pub fn resolve(doc: &Document) -> Result<ActuationConfig, ConfigError> {
     let origin = &doc.origin;
     let (strategy, constrained) = resolve_allocation(origin, &raw.allocation)?;
     let geometry = resolve_geometry(origin, &raw.thrusters)?;
+    let bias = resolve_bias(origin, &raw.bias)?;
     let curves = match &raw.t200 {
         Some(t200) => resolve_t200(doc, t200)?,
         None => shipped_t200()?,
@@ -161,7 +182,24 @@ pub fn resolve(doc: &Document) -> Result<ActuationConfig, ConfigError> {
         geometry,
         strategy,
         constrained,
+        bias,
         curves,
+    })
+}
+
+/// `[bias]`: absent means the shipped defaults of [`DEFAULT_BIAS`]; 0 switches biasing off.
+fn resolve_bias(origin: &Origin, raw: &RawBias) -> Result<BiasSettings, ConfigError> {
+    let min_force_n = match raw.min_force_n {
+        None => DEFAULT_BIAS.min_force_n,
+        Some(f) => check_range(origin, "bias.min_force_n", f, 0.0, BIAS_LIMIT_N, "N")?,
+    };
+    let max_preload_n = match raw.max_preload_n {
+        None => DEFAULT_BIAS.max_preload_n,
+        Some(f) => check_range(origin, "bias.max_preload_n", f, 0.0, BIAS_LIMIT_N, "N")?,
+    };
+    Ok(BiasSettings {
+        min_force_n,
+        max_preload_n,
     })
 }
 

@@ -13,6 +13,7 @@ use super::{check_range, ConfigError, Document, Origin};
 use crate::control::gains::{PidGains, PolePlacement};
 use crate::control::pid::{AntiWindup, PidConfig, PidPreset, PresetName, Tuning};
 use crate::control::reference::ReferenceSettings;
+use crate::control::robust::{RobustSpec, SmallSet, MAX_SET};
 
 /// Shipped `config/` documents of this area, embedded in the binary.
 pub const BUILTIN: &[(&str, &str)] = &[("control.toml", include_str!("../../config/control.toml"))];
@@ -64,6 +65,8 @@ struct RawFixed {
     kd: [f64; 6],
     restoring_feedforward: bool,
     damping_feedforward: bool,
+    #[serde(default)]
+    coriolis_feedforward: bool,
 }
 
 #[derive(Debug, Deserialize)]
@@ -75,6 +78,21 @@ struct RawPlaced {
     linearisation_speed: [f64; 6],
     restoring_feedforward: bool,
     damping_feedforward: bool,
+    #[serde(default)]
+    coriolis_feedforward: bool,
+    robust: Option<RawRobust>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRobust {
+    enabled: bool,
+    gain_scale: Vec<f64>,
+    thruster_lag_s: Vec<f64>,
+    delay_samples: i64,
+    control_period_s: f64,
+    min_damping_ratio: f64,
+    damping_ratio_candidates: Vec<f64>,
 }
 
 /// Loads `path`, or the embedded `control.toml` when `None`, and validates it.
@@ -149,6 +167,8 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
         }),
         restoring_feedforward: d.restoring_feedforward,
         damping_feedforward: d.damping_feedforward,
+        coriolis_feedforward: d.coriolis_feedforward,
+        robust: None,
     };
     let q = &p.pole_placement;
     let pp = "pid.pole_placement";
@@ -189,6 +209,11 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
         }),
         restoring_feedforward: q.restoring_feedforward,
         damping_feedforward: q.damping_feedforward,
+        coriolis_feedforward: q.coriolis_feedforward,
+        robust: match &q.robust {
+            Some(r) if r.enabled => Some(resolve_robust(origin, r)?),
+            _ => None,
+        },
     };
     Ok(PidConfig {
         preset: p.preset,
@@ -211,6 +236,82 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             "N or N m",
         )?,
         anti_windup: p.anti_windup,
+    })
+}
+
+/// A list of 1..=MAX_SET values, each in [lo, hi].
+fn small_set(
+    origin: &Origin,
+    field: &str,
+    values: &[f64],
+    lo: f64,
+    hi: f64,
+    unit: &str,
+) -> Result<SmallSet, ConfigError> {
+    if values.is_empty() || values.len() > MAX_SET {
+        return Err(ConfigError::new(
+            origin,
+            field,
+            format!("{} values given, need 1..={MAX_SET}", values.len()),
+        ));
+    }
+    for (i, v) in values.iter().enumerate() {
+        check_range(origin, &format!("{field}[{i}]"), *v, lo, hi, unit)?;
+    }
+    Ok(SmallSet::new(values))
+}
+
+fn resolve_robust(origin: &Origin, r: &RawRobust) -> Result<RobustSpec, ConfigError> {
+    let f = "pid.pole_placement.robust";
+    if !(0..=1).contains(&r.delay_samples) {
+        return Err(ConfigError::new(
+            origin,
+            format!("{f}.delay_samples"),
+            format!("{} is outside the allowed range [0, 1]", r.delay_samples),
+        ));
+    }
+    Ok(RobustSpec {
+        gain_scale: small_set(
+            origin,
+            &format!("{f}.gain_scale"),
+            &r.gain_scale,
+            0.05,
+            20.0,
+            "",
+        )?,
+        thruster_lag_s: small_set(
+            origin,
+            &format!("{f}.thruster_lag_s"),
+            &r.thruster_lag_s,
+            0.0,
+            2.0,
+            "s",
+        )?,
+        delay_samples: r.delay_samples as usize,
+        period_s: check_range(
+            origin,
+            &format!("{f}.control_period_s"),
+            r.control_period_s,
+            1e-3,
+            1.0,
+            "s",
+        )?,
+        min_damping_ratio: check_range(
+            origin,
+            &format!("{f}.min_damping_ratio"),
+            r.min_damping_ratio,
+            0.0,
+            1.0,
+            "",
+        )?,
+        damping_ratio_candidates: small_set(
+            origin,
+            &format!("{f}.damping_ratio_candidates"),
+            &r.damping_ratio_candidates,
+            0.1,
+            3.0,
+            "",
+        )?,
     })
 }
 

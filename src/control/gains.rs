@@ -114,7 +114,8 @@ pub fn pole_placement(plants: &[DofPlant; 6], spec: &PolePlacement) -> Result<Pi
         let omega = spec.natural_frequency_rad_s[i];
         let zeta = spec.damping_ratio[i];
         let p = spec.integral_pole_fraction[i] * omega;
-        let kp = plant.m * (omega * omega + 2.0 * zeta * omega * p) - plant.k;
+        // The righting stiffness k alone may already be stiffer than asked: no spring is then added.
+        let kp = (plant.m * (omega * omega + 2.0 * zeta * omega * p) - plant.k).max(0.0);
         let kd = plant.m * (2.0 * zeta * omega + p) - plant.d;
         let ki = plant.m * omega * omega * p;
         for (gain, value) in [("K_p", kp), ("K_d", kd)] {

@@ -4,6 +4,7 @@
 //!
 //! - [`reference`]: setpoint or waypoints → a smooth, feasible trajectory, sampled at any time.
 //! - [`gains`]: PID gains, fixed or placed on the linearised model.
+//! - [`robust`]: the natural frequency per DOF that keeps an uncertainty set of plants damped.
 //! - [`pid`]: the PID bank with allocation-driven anti-windup.
 //! - [`mpc`]: the real-time-iteration MPC on clarabel.
 
@@ -11,6 +12,7 @@ pub mod gains;
 pub mod mpc;
 pub mod pid;
 pub mod reference;
+pub mod robust;
 
 use nalgebra::Vector6;
 

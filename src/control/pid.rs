@@ -29,9 +29,10 @@
 use nalgebra::{Matrix3, Vector3, Vector6};
 
 use super::gains::{dof_plants, pole_placement, GainError, PidGains, PolePlacement};
+use super::robust::{self, RobustSpec};
 use super::{ControlOutput, RefPoint};
 use crate::actuation::Allocation;
-use crate::model::{self, State, Vehicle};
+use crate::model::{self, kinetics, State, Vehicle};
 
 /// How the integrators avoid winding up when the thrusters saturate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
@@ -55,6 +56,9 @@ pub struct PidSettings {
     pub restoring_feedforward: bool,
     /// Feed forward D(ν_ref)ν_ref of the controller's vehicle model.
     pub damping_feedforward: bool,
+    /// Feed forward the rotational part of C(ν)ν (rigid body and added mass, at the measured ν): the
+    /// Munk moment (Z_ẇ − X_u̇) u w that pitches a moving Heavy, so low attitude gains suffice.
+    pub coriolis_feedforward: bool,
     pub anti_windup: AntiWindup,
 }
 
@@ -176,7 +180,20 @@ impl Pid {
         let mut tau = g.kp.component_mul(&error) + g.kd.component_mul(&(nu_ref - nu));
         tau += self.integral_body(&r_nb);
         if self.settings.restoring_feedforward {
-            tau += self.vehicle.g(&eta);
+            // At the reference's roll and pitch: the trim (W − B, an off-centre CG) is fed forward,
+            // while the righting moment of a tilt stays in the loop as the stiffness the gains were
+            // placed with (cancelling it would leave the attitude loops only their gains).
+            let mut level = eta;
+            level[3] = reference.eta[3];
+            level[4] = reference.eta[4];
+            tau += self.vehicle.g(&level);
+        }
+        if self.settings.coriolis_feedforward {
+            let c = kinetics::coriolis_wrench(&self.vehicle.m_rb, &nu)
+                + kinetics::coriolis_wrench(&self.vehicle.m_a, &nu);
+            for i in 3..6 {
+                tau[i] += c[i];
+            }
         }
         if self.settings.damping_feedforward {
             tau += self.damping(&nu_ref);
@@ -245,6 +262,27 @@ impl Pid {
     }
 }
 
+/// `spec` with each DOF's natural frequency and damping ratio replaced by the robust choice.
+pub fn robust_placement(
+    plants: &[super::gains::DofPlant; 6],
+    spec: &PolePlacement,
+    set: &RobustSpec,
+) -> PolePlacement {
+    let mut out = *spec;
+    for (i, plant) in plants.iter().enumerate() {
+        let c = robust::choose(
+            i,
+            plant,
+            spec.natural_frequency_rad_s[i],
+            spec.integral_pole_fraction[i],
+            set,
+        );
+        out.natural_frequency_rad_s[i] = c.natural_frequency_rad_s;
+        out.damping_ratio[i] = c.damping_ratio;
+    }
+    out
+}
+
 /// Which gain preset of [`PidConfig`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -277,6 +315,10 @@ pub struct PidPreset {
     pub tuning: Tuning,
     pub restoring_feedforward: bool,
     pub damping_feedforward: bool,
+    pub coriolis_feedforward: bool,
+    /// Pole placement only: choose each DOF's natural frequency (at most the configured one) so the
+    /// loop stays damped over this set of plants ([`robust`]).
+    pub robust: Option<RobustSpec>,
 }
 
 /// The validated `[pid]` section of `control.toml`.
@@ -301,12 +343,14 @@ impl PidConfig {
         let gains = match &preset.tuning {
             Tuning::Fixed(g) => *g,
             Tuning::PolePlacement(spec) => {
-                let plants = dof_plants(
-                    vehicle,
-                    &spec.linearisation_speed,
-                    preset.restoring_feedforward,
-                );
-                pole_placement(&plants, spec)?
+                // The feed-forward is taken at the reference attitude (see `output`), so the righting
+                // stiffness is part of the plant either way.
+                let plants = dof_plants(vehicle, &spec.linearisation_speed, false);
+                let spec = match &preset.robust {
+                    Some(r) => robust_placement(&plants, spec, r),
+                    None => *spec,
+                };
+                pole_placement(&plants, &spec)?
             }
         };
         Ok(PidSettings {
@@ -315,6 +359,7 @@ impl PidConfig {
             integral_limit: self.integral_limit,
             restoring_feedforward: preset.restoring_feedforward,
             damping_feedforward: preset.damping_feedforward,
+            coriolis_feedforward: preset.coriolis_feedforward,
             anti_windup: self.anti_windup,
         })
     }

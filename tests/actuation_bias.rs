@@ -1,0 +1,169 @@
+//! Thrust biasing (src/actuation/bias.rs): null directions from the geometry, the wrench unchanged,
+//! each thruster of a quiet group kept on one side of the dead band, continuity, limits, config.
+//!
+//! The expected null directions are derived by hand from the thruster table in config/thrusters.toml
+//! (the Vectored_6DOF frame): the four horizontals pushing equally cancel in X (−1 −1 +1 +1), Y
+//! (+1 −1 +1 −1), N (+1 −1 −1 +1), K and M; the verticals as (+1, −1, −1, +1) cancel in Z, in K
+//! (y = +, −, +, −) and in M (x = +, +, −, −).
+
+mod common;
+
+use common::shipped_chain;
+use nalgebra::Vector6;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rovctl::actuation::{BiasSettings, ThrustBias, Vector8, NEUTRAL_PWM_US};
+use rovctl::config::{actuation, Document, Origin};
+use std::path::PathBuf;
+
+/// A thruster's side of neutral with the ±25 µs band (the SITL bench's reversal rule): +1, −1, or 0.
+fn side(pwm_us: u16) -> i8 {
+    if pwm_us > NEUTRAL_PWM_US + 25 {
+        1
+    } else if pwm_us < NEUTRAL_PWM_US - 25 {
+        -1
+    } else {
+        0
+    }
+}
+
+#[test]
+fn shipped_geometry_gives_one_null_direction_per_thruster_group() {
+    let chain = shipped_chain();
+    let dirs = chain.bias.directions();
+    assert_eq!(dirs.len(), 2, "one direction per group");
+    let horizontal = Vector8::from_column_slice(&[0.5, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0]);
+    let vertical = Vector8::from_column_slice(&[0.0, 0.0, 0.0, 0.0, 0.5, -0.5, -0.5, 0.5]);
+    for expected in [vertical, horizontal] {
+        let found = dirs
+            .iter()
+            .any(|n| (n - expected).amax() < 1e-9 || (n + expected).amax() < 1e-9);
+        assert!(found, "{expected:?} not among {dirs:?}");
+    }
+    for n in dirs {
+        assert!((chain.allocator.b * n).amax() < 1e-12, "B n = 0");
+    }
+}
+
+#[test]
+fn bias_keeps_the_wrench_and_the_limits() {
+    let chain = shipped_chain();
+    let limits = chain.limits(16.0);
+    let mut rng = StdRng::seed_from_u64(7);
+    for _ in 0..2000 {
+        let scale = [0.5, 5.0, 60.0][rng.random_range(0..3)];
+        let tau = Vector6::from_fn(|i, _| {
+            let s = if i < 3 { scale } else { scale / 5.0 };
+            rng.random_range(-s..s)
+        });
+        let f = chain.allocator.allocate(&tau, &limits).forces_n;
+        let g = chain.bias.apply(&f, &limits);
+        assert!(
+            (chain.allocator.b * (g - f)).amax() < 1e-9,
+            "wrench changed by the bias"
+        );
+        for i in 0..8 {
+            assert!(g[i] <= limits.max_forward_n + 1e-9 && g[i] >= limits.max_reverse_n - 1e-9);
+        }
+    }
+}
+
+#[test]
+fn quiet_groups_keep_every_thruster_off_the_dead_band_with_one_sign() {
+    // Station keeping in still water: a wrench of a few hundredths of a newton with noise. Unbiased,
+    // the thrusters jump across the dead band on every sign change; biased, none ever changes side.
+    let chain = shipped_chain();
+    let v = 12.0;
+    let limits = chain.limits(v);
+    let min_force = chain.bias.settings().min_force_n;
+    assert!(min_force > 0.0, "the shipped thrusters.toml biases");
+    let mut rng = StdRng::seed_from_u64(11);
+    let mut last_biased = [0i8; 8];
+    let mut last_plain = [0i8; 8];
+    let (mut reversals_biased, mut reversals_plain) = (0, 0);
+    for k in 0..2000 {
+        let tau = Vector6::from_fn(|i, _| {
+            let s = if i < 3 { 0.3 } else { 0.05 };
+            rng.random_range(-s..s)
+        });
+        let f = chain.allocator.allocate(&tau, &limits).forces_n;
+        let biased = chain.pwm_for_forces(&f, v);
+        let plain = chain.curves.at_voltage(v);
+        for i in 0..8 {
+            let g = chain.bias.apply(&f, &limits);
+            assert!(g[i].abs() >= min_force - 1e-9, "thruster {i}: {}", g[i]);
+            let sb = side(biased[i]);
+            let sp = side(plain.pwm_us(f[i]));
+            assert_ne!(sb, 0, "biased thruster {i} in the dead band at step {k}");
+            if k > 0 && sb != last_biased[i] {
+                reversals_biased += 1;
+            }
+            if k > 0 && sp != 0 && last_plain[i] != 0 && sp != last_plain[i] {
+                reversals_plain += 1;
+            }
+            last_biased[i] = sb;
+            if sp != 0 {
+                last_plain[i] = sp;
+            }
+        }
+    }
+    assert_eq!(reversals_biased, 0);
+    assert!(
+        reversals_plain > 1000,
+        "the unbiased chain should reverse often: {reversals_plain}"
+    );
+}
+
+#[test]
+fn bias_is_continuous_in_the_forces() {
+    // c(f) is a clamp of a max of affine functions: a small change of f moves the output by at most
+    // (1 + max|n| / min|n|) times as much per group (here both groups have |n_i| = ½: factor 2).
+    let chain = shipped_chain();
+    let limits = chain.limits(16.0);
+    let mut rng = StdRng::seed_from_u64(3);
+    for _ in 0..2000 {
+        let f = Vector8::from_fn(|_, _| rng.random_range(-4.0..4.0));
+        let df = Vector8::from_fn(|_, _| rng.random_range(-1e-3..1e-3));
+        let a = chain.bias.apply(&f, &limits);
+        let b = chain.bias.apply(&(f + df), &limits);
+        assert!((b - a).amax() <= 2.0 * df.amax() * 4.0 + 1e-12);
+    }
+}
+
+#[test]
+fn a_large_demand_is_not_fought() {
+    // 40 N of heave: every vertical pushes hard the same way; the preload is capped at
+    // max_preload_n per thruster, so the forces stay within that of the allocation's.
+    let chain = shipped_chain();
+    let limits = chain.limits(16.0);
+    let tau = Vector6::new(0.0, 0.0, 40.0, 0.0, 0.0, 0.0);
+    let f = chain.allocator.allocate(&tau, &limits).forces_n;
+    let g = chain.bias.apply(&f, &limits);
+    let cap = chain.bias.settings().max_preload_n;
+    assert!((g - f).amax() <= cap + 1e-9);
+    for i in 4..8 {
+        assert!(g[i] > 0.0, "vertical {i} still pushes down: {}", g[i]);
+    }
+}
+
+#[test]
+fn off_means_unchanged() {
+    let chain = shipped_chain();
+    let off = ThrustBias::new(&chain.allocator.b, &[false; 8], BiasSettings::OFF);
+    let f = Vector8::from_fn(|i, _| i as f64 * 0.1 - 0.3);
+    assert_eq!(off.apply(&f, &chain.limits(16.0)), f);
+}
+
+#[test]
+fn bias_settings_out_of_range_name_the_field() {
+    let text =
+        include_str!("../config/thrusters.toml").replace("min_force_n = 0.8", "min_force_n = 12.0");
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/variant.toml");
+    let err = actuation::resolve(&Document {
+        origin: Origin::File(path),
+        text,
+    })
+    .unwrap_err();
+    assert_eq!(err.field, "bias.min_force_n");
+    assert!(err.message.contains("[0, 10]"), "{err}");
+}
