@@ -18,6 +18,8 @@
 //! `(keep_files + 1) × max_file_bytes`. A file already at the path when recording starts (the previous run)
 //! is rotated away first, never overwritten. Write errors (disk full, SD card pulled) are counted and logged
 //! once; the writer keeps draining and retries the file a second later.
+//!
+//! [`tlog::Reader`] reads a `.tlog` back as parsed MAVLink messages (replays, model identification).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, BufReader, BufWriter, Read, Write};
@@ -29,6 +31,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message};
+
+pub mod tlog;
 
 /// Largest MAVLink frame: MAVLink 2 with a 32-bit system id header, a 255-byte payload and a signature.
 pub const MAX_FRAME_BYTES: usize = mavlink::consts::MAX_FRAME_SIZE;
