@@ -8,7 +8,7 @@
 //! |---|---|---|
 //! | HEARTBEAT | [`Heartbeat`] | armed = base_mode bit 7; custom_mode = ArduSub mode number |
 //! | ATTITUDE | [`Attitude`] | φ, θ, ψ (rad), p, q, r (rad/s), time_boot_ms |
-//! | SCALED_PRESSURE / 2 / 3 | [`Pressure`] | press_abs (hPa); the depth sensor is usually 2 |
+//! | SCALED_PRESSURE / 2 / 3 | [`Pressure`] | press_abs (hPa); the depth sensor is usually 2; 0 hPa = no such sensor (`None`) |
 //! | LOCAL_POSITION_NED | [`LocalPosition`] | only sent once the EKF has an origin and a position source |
 //! | VISION_POSITION_DELTA | [`VisionDelta`] | DVL: body-frame displacement over dt, confidence 0..100 |
 //! | DISTANCE_SENSOR | [`Distance`] | altitude above the seabed when pointing down (orientation 25) |
@@ -429,6 +429,11 @@ pub fn decode(msg: &MavMessage, limits: &Plausibility) -> Option<Result<Measurem
                 r_rad_s: c.sym("yawspeed", d.yawspeed, limits.max_rate_rad_s)?,
             }))
         })(),
+        // ArduSub fills SCALED_PRESSURE/2/3 for a barometer it does not have with press_abs = 0
+        // (SITL's third): an absent sensor, not a corrupt message, so not refused telemetry.
+        MavMessage::SCALED_PRESSURE(d) if d.press_abs == 0.0 => return None,
+        MavMessage::SCALED_PRESSURE2(d) if d.press_abs == 0.0 => return None,
+        MavMessage::SCALED_PRESSURE3(d) if d.press_abs == 0.0 => return None,
         MavMessage::SCALED_PRESSURE(d) => pressure(
             "SCALED_PRESSURE",
             1,
@@ -732,6 +737,28 @@ mod tests {
         let mut bad = d;
         bad.press_abs = -3.0;
         assert!(decode(&MavMessage::SCALED_PRESSURE2(bad), &lim())
+            .unwrap()
+            .is_err());
+    }
+
+    #[test]
+    fn a_pressure_of_zero_is_an_absent_sensor_not_a_bad_message() {
+        // ArduSub SITL sends SCALED_PRESSURE3 with press_abs = 0: it has two barometers.
+        let d = SCALED_PRESSURE3_DATA {
+            time_boot_ms: 1,
+            press_abs: 0.0,
+            press_diff: 0.0,
+            temperature: 4001,
+            temperature_press_diff: 0,
+        };
+        assert_eq!(
+            decode(&MavMessage::SCALED_PRESSURE3(d.clone()), &lim()),
+            None
+        );
+        // Anything else below the plausible range is still refused.
+        let mut low = d;
+        low.press_abs = 5.0;
+        assert!(decode(&MavMessage::SCALED_PRESSURE3(low), &lim())
             .unwrap()
             .is_err());
     }
