@@ -356,6 +356,16 @@ impl Core {
         self.estimator.estimate(now_s)
     }
 
+    /// The estimator, read-only (its refusals, restarts and innovation statistics).
+    pub fn estimator(&self) -> &Estimator {
+        &self.estimator
+    }
+
+    /// Telemetry messages from the autopilot refused as corrupt or implausible since start.
+    pub fn rejected_telemetry(&self) -> u64 {
+        self.rejected_telemetry
+    }
+
     pub fn last_step(&self) -> Option<&StepOutput> {
         self.last_step.as_ref()
     }

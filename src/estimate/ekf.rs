@@ -214,9 +214,9 @@ impl Ekf {
         true
     }
 
-    /// Mahalanobis distance √(yᵀ S⁻¹ y) of an innovation, S = H P Hᵀ + R; `None` when S is not
-    /// positive definite.
-    pub fn mahalanobis<const M: usize>(
+    /// Normalised innovation squared yᵀ S⁻¹ y, S = H P Hᵀ + R: χ² with M degrees of freedom when
+    /// the filter is consistent; `None` when S is not positive definite.
+    pub fn nis<const M: usize>(
         &self,
         y: &SVector<f64, M>,
         h: &SMatrix<f64, M, 12>,
@@ -225,7 +225,17 @@ impl Ekf {
         let s = h * self.p * h.transpose() + SMatrix::<f64, M, M>::from_diagonal(r_var);
         let chol = s.cholesky()?;
         let d2 = y.dot(&chol.solve(y));
-        d2.is_finite().then(|| d2.max(0.0).sqrt())
+        d2.is_finite().then(|| d2.max(0.0))
+    }
+
+    /// Mahalanobis distance √(yᵀ S⁻¹ y) of an innovation; `None` when S is not positive definite.
+    pub fn mahalanobis<const M: usize>(
+        &self,
+        y: &SVector<f64, M>,
+        h: &SMatrix<f64, M, 12>,
+        r_var: &SVector<f64, M>,
+    ) -> Option<f64> {
+        self.nis(y, h, r_var).map(f64::sqrt)
     }
 
     /// Sets states `i..i+n` to `values` with variance `var`, uncorrelated with everything else: a

@@ -150,7 +150,7 @@ pub enum Rejected {
         max_pa: f64,
     },
     #[error(
-        "{sensor}: innovation {distance:.1} σ (Mahalanobis) beyond the {gate} σ gate; refused as an outlier"
+        "{sensor}: innovation {distance:.1} σ (Mahalanobis) beyond the {gate:.1} σ gate; refused as an outlier"
     )]
     Outlier {
         sensor: Sensor,

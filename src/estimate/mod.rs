@@ -36,10 +36,20 @@
 //! # Refusals and outliers
 //! Non-finite or out-of-range values, samples out of order or stale, and low DVL confidence are
 //! refused before they touch the filter ([`Rejected`], counted in [`RejectionCounts`]). Depth, DVL and
-//! LOCAL_POSITION_NED innovations are also gated on their Mahalanobis distance √(yᵀ S⁻¹ y)
-//! (`innovation_gate`, default 5 σ): a glitch is refused and changes nothing. A source that keeps
-//! disagreeing (`outlier_reinit_count` in a row) is believed over the filter and the states it
-//! measures restart from its sample. ATTITUDE is not gated: it is ArduSub's own attitude solution.
+//! LOCAL_POSITION_NED innovations are also gated on their normalised innovation squared yᵀ S⁻¹ y
+//! against the χ² quantile for their own dimension at the tail of an `innovation_gate`-σ normal
+//! ([`chi2`]; 5 σ by default): a glitch is refused and changes nothing. A source that keeps
+//! disagreeing, `outlier_reinit_count` outliers in a row all pointing the same way, is believed
+//! over the filter and the states it measures restart from its sample ([`Estimator::restarts`]);
+//! outliers that scatter either side are noise the filter under-rates, not evidence of a jump.
+//! ATTITUDE is not gated: it is ArduSub's own attitude solution. Every innovation's NIS is counted
+//! per measurement type ([`Estimator::innovations`]) to check the noise models against real
+//! telemetry (tests/estimate_replay.rs replays ArduSub SITL's).
+//!
+//! # Repeated samples
+//! ArduSub reads its barometers at 10 Hz; SCALED_PRESSURE2 at the 20 Hz rovctl asks for carries every
+//! reading twice. A depth sample bit-identical to the previous fused one keeps the source fresh but
+//! is not fused again ([`Estimator::pressure_repeats`]); a third identical one is.
 //! Should the filter ever become non-finite it resets and every DOF is invalid until the sources
 //! return ([`Estimator::resets`]).
 //!
@@ -61,6 +71,8 @@
 //! Time is always the caller's value (monotonic seconds); nothing here reads a clock or allocates in
 //! [`Estimator::update`], [`Estimator::predict_to`] or [`Estimator::estimate`].
 
+pub mod chi2;
+pub mod consistency;
 pub mod depth;
 pub mod ekf;
 pub mod measurement;
@@ -69,6 +81,7 @@ pub mod settings;
 use nalgebra::{SMatrix, SVector, Vector3, Vector6};
 
 use crate::model::{self, State};
+pub use consistency::{Innovations, NisStats};
 use depth::SurfacePressure;
 use ekf::{idx, Ekf};
 pub use measurement::{Measurement, Rejected, RejectionCounts, Sensor};
@@ -206,10 +219,61 @@ pub struct Estimator {
     xy_resets: u32,
     rejections: RejectionCounts,
     resets: u64,
-    /// Consecutive gated-out samples per source.
-    outliers_in_a_row: PerSensor<u32>,
+    /// The current run of gated-out samples per source.
+    outliers_in_a_row: PerSensor<OutlierRun>,
+    /// Times each source was believed over the filter and its states restarted from it.
+    restarts: PerSensor<u64>,
     /// Spectral densities of ν̇ (process noise).
     q_nu: Vector6<f64>,
+    /// The gate on ε = yᵀ S⁻¹ y for each dimension of y (index = dof): the χ² quantile with the
+    /// tail probability of an `innovation_gate`-σ two-sided normal.
+    gate_nis: [f64; chi2::DOF_MAX + 1],
+    /// NIS per measurement type.
+    innovations: Innovations,
+    /// The last pressure sample seen (Pa), to recognise the same sample sent again.
+    last_pressure_pa: Option<f64>,
+    /// Pressure samples that were the previous one repeated (not fused again).
+    pressure_repeats: u64,
+}
+
+/// A run of consecutive outliers from one source, and the direction the first one pointed.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct OutlierRun {
+    count: u32,
+    dof: usize,
+    first: [f64; 3],
+}
+
+impl OutlierRun {
+    /// Extends the run with innovation `y` when it points the same way as the run's first (a source
+    /// that really moved disagrees the same way every time; noise the filter mis-models does not),
+    /// else starts a new run with it. Returns the run's length.
+    fn extend(&mut self, y: &[f64]) -> u32 {
+        let same_way = self.count > 0
+            && self.dof == y.len()
+            && y.iter().zip(&self.first).map(|(a, b)| a * b).sum::<f64>() > 0.0;
+        if same_way {
+            self.count = self.count.saturating_add(1);
+        } else {
+            self.count = 1;
+            self.dof = y.len();
+            self.first = [0.0; 3];
+            for (f, &v) in self.first.iter_mut().zip(y) {
+                *f = v;
+            }
+        }
+        self.count
+    }
+}
+
+/// The NIS gate for each dof: the χ² quantile whose tail equals a two-sided normal's beyond `sigma`.
+fn gate_thresholds(sigma: f64) -> [f64; chi2::DOF_MAX + 1] {
+    let tail = chi2::normal_two_sided_tail(sigma);
+    let mut g = [f64::INFINITY; chi2::DOF_MAX + 1];
+    for (dof, v) in g.iter_mut().enumerate().skip(1) {
+        *v = chi2::quantile_upper(dof, tail);
+    }
+    g
 }
 
 impl Estimator {
@@ -220,6 +284,7 @@ impl Estimator {
         let var_max = ekf::variance_bounds(settings.max_speed_m_s, settings.max_rate_rad_s);
         Self {
             surface: SurfacePressure::from_settings(&settings),
+            gate_nis: gate_thresholds(settings.innovation_gate),
             settings,
             ekf: Ekf::unknown(var_max),
             t_s: None,
@@ -230,7 +295,11 @@ impl Estimator {
             rejections: RejectionCounts::default(),
             resets: 0,
             outliers_in_a_row: PerSensor::default(),
+            restarts: PerSensor::default(),
             q_nu: Vector6::new(q_lin, q_lin, q_lin, q_ang, q_ang, q_ang),
+            innovations: Innovations::default(),
+            last_pressure_pa: None,
+            pressure_repeats: 0,
         }
     }
 
@@ -253,6 +322,22 @@ impl Estimator {
     /// Times the filter became non-finite and was reset (should stay 0).
     pub fn resets(&self) -> u64 {
         self.resets
+    }
+
+    /// Times each source disagreed consistently enough to be believed over the filter, and the
+    /// states it measures restarted from its sample.
+    pub fn restarts(&self) -> &PerSensor<u64> {
+        &self.restarts
+    }
+
+    /// The normalised innovations since start, per measurement type.
+    pub fn innovations(&self) -> &Innovations {
+        &self.innovations
+    }
+
+    /// Pressure samples recognised as the previous one sent again, and not fused twice.
+    pub fn pressure_repeats(&self) -> u64 {
+        self.pressure_repeats
     }
 
     /// Filter time (s).
@@ -280,6 +365,15 @@ impl Estimator {
         self.check_timing(sensor, t_s)?;
         // Samples slightly behind the filter (another source advanced it) are fused at filter time.
         self.predict_to(t_s);
+        if self.is_pressure_repeat(m) {
+            // Keeps the source fresh; neither evidence for nor against a run of outliers. Only one
+            // repeat is skipped: a third identical reading is fused, so a sensor whose reading stays
+            // put (a quantised one at rest, a synthetic one) still corrects the filter.
+            self.pressure_repeats = self.pressure_repeats.saturating_add(1);
+            self.last_pressure_pa = None;
+            *self.last_s.get_mut(sensor) = Some(t_s);
+            return Ok(());
+        }
         let was_fresh = self.is_fresh(sensor, t_s);
         let fused = match *m {
             Measurement::Attitude {
@@ -300,12 +394,25 @@ impl Estimator {
             }
         };
         match fused {
-            Ok(()) => *self.outliers_in_a_row.get_mut(sensor) = 0,
-            Err(Rejected::Outlier { .. }) if self.note_outlier(sensor) => self.reinitialise_from(m),
+            Ok(()) => self.outliers_in_a_row.get_mut(sensor).count = 0,
+            Err(Rejected::Outlier { .. }) if self.run_complete(sensor) => self.reinitialise_from(m),
             Err(e) => return Err(e),
         }
         *self.last_s.get_mut(sensor) = Some(t_s);
         Ok(())
+    }
+
+    /// A depth sample bit-identical to the previous fused one, once p₀ is known: that sample sent
+    /// again, not a new one (ArduSub reads its barometers at 10 Hz; SCALED_PRESSURE2 asked for at
+    /// 20 Hz carries every reading twice, and SITL's readings are never equal otherwise). Fusing it
+    /// again would halve its noise and correlate successive innovations.
+    fn is_pressure_repeat(&self, m: &Measurement) -> bool {
+        match *m {
+            Measurement::Depth { pressure_pa, .. } => {
+                self.surface.known_pa().is_some() && self.last_pressure_pa == Some(pressure_pa)
+            }
+            _ => false,
+        }
     }
 
     /// Refuses a sample older than the source's previous one, or older than its timeout relative to
@@ -427,6 +534,7 @@ impl Estimator {
             self.settings.max_rate_rad_s,
         ));
         self.last_s = PerSensor::default();
+        self.last_pressure_pa = None;
         self.frame = HorizontalFrame::Unknown;
         self.resets = self.resets.saturating_add(1);
         tracing::error!(
@@ -448,37 +556,43 @@ impl Estimator {
         }
     }
 
-    /// Refuses an innovation whose Mahalanobis distance √(yᵀ S⁻¹ y) exceeds the gate.
+    /// Counts ε = yᵀ S⁻¹ y in `stats` and refuses the innovation when ε exceeds the χ² gate for
+    /// its dimension; an outlier extends the source's run of disagreements.
     fn gate<const M: usize>(
-        &self,
+        &mut self,
         sensor: Sensor,
+        stats: fn(&mut Innovations) -> &mut NisStats,
         y: &SVector<f64, M>,
         h: &SMatrix<f64, M, 12>,
         r_var: &SVector<f64, M>,
     ) -> Result<(), Rejected> {
-        let gate = self.settings.innovation_gate;
-        match self.ekf.mahalanobis(y, h, r_var) {
-            None => Err(Rejected::Numerical { sensor }),
-            Some(distance) if distance > gate => Err(Rejected::Outlier {
-                sensor,
-                distance,
-                gate,
-            }),
-            Some(_) => Ok(()),
+        let Some(nis) = self.ekf.nis(y, h, r_var) else {
+            return Err(Rejected::Numerical { sensor });
+        };
+        stats(&mut self.innovations).push(nis);
+        let limit = self.gate_nis[M.min(chi2::DOF_MAX)];
+        if nis <= limit {
+            return Ok(());
         }
+        self.outliers_in_a_row.get_mut(sensor).extend(y.as_slice());
+        Err(Rejected::Outlier {
+            sensor,
+            distance: nis.sqrt(),
+            gate: limit.sqrt(),
+        })
     }
 
-    /// Counts a gated-out sample; `true` when the source has now been refused often enough in a row
-    /// to be believed over the filter.
-    fn note_outlier(&mut self, sensor: Sensor) -> bool {
-        let n = self.outliers_in_a_row.get_mut(sensor);
-        *n = n.saturating_add(1);
-        if *n >= self.settings.outlier_reinit_count {
-            *n = 0;
-            true
-        } else {
-            false
+    /// `true` when the source's run of outliers, all pointing the same way, is long enough for it
+    /// to be believed over the filter (the run then starts over).
+    fn run_complete(&mut self, sensor: Sensor) -> bool {
+        let run = self.outliers_in_a_row.get_mut(sensor);
+        if run.count < self.settings.outlier_reinit_count {
+            return false;
         }
+        run.count = 0;
+        let n = self.restarts.get_mut(sensor);
+        *n = n.saturating_add(1);
+        true
     }
 
     /// Restarts the states a persistently disagreeing source measures from its sample: the filter,
@@ -537,6 +651,9 @@ impl Estimator {
         let a = self.settings.attitude_std_rad.powi(2);
         let w = self.settings.rate_std_rad_s.powi(2);
         let r_var = SVector::<f64, 6>::new(a, a, a, w, w, w);
+        if let Some(nis) = self.ekf.nis(&y, &h, &r_var) {
+            self.innovations.attitude.push(nis);
+        }
         self.correct(Sensor::Attitude, &y, &h, &r_var)
     }
 
@@ -562,11 +679,12 @@ impl Estimator {
         let Some(p0_pa) = self.surface.known_pa() else {
             return Ok(());
         };
+        self.last_pressure_pa = Some(pressure_pa);
         let mut h = SMatrix::<f64, 1, 12>::zeros();
         h[idx::Z] = 1.0;
         let y = SVector::<f64, 1>::new(self.depth_m(pressure_pa, p0_pa) - self.ekf.x[idx::Z]);
         let r_var = SVector::<f64, 1>::new(self.depth_variance_m2());
-        self.gate(Sensor::Depth, &y, &h, &r_var)?;
+        self.gate(Sensor::Depth, |i| &mut i.depth, &y, &h, &r_var)?;
         self.correct(Sensor::Depth, &y, &h, &r_var)
     }
 
@@ -624,12 +742,24 @@ impl Estimator {
     ) -> Result<(), Rejected> {
         let anchor = !was_fresh || self.frame != HorizontalFrame::LocalPosition;
         let (y_v, h_v, r_v) = self.ned_velocity_model(vel_ned_m_s);
-        self.gate(Sensor::LocalPosition, &y_v, &h_v, &r_v)?;
+        self.gate(
+            Sensor::LocalPosition,
+            |i| &mut i.local_velocity,
+            &y_v,
+            &h_v,
+            &r_v,
+        )?;
         if anchor {
             self.anchor_local_position(pos_ned_m);
         } else {
             let (y, h, r_var) = self.position_model(pos_ned_m);
-            self.gate(Sensor::LocalPosition, &y, &h, &r_var)?;
+            self.gate(
+                Sensor::LocalPosition,
+                |i| &mut i.local_position,
+                &y,
+                &h,
+                &r_var,
+            )?;
             self.correct(Sensor::LocalPosition, &y, &h, &r_var)?;
         }
         let (y_v, h_v, r_v) = self.ned_velocity_model(vel_ned_m_s);
@@ -650,7 +780,7 @@ impl Estimator {
         h.fixed_view_mut::<3, 3>(0, idx::P)
             .copy_from(&(-model::smtrx(&lever_m)));
         let r_var = SVector::<f64, 3>::repeat(self.settings.dvl_velocity_std_m_s.powi(2));
-        self.gate(Sensor::Dvl, &y, &h, &r_var)?;
+        self.gate(Sensor::Dvl, |i| &mut i.dvl, &y, &h, &r_var)?;
         if self.frame == HorizontalFrame::Unknown {
             self.ekf.reinitialise(idx::X, &[0.0, 0.0], 0.0);
             self.frame = HorizontalFrame::DeadReckoning;

@@ -34,7 +34,9 @@ pub struct EstimatorSettings {
     pub attitude_std_rad: f64,
     /// ATTITUDE body-rate noise, each of p, q, r (rad/s).
     pub rate_std_rad_s: f64,
-    /// Absolute-pressure noise of the depth sensor (Pa); depth noise is this over ρ g.
+    /// Absolute-pressure noise of the depth sensor (Pa); depth noise is this over ρ g. ArduSub SITL's
+    /// SCALED_PRESSURE2 scatters by 1185 Pa (uniform ±2000 Pa); a Bar30 by about 20 Pa. The shipped
+    /// config/rovctl.toml sets 1150 Pa (consistent on the SITL replay, conservative on a Bar30).
     pub pressure_std_pa: f64,
     /// LOCAL_POSITION_NED horizontal position noise, each of x, y (m).
     pub local_position_std_m: f64,
@@ -47,11 +49,14 @@ pub struct EstimatorSettings {
     /// Position of the DVL relative to the body origin, body frame (m); the DVL sees v + ω × r.
     pub dvl_lever_arm_m: [f64; 3],
 
-    /// Mahalanobis distance √(yᵀ S⁻¹ y) beyond which a depth, LOCAL_POSITION_NED or DVL sample is
-    /// refused as an outlier (σ). ATTITUDE is not gated.
+    /// The outlier gate on a depth, LOCAL_POSITION_NED or DVL sample, in σ of a 1-D normal: a sample is
+    /// refused when its normalised innovation squared yᵀ S⁻¹ y exceeds the χ² quantile, for its own
+    /// dimension, with the two-sided tail of this many σ (5 σ: p = 5.7e-7, so χ²₁ > 25, χ²₂ > 28.8,
+    /// χ²₃ > 31.8). ATTITUDE is not gated.
     pub innovation_gate: f64,
-    /// After this many outliers in a row from one source, the source is believed: the states it
-    /// measures restart from its sample (e.g. ArduSub's EKF moved its origin).
+    /// After this many outliers in a row from one source, all disagreeing the same way (innovations
+    /// in the same direction as the first of the run), the source is believed: the states it measures
+    /// restart from its sample (e.g. ArduSub's EKF moved its origin).
     pub outlier_reinit_count: u32,
 
     /// Water density ρ (kg/m³): 997 fresh water at 25 °C, about 1025 sea water.
