@@ -60,7 +60,6 @@ fn source(r: &Record) -> Ident {
 /// Replays the recording; `tamper` may change each autopilot message (at its replay time) first.
 fn replay(mut tamper: impl FnMut(f64, &mut MavMessage)) -> Replay {
     let mut reader = Reader::open(TLOG).expect("the recording is in tests/data");
-    let mut core = daemon_core();
     let mut out = Replay {
         core: daemon_core(),
         outliers_at_rest: 0,
@@ -75,6 +74,7 @@ fn replay(mut tamper: impl FnMut(f64, &mut MavMessage)) -> Replay {
         let mut r = record.expect("a readable tlog");
         let t_s = (r.time_us - *t0_us.get_or_insert(r.time_us)) as f64 * 1e-6;
         out.end_s = t_s;
+        let core = &mut out.core;
         let from = source(&r);
         if from == OVERRIDE_SOURCE && matches!(r.msg, MavMessage::RC_CHANNELS_OVERRIDE(_)) {
             core.tick(t_s);
@@ -117,7 +117,6 @@ fn replay(mut tamper: impl FnMut(f64, &mut MavMessage)) -> Replay {
         }
     }
     assert_eq!(reader.skipped(), 0, "every frame of the recording parses");
-    out.core = core;
     out
 }
 
