@@ -10,11 +10,25 @@ never on rovctl's, so what it reports about depth, heading and outputs comes fro
     hil_mav.py --link ADDR arm | disarm            MANUAL mode + arm / disarm, wait for the heartbeat to agree
     hil_mav.py --link ADDR heading                 print the present heading (deg, 0..360)
     hil_mav.py --link ADDR wait-component COMPID TIMEOUT_S
+    hil_mav.py --link ADDR wait-position TIMEOUT_S   wait for ArduSub's LOCAL_POSITION_NED (EKF horizontal
+                                                   position); prints "X Y Z" (m, NED)
     hil_mav.py --link ADDR track DEPTH_M YAW_DEG --timeout S --settle S --depth-tol M --yaw-tol DEG
     hil_mav.py --link ADDR bench [--max-delta US] [--step US] [--hold S] [--outputs 1,2,...]
 
+    hil_mav.py --link ADDR operator-heartbeat      (ADDR = rovctl's operator endpoint, e.g.
+                                                   udpout:127.0.0.1:14600) a ground station's HEARTBEAT at
+                                                   1 Hz until SIGTERM, so rovctl sees its operator present
+    hil_mav.py --link ADDR operator-goto DEPTH_M YAW_DEG   (ADDR = rovctl's operator endpoint) a depth and
+                                                   yaw only goto (x, y ignored by the type_mask); prints
+                                                   rovctl's answer, exit 1 if refused
+
 ADDR is in pymavlink's syntax: tcp:127.0.0.1:5762 (ArduSub SITL's SERIAL1), udpin:0.0.0.0:14551,
 /dev/ttyACM0 (with --baud). Exit status: 0 ok, 1 check failed / target not reached, 2 usage or link error.
+
+--wake ADDR (e.g. tcp:127.0.0.1:5760): ArduSub SITL opens SERIAL1/2 (5762/5763) only after a client has
+connected to SERIAL0 (5760). When --link is a TCP address that refuses the connection and --wake is given,
+this tool connects to the wake address once, waits for SITL's first HEARTBEAT there, disconnects (SERIAL0
+accepts the next client, e.g. rovctl, afterwards) and tries --link again, for at most --connect-timeout s.
 """
 
 import argparse
@@ -53,11 +67,53 @@ class LinkError(Exception):
     pass
 
 
-def connect(addr, baud):
-    conn = mavutil.mavlink_connection(addr, baud=baud, source_system=TOOL_SYSID,
-                                      source_component=TOOL_COMPID, autoreconnect=True)
+def wake_sitl(addr, timeout=30.0):
+    """Connect to SITL's SERIAL0 until its first HEARTBEAT (SITL starts then), then disconnect."""
+    try:
+        c = mavutil.mavlink_connection(addr, source_system=TOOL_SYSID, source_component=TOOL_COMPID,
+                                       retries=1)
+    except OSError as e:
+        raise LinkError(f"nothing accepts on {addr} either ({e}): is SITL running?") from e
+    try:
+        hb = c.recv_match(type="HEARTBEAT", blocking=True, timeout=timeout)
+    finally:
+        c.close()
+    if hb is None:
+        raise LinkError(f"connected to {addr} but no HEARTBEAT within {timeout:.0f} s")
+    print(f"woke SITL through {addr} (first HEARTBEAT seen, disconnected)", file=sys.stderr)
+
+
+def open_link(addr, baud, wake=None, timeout=30.0, source_system=TOOL_SYSID, source_component=TOOL_COMPID):
+    """Open `addr`; a refused TCP connection is retried (after waking SITL through `wake`, once) until
+    `timeout` s have passed."""
+    if not addr.startswith("tcp:"):
+        return mavutil.mavlink_connection(addr, baud=baud, source_system=source_system,
+                                          source_component=source_component, autoreconnect=True)
+    deadline = time.time() + timeout
+    woken = False
+    while True:
+        try:
+            return mavutil.mavlink_connection(addr, source_system=source_system,
+                                              source_component=source_component, autoreconnect=True,
+                                              retries=1)
+        except OSError as e:
+            if wake and not woken:
+                print(f"{addr} refused ({e.strerror or e}): waking SITL through {wake}", file=sys.stderr)
+                wake_sitl(wake)
+                woken = True
+            elif time.time() >= deadline:
+                raise LinkError(f"{addr} refused the connection for {timeout:.0f} s ({e})") from e
+            time.sleep(0.5)
+
+
+def connect(addr, baud, wake=None, timeout=30.0):
+    conn = open_link(addr, baud, wake, timeout)
     deadline = time.time() + 15
     while time.time() < deadline:
+        if addr.startswith("udpout:"):
+            # A UDP server (a router endpoint, `rovctl sim`) answers only peers it has heard from.
+            conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                    0, 0, mavlink.MAV_STATE_ACTIVE)
         hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
         if hb is not None and hb.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
             conn.target_system = hb.get_srcSystem()
@@ -285,6 +341,105 @@ def cmd_wait_component(conn, args):
     return 1
 
 
+def wait_local_position(conn, timeout_s):
+    """Wait for LOCAL_POSITION_NED (ArduSub sends it only once its EKF has a horizontal position: on a fresh
+    SITL about 40 s after start, when "EKF3 IMU0 is using GPS"). Returns the message or None."""
+    interval_us = 100000
+    deadline = time.time() + timeout_s
+    next_request = 0.0
+    while time.time() < deadline:
+        if time.time() >= next_request:
+            conn.mav.command_long_send(conn.target_system, conn.target_component,
+                                       mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                       mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us, 0, 0, 0, 0, 0)
+            next_request = time.time() + 5.0
+        m = conn.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if m is None or m.get_srcSystem() != conn.target_system:
+            continue
+        if m.get_type() == "STATUSTEXT":
+            if "EKF" in m.text or "GPS" in m.text:
+                print(f"  autopilot: {m.text}", file=sys.stderr)
+            continue
+        return m
+    return None
+
+
+def cmd_wait_position(conn, args):
+    start = time.time()
+    m = wait_local_position(conn, args.timeout_s)
+    if m is None:
+        print(f"no LOCAL_POSITION_NED within {args.timeout_s:.0f} s: the autopilot has no horizontal "
+              f"position (SITL: EKF not using GPS yet)", file=sys.stderr)
+        return 1
+    print(f"LOCAL_POSITION_NED after {time.time() - start:.1f} s", file=sys.stderr)
+    print(f"{m.x:.2f} {m.y:.2f} {m.z:.2f}")
+    return 0
+
+
+# -- acting as the operator / ground station on rovctl's operator endpoint -------------------------------------
+
+OPERATOR_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER: a ground station
+VEHICLE_SYSID = 1      # rovctl's system id (link.system_id)
+
+# SET_POSITION_TARGET_LOCAL_NED type_mask: velocity, acceleration and yaw rate ignored (position + yaw).
+TYPEMASK_POS_YAW = 0x09F8
+TYPEMASK_X_Y_IGNORE = 0x0003
+
+
+def open_operator(addr):
+    return mavutil.mavlink_connection(addr, source_system=255, source_component=OPERATOR_COMPID)
+
+
+def gcs_heartbeat(conn):
+    conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                            mavlink.MAV_STATE_ACTIVE)
+
+
+def send_goto(conn, x, y, z, yaw_rad, type_mask=TYPEMASK_POS_YAW, target=(VEHICLE_SYSID, ROVCTL_COMPID)):
+    conn.mav.set_position_target_local_ned_send(0, target[0], target[1], mavlink.MAV_FRAME_LOCAL_NED,
+                                                type_mask, x, y, z, 0, 0, 0, 0, 0, 0, yaw_rad, 0)
+
+
+def rovctl_answer(conn, timeout_s):
+    """rovctl's STATUSTEXT answer to a setpoint ('rovctl: accepted goto ...' / 'rovctl: refused goto: ...')."""
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        m = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if m is not None and m.get_srcComponent() == ROVCTL_COMPID and \
+                ("accepted" in m.text or "refused" in m.text):
+            return m.text
+    return None
+
+
+def cmd_operator_heartbeat(addr):
+    import signal
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    conn = open_operator(addr)
+    try:
+        while True:
+            gcs_heartbeat(conn)
+            # Drain whatever rovctl sends back so the socket buffer never fills.
+            deadline = time.time() + 1.0
+            while time.time() < deadline:
+                conn.recv_match(blocking=True, timeout=0.2)
+    except KeyboardInterrupt:
+        return 0
+
+
+def cmd_operator_goto(addr, args):
+    conn = open_operator(addr)
+    yaw = math.radians(wrap_deg(args.yaw_deg))
+    for attempt in range(3):
+        gcs_heartbeat(conn)
+        send_goto(conn, 0, 0, args.depth_m, yaw, TYPEMASK_POS_YAW | TYPEMASK_X_Y_IGNORE)
+        text = rovctl_answer(conn, 2.0)
+        if text is not None:
+            print(text)
+            return 0 if "accepted" in text else 1
+    print("no answer from rovctl to the goto (3 tries)", file=sys.stderr)
+    return 1
+
+
 def cmd_track(conn, args):
     """Report depth and heading error until both stay inside tolerance for --settle seconds."""
     pose = Pose()
@@ -446,6 +601,10 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--link", required=True, help="the autopilot link, pymavlink syntax")
     ap.add_argument("--baud", type=int, default=115200)
+    ap.add_argument("--wake", metavar="ADDR", help="SITL's SERIAL0 (tcp:127.0.0.1:5760), connected to once "
+                    "if --link refuses (SITL opens 5762/5763 only after a client connected to 5760)")
+    ap.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                    help="how long a refused TCP --link is retried")
     sub = ap.add_subparsers(dest="command", required=True)
     for name in ("snapshot", "check-restored", "restore"):
         p = sub.add_parser(name)
@@ -456,6 +615,12 @@ def main():
     p = sub.add_parser("wait-component")
     p.add_argument("compid", type=int)
     p.add_argument("timeout_s", type=float)
+    p = sub.add_parser("wait-position")
+    p.add_argument("timeout_s", type=float)
+    sub.add_parser("operator-heartbeat")
+    p = sub.add_parser("operator-goto")
+    p.add_argument("depth_m", type=float)
+    p.add_argument("yaw_deg", type=float)
     p = sub.add_parser("track")
     p.add_argument("depth_m", type=float)
     p.add_argument("yaw_deg", type=float)
@@ -474,10 +639,15 @@ def main():
     handlers = {
         "snapshot": cmd_snapshot, "check-restored": cmd_check_restored, "restore": cmd_restore,
         "arm": cmd_arm, "disarm": cmd_arm, "heading": cmd_heading, "wait-component": cmd_wait_component,
-        "track": cmd_track, "bench": cmd_bench,
+        "track": cmd_track, "bench": cmd_bench, "wait-position": cmd_wait_position,
     }
+    # These two talk to rovctl's operator endpoint, not to the autopilot.
+    if args.command == "operator-heartbeat":
+        return cmd_operator_heartbeat(args.link)
+    if args.command == "operator-goto":
+        return cmd_operator_goto(args.link, args)
     try:
-        conn = connect(args.link, args.baud)
+        conn = connect(args.link, args.baud, args.wake, args.connect_timeout)
         return handlers[args.command](conn, args)
     except LinkError as e:
         print(f"hil_mav.py: {e}", file=sys.stderr)
