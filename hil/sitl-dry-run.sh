@@ -16,7 +16,7 @@
 #               (default tcp:127.0.0.1:5762, SITL's SERIAL1; with MAVProxy: udpin:127.0.0.1:14550)
 # --wake        a fresh SITL opens 5762 only after a client has connected to 5760: if the monitor is refused,
 #               connect to this address once first (default: tcp:HOST:PORT of a tcpout: --autopilot)
-# --position-timeout  how long to wait for ArduSub's LOCAL_POSITION_NED before the goto (default 120 s; a
+# --position-timeout  how long to wait for ArduSub's LOCAL_POSITION_NED before the goto (default 180 s; a
 #               fresh SITL's EKF uses GPS about 40 s after start)
 # --depth-yaw-only    skip that wait: send a depth + yaw goto (x, y ignored) from hil_mav.py instead of
 #               `rovctl goto X Y Z YAW` (which always sets x, y and is refused without a horizontal position)
@@ -31,7 +31,7 @@ operator_port=14600
 depth_m=1.0
 turn_deg=90
 timeout_s=90
-position_timeout_s=120
+position_timeout_s=180
 depth_yaw_only=0
 wake="auto"
 config=""

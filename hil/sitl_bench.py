@@ -4,6 +4,7 @@
     hil/sitl_bench.py [--only pid,mpc,guided] [--json FILE] [--hold S] [--window S] [--step-hold S]
                       [--depth M] [--step-depth M] [--step-yaw DEG] [--autopilot ADDR] [--monitor ADDR]
                       [--gcs ADDR] [--config FILE] [--rovctl PATH] [--out DIR]
+    hil/sitl_bench.py --replay TLOG [--hold S] [--window S]     the station-keeping figures of a recording
 
 For each run (in the order pid, mpc, guided; --only picks some):
   pid, mpc   starts `rovctl run` itself (config = --config with [control] controller set to the run's
@@ -59,7 +60,7 @@ ALT_HOLD_MODE = 2
 DEAD_BAND_US = 25
 OUTPUTS = 8
 
-# The reference note's figures (shared/reference/ardusub-sitl.md, measured 2026-12-17, rovctl as landed
+# The ArduSub SITL reference note's figures (measured 2026-12-17 on a separate link, rovctl as landed
 # 2026-12-13): a sanity check, printed under the table.
 BASELINE = {
     "pid": {"depth_rms_m": 0.143, "horiz_rms_m": 0.071, "yaw_rms_deg": 0.33, "pwm_var_us_s": 434,
@@ -356,7 +357,7 @@ class Bench:
         finally:
             self.close_gcs(gcs, tickers)
         self.rec.pump(3.0)  # settle at the surface before the next start calibrates there
-        print(f"   at {self.rec.depth_m:.2f} m")
+        print(f"   at {self.rec.depth_m:.2f} m" if self.rec.depth_m is not None else "   depth unknown")
 
     # ---- rovctl
     def rovctl_config(self, kind):
@@ -599,11 +600,11 @@ ROWS = [
 ]
 
 
-def table(results, args):
+def table(results, args, rows=ROWS):
     names = [r["controller"] for r in results]
     width = 34
     lines = [f"{'':<{width}}" + "".join(f"{n:>12}" for n in names)]
-    for label, key, fmt in ROWS:
+    for label, key, fmt in rows:
         if key is None:
             lines.append(label.format(w=args.window, sd=args.step_depth, sy=args.step_yaw, s=args.step_hold))
             continue
@@ -619,10 +620,52 @@ def table(results, args):
             else:
                 cells.append(fmt.format(v))
         lines.append(f"  {label:<{width - 2}}" + "".join(f"{c:>12}" for c in cells))
-    lines.append("reference note (2026-12-17): " + "; ".join(
-        f"{n} {BASELINE[n]['depth_rms_m']} m, {BASELINE[n]['pwm_var_us_s']} us/s, "
-        f"{BASELINE[n]['reversals_s']} rev/s" for n in names if n in BASELINE))
+    if any(n in BASELINE for n in names):
+        lines.append("reference note (2026-12-17): " + "; ".join(
+            f"{n} {BASELINE[n]['depth_rms_m']} m, {BASELINE[n]['pwm_var_us_s']} us/s, "
+            f"{BASELINE[n]['reversals_s']} rev/s" for n in names if n in BASELINE))
     return "\n".join(lines)
+
+
+# -- replay: the same station-keeping figures from a recorded .tlog ---------------------------------------------
+
+def replay(path, hold_s, window_s):
+    """Station-keeping figures from a .tlog with ArduSub's telemetry and the setpoints sent to rovctl (e.g.
+    rovctl's own recording): each SET_POSITION_TARGET_LOCAL_NED to component 191 starts a segment, judged over
+    the last window_s of its first hold_s. Times are the tlog's."""
+    log = mavutil.mavlink_connection(path)
+
+    class Samples:
+        lpos, att, servo = [], [], []
+    rec = Samples()
+    setpoints = []
+    t_last = None
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        t, typ = m._timestamp, m.get_type()
+        t_last = t
+        if typ == "SET_POSITION_TARGET_LOCAL_NED" and m.target_component == hm.ROVCTL_COMPID:
+            setpoints.append((t, m.x, m.y, m.z, math.degrees(m.yaw)))
+        elif m.get_srcComponent() != 1:
+            continue
+        elif typ == "LOCAL_POSITION_NED":
+            rec.lpos.append((t, m.x, m.y, m.z))
+        elif typ == "ATTITUDE":
+            rec.att.append((t, m.roll, m.pitch, m.yaw))
+        elif typ == "SERVO_OUTPUT_RAW" and m.port == 0:
+            rec.servo.append((t, [getattr(m, f"servo{n}_raw") for n in range(1, OUTPUTS + 1)]))
+    results = []
+    for i, (t0, x, y, z, yaw) in enumerate(setpoints):
+        t1 = min(t0 + hold_s, setpoints[i + 1][0] if i + 1 < len(setpoints) else t_last)
+        marks = {"t_hold": t0, "t_hold_end": t1, "t_step": t1, "t_end": t1}
+        f = figures(rec, marks, (x, y, z, yaw), (x, y, z, yaw), min(window_s, t1 - t0))
+        f = {k: v for k, v in f.items() if not k.startswith("step")}
+        f["controller"] = f"setpoint {i + 1}"
+        f["setpoint"] = f"N{x:.2f} E{y:.2f} D{z:.2f} Y{yaw:.0f}"
+        results.append(f)
+    return results
 
 
 # -- main -------------------------------------------------------------------------------------------------------
@@ -664,8 +707,8 @@ def main():
     ap.add_argument("--wake", help="SITL's SERIAL0 to connect to once if --monitor refuses (default: the "
                     "--autopilot address; 'none' to disable)")
     ap.add_argument("--operator-port", type=int, default=14601, help="rovctl's operator UDP port (14601)")
-    ap.add_argument("--position-timeout", type=float, default=120.0,
-                    help="wait this long for ArduSub's LOCAL_POSITION_NED (120 s)")
+    ap.add_argument("--position-timeout", type=float, default=180.0,
+                    help="wait this long for ArduSub's LOCAL_POSITION_NED (180 s)")
     ap.add_argument("--config", default=os.path.join(repo, "config", "rovctl.toml"),
                     help="rovctl config the runs start from (its [control] controller is replaced)")
     ap.add_argument("--rovctl", default=os.environ.get("ROVCTL") or os.path.join(repo, "target", "release",
@@ -673,7 +716,16 @@ def main():
     ap.add_argument("--out", help="directory for rovctl's logs (default: the temporary directory, removed)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary directory (configs, state, "
                     "telemetry)")
+    ap.add_argument("--replay", metavar="TLOG", help="no SITL: the station-keeping figures of each setpoint "
+                    "segment of a recorded .tlog (a check of the figures' definitions)")
     args = ap.parse_args()
+
+    if args.replay:
+        results = replay(args.replay, args.hold, args.window)
+        for r in results:
+            print(f"{r['controller']}: {r['setpoint']}")
+        print(table(results, args, ROWS[:8]))
+        return 0
 
     runs = [r.strip() for r in args.only.split(",") if r.strip()]
     if not runs or any(r not in RUNS for r in runs):
