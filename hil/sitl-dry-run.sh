@@ -8,7 +8,7 @@
 # a dive to --depth and a heading change of --turn degrees on the spot through `rovctl goto`, waits until
 # ArduSub itself reports depth and heading inside tolerance for 5 s, prints the errors, then stops the daemon
 # with SIGTERM and checks that the parameters it changed are back. Exit 0 when the vehicle got there and
-# everything was restored, 1 when not, 2 on a set-up problem. Works against a freshly started SITL.
+# everything was restored, 1 when not, 2 on a set-up problem. Handles a freshly started SITL (port order, position wait).
 #
 # --autopilot   rovctl's link to SITL, in rovctl's address syntax (default tcpout:127.0.0.1:5760, SITL's
 #               SERIAL0; with sim_vehicle.py's MAVProxy in the way use udpin:127.0.0.1:14551)
