@@ -57,7 +57,7 @@ fn every_run_reports_every_field() {
         ScenarioName::ALL.len() * ControllerName::ALL.len()
     );
     let json: serde_json::Value =
-        serde_json::from_str(&bench::report::json(&runs).unwrap()).unwrap();
+        serde_json::from_str(&bench::report::json(&runs, None).unwrap()).unwrap();
     let list = json["runs"].as_array().unwrap();
     assert_eq!(list.len(), runs.len());
     for r in list {
@@ -75,6 +75,12 @@ fn every_run_reports_every_field() {
             "solve_ms_median",
             "solve_ms_p99",
             "fallbacks",
+            "iae_yaw_deg_s",
+            "settle_2pct_s",
+            "overshoot_max_pct",
+            "pwm_variation_us_s",
+            "reversals_per_s",
+            "limit_cycle",
         ] {
             assert!(r.get(key).is_some(), "{key} missing in {r}");
         }

@@ -33,7 +33,13 @@ fn terminal_speed(d_lin: f64, d_quad: f64, force_n: f64) -> f64 {
 /// A plant at 10 m depth over a deep seabed, battery held at 16 V with no internal resistance (so the
 /// thrusters see the 16 V table), verticals (outputs 5..8) on passthrough.
 fn heave_sim() -> Sim {
+    heave_sim_with(|_| {})
+}
+
+/// [`heave_sim`] with `edit` applied to its sim.toml as well.
+fn heave_sim_with(edit: impl FnOnce(&mut SimConfig)) -> Sim {
     sim_with(|c| {
+        edit(c);
         c.battery.internal_resistance_ohm = 0.0;
         c.start.depth_m = 10.0;
         c.environment.seabed_depth_m = 200.0;
@@ -48,7 +54,11 @@ fn heave_sim() -> Sim {
 }
 
 fn heave_at(pwm_us: u16, published_kgf: f64) {
-    let mut s = heave_sim();
+    heave_with(heave_sim(), pwm_us, published_kgf * KGF_N);
+}
+
+/// Drives the verticals of `s` at `pwm_us` and checks the steady heave against `thrust_each_n`.
+fn heave_with(mut s: Sim, pwm_us: u16, thrust_each_n: f64) {
     let p = vehicle::load(None).unwrap();
     s.handle(
         &GCS,
@@ -59,7 +69,7 @@ fn heave_at(pwm_us: u16, published_kgf: f64) {
     s.run_for(5.0);
     let z1 = s.plant().depth_m();
     // config/thrusters.toml: positive vertical thrust pushes down (+z). Net down force: thrust + W − B.
-    let force_n = 4.0 * published_kgf * KGF_N + (p.weight_n - p.buoyancy_n);
+    let force_n = 4.0 * thrust_each_n + (p.weight_n - p.buoyancy_n);
     let w_expected = terminal_speed(p.d_lin[2], p.d_quad[2], force_n);
     let w = s.plant().velocity_ned().z;
     assert!(
@@ -90,6 +100,25 @@ fn heave_down_speed_matches_published_thrust() {
 #[test]
 fn heave_up_speed_matches_published_thrust() {
     heave_at(1300, T200_16V_1300_KGF);
+}
+
+/// `[physics] thruster_model = "quadratic"`: SITL's published curve, 51.48 N · s|s| with s = 100/400
+/// at 1600 µs = 3.2175 N per thruster; and `thrust_effectiveness` multiplies the T200 table.
+#[test]
+fn plant_thruster_model_and_effectiveness_set_the_heave_speed() {
+    use rovctl::config::sim::{PlantThrusters, ThrusterModel};
+    let quadratic = heave_sim_with(|c| {
+        c.physics.thrusters_model = PlantThrusters {
+            model: ThrusterModel::SITL,
+            effectiveness: 1.0,
+        }
+    });
+    heave_with(quadratic, 1600, 3.2175);
+    let doubled = heave_sim_with(|c| c.physics.thrusters_model.effectiveness = 2.0);
+    heave_with(doubled, 1700, 2.0 * T200_16V_1700_KGF * KGF_N);
+    // Inside SITL's dead zone there is no thrust at all: the vehicle sinks at its neutral speed.
+    let dead = heave_sim_with(|c| c.physics.thrusters_model.model = ThrusterModel::SITL);
+    heave_with(dead, 1520, 0.0);
 }
 
 #[test]

@@ -1,12 +1,15 @@
 //! One closed-loop run: a controller at the control rate against the plant integrated with RK4 at the
 //! plant rate, in process and faster than real time.
 //!
-//! Per control cycle: the controller sees the true state plus white sensor noise, computes thruster forces
-//! (PID: τ_des → allocation; MPC: its own feasible forces), the forces go through the real T200 chain
-//! (force → PWM at the battery voltage, rounded to 1 µs) and back to the force that PWM gives on the
-//! published curve (dead band included); each thruster then reaches that force with a first-order lag.
-//! The plant has its own vehicle parameters (possibly another set than the controller's) and a constant
-//! current fixed in NED.
+//! Per control cycle: the controller sees the true state plus white sensor noise (or, `sensors =
+//! "ardusub"`, the estimate of rovctl's estimator fed with ArduSub's messages: [`super::ardusub_sensors`]),
+//! computes thruster forces (PID: τ_des → allocation; MPC: its own feasible forces), the forces go
+//! through the real T200 chain (force → PWM at the battery voltage, rounded to 1 µs) and back to the
+//! force that PWM gives on the PLANT's thruster curve (`crate::sim::thrusters`: the T200 tables, dead
+//! band included, or SITL's quadratic curve with its dead zone, times the plant's thrust
+//! effectiveness); each thruster then reaches that force with a first-order lag. The plant has its own
+//! vehicle parameters (possibly another set than the controller's, scaled, without added mass), its own
+//! thruster matrix and a constant current fixed in NED.
 //!
 //! The MPC's solve time is the wall time of its whole cycle (`Mpc::step`: linearise, update the QP,
 //! solve); a cycle without a usable MPC solution (not even the shifted previous one) is served by the PID
@@ -20,10 +23,11 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
+use super::ardusub_sensors::{ArdusubSensors, ArdusubSetup};
 use super::metrics::Trace;
 use super::scenario::Scenario;
-use crate::actuation::{Actuation, ThrustLimits, Vector8, N_THRUSTERS};
-use crate::config::bench::{NoiseSettings, PlantSettings};
+use crate::actuation::{Actuation, Matrix6x8, ThrustLimits, Vector8, N_THRUSTERS};
+use crate::config::bench::{NoiseSettings, PlantSettings, SensorMode};
 use crate::control::mpc::Mpc;
 use crate::control::pid::Pid;
 use crate::control::RefPoint;
@@ -73,7 +77,11 @@ pub struct RunInputs<'a> {
     pub plant: &'a Vehicle,
     pub actuation: &'a Actuation,
     pub plant_settings: &'a PlantSettings,
+    /// The plant's thruster matrix (τ = B f).
+    pub plant_b: &'a Matrix6x8,
     pub noise: &'a NoiseSettings,
+    /// Needed when `plant_settings.sensors` is `Ardusub`.
+    pub ardusub: Option<&'a ArdusubSetup>,
     pub saturation_margin_n: f64,
     pub seed: u64,
     /// Incremented once per control cycle (progress display).
@@ -99,21 +107,21 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
         1.0
     };
     let limits = inp.actuation.curves.limits(v_batt);
-    let b = inp.actuation.allocator.b;
+    let b = *inp.plant_b;
     let reference = sc
         .reference_generator()
         .map_err(|e| anyhow::anyhow!("{}: reference: {e}", sc.name.as_str()))?;
     let v_c_ned = sc.current_ned();
-    let mut sensor = Sensor::new(inp.noise, inp.seed)?;
+    let mut x = model::state(&Vector6::zeros(), &sc.start_eta());
+    let mut sensor = Sensing::new(inp, &x)?;
 
     let n = cycles(sc, ps);
     let mut trace = Trace::with_capacity(n);
-    let mut x = model::state(&Vector6::zeros(), &sc.start_eta());
     let mut f_delivered = Vector8::zeros();
     let mut u_prev = Vector8::zeros();
     for k in 0..n {
         let t = k as f64 * dt_c;
-        let x_hat = sensor.measure(&x);
+        let x_hat = sensor.state(&x, t);
         let r = reference.sample(t);
         let forces = match controller {
             Controller::Pid(pid) => pid_forces(pid, &x_hat, &r, inp.actuation, &limits, dt_c),
@@ -146,10 +154,11 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
         let mut power_w = 0.0;
         for i in 0..N_THRUSTERS {
             let us = f64::from(pwm[i]);
-            f_target[i] = inp.actuation.curves.force_n(us, v_batt);
+            f_target[i] = ps.thrusters.force_n(&inp.actuation.curves, us, v_batt);
             power_w += v_batt * inp.actuation.curves.current_a(us, v_batt);
         }
         trace.t_s.push(t);
+        trace.pwm_us.push(pwm);
         trace.eta.push(model::eta(&x));
         trace.eta_ref.push(r.eta);
         trace.forces_n.push(forces);
@@ -157,7 +166,7 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
         trace
             .saturated
             .push(at_limit(&forces, &limits, inp.saturation_margin_n));
-        for _ in 0..substeps {
+        for j in 0..substeps {
             f_delivered += (f_target - f_delivered) * lag;
             let tau = b * f_delivered;
             let env = Environment {
@@ -165,6 +174,8 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
                 tau_ext: Vector6::zeros(),
             };
             x = inp.plant.step(&x, &tau, &env, h, Integrator::Rk4);
+            // Messages due by the end of this substep, so the next control instant has them.
+            sensor.sample(&x, t + (j + 1) as f64 * h);
         }
         inp.progress.fetch_add(1, Ordering::Relaxed);
         if !x.iter().all(|v| v.is_finite()) {
@@ -191,6 +202,42 @@ fn at_limit(forces: &Vector8, limits: &ThrustLimits, margin_n: f64) -> bool {
     forces
         .iter()
         .any(|f| *f >= limits.max_forward_n - margin_n || *f <= limits.max_reverse_n + margin_n)
+}
+
+/// Where the controller's state comes from (`[plant] sensors`).
+enum Sensing {
+    White(Sensor),
+    /// Boxed: the estimator and the sensor models are large next to `White`.
+    Ardusub(Box<ArdusubSensors>),
+}
+
+impl Sensing {
+    fn new(inp: &RunInputs<'_>, x0: &State) -> anyhow::Result<Self> {
+        Ok(match inp.plant_settings.sensors {
+            SensorMode::WhiteNoise => Sensing::White(Sensor::new(inp.noise, inp.seed)?),
+            SensorMode::Ardusub => {
+                let setup = inp
+                    .ardusub
+                    .ok_or_else(|| anyhow::anyhow!("sensors = \"ardusub\" without its set-up"))?;
+                Sensing::Ardusub(Box::new(ArdusubSensors::new(setup, inp.seed, x0)))
+            }
+        })
+    }
+
+    /// The plant's truth at `t_s`, between control instants (messages due then are sent).
+    fn sample(&mut self, x: &State, t_s: f64) {
+        if let Sensing::Ardusub(a) = self {
+            a.sample(x, t_s);
+        }
+    }
+
+    /// The state the controller sees at `t_s`.
+    fn state(&mut self, x: &State, t_s: f64) -> State {
+        match self {
+            Sensing::White(s) => s.measure(x),
+            Sensing::Ardusub(a) => a.state(t_s),
+        }
+    }
 }
 
 /// The true state plus white Gaussian noise per component.

@@ -2,18 +2,30 @@
 //!
 //! - Tracking errors are against the reference at the same instant, from the true plant state (not the
 //!   noisy one the controller saw): e_p = ‖p − p_ref‖, e_ψ = wrap(ψ − ψ_ref).
-//! - `iae` = ∫ e_p dt (m s).
+//! - `iae` = ∫ e_p dt (m s); `iae_yaw_deg_s` = ∫ |e_ψ| dt (deg s).
 //! - `settle_s`: the time after which the vehicle stays within `settle_position_m` of the plan's final goal
 //!   and `settle_yaw_deg` of its yaw (`None` if it is outside at the end).
 //! - `overshoot_pct` (step scenarios only): how far the vehicle went past the goal along the move, as a
 //!   percentage of the move, translation and yaw each, the larger reported.
+//! - Step scenarios, per DOF that moves (x, y, z, yaw; `step_dofs`): `overshoot_pct` = the largest
+//!   excursion past the goal in the direction of the step, in % of the step (0 if it never passes);
+//!   `settle_2pct_s` = the time after which the DOF stays within 2 % of its step size of the goal
+//!   (`None` if outside at the end). Combined: `overshoot_max_pct` = the largest of the DOFs',
+//!   `settle_2pct_s` = the latest of the DOFs' (`None` if any does not settle). Times from the start
+//!   of the run, when the step is commanded.
+//! - `pwm_variation_us_s`, `reversals_per_s`: see [`super::smoothness`] (the PWMs sent each cycle).
+//! - `limit_cycle`: [`super::limit_cycle`] over the last half of the run on each position error
+//!   component, the yaw error and each thruster's commanded force; `limit_cycle_signal` names the first
+//!   signal found (e.g. `yaw`, `z`, `f3`) and `limit_cycle_period_s` its period.
 //! - `energy_j`: electrical energy drawn by the eight thrusters, ∫ Σ V·I(PWM_i) dt with I from the T200
 //!   current column at the bench's battery voltage (the T200 power column is that same V·I).
 //! - `saturated_s`: time during which at least one commanded thruster force sat at its limit.
 
 use nalgebra::{Vector3, Vector6};
 
-use crate::actuation::Vector8;
+use super::limit_cycle::{detect, LimitCycleSettings, Oscillation};
+use super::smoothness::smoothness;
+use crate::actuation::{Vector8, N_THRUSTERS};
 use crate::control::Setpoint;
 use crate::model::wrap_pi;
 
@@ -27,6 +39,8 @@ pub struct Trace {
     pub eta_ref: Vec<Vector6<f64>>,
     /// Commanded thruster forces (N).
     pub forces_n: Vec<Vector8>,
+    /// Pulses sent to the thrusters (µs).
+    pub pwm_us: Vec<[u16; N_THRUSTERS]>,
     /// Electrical power of the thrusters (W).
     pub power_w: Vec<f64>,
     pub saturated: Vec<bool>,
@@ -44,6 +58,7 @@ impl Trace {
             eta: Vec::with_capacity(n),
             eta_ref: Vec::with_capacity(n),
             forces_n: Vec::with_capacity(n),
+            pwm_us: Vec::with_capacity(n),
             power_w: Vec::with_capacity(n),
             saturated: Vec::with_capacity(n),
             solve_ms: Vec::with_capacity(n),
@@ -70,8 +85,21 @@ pub struct Metrics {
     pub max_pos_m: f64,
     pub rms_yaw_deg: f64,
     pub iae: f64,
+    pub iae_yaw_deg_s: f64,
     pub settle_s: Option<f64>,
     pub overshoot_pct: Option<f64>,
+    /// Step scenarios: the latest 2 % settling time over the DOFs that move (s).
+    pub settle_2pct_s: Option<f64>,
+    /// Step scenarios: the largest overshoot over the DOFs that move (%).
+    pub overshoot_max_pct: Option<f64>,
+    /// Step scenarios: each moving DOF's figures.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub step_dofs: Option<Vec<DofStep>>,
+    pub pwm_variation_us_s: f64,
+    pub reversals_per_s: f64,
+    pub limit_cycle: bool,
+    pub limit_cycle_signal: Option<String>,
+    pub limit_cycle_period_s: Option<f64>,
     pub energy_j: f64,
     pub saturated_s: f64,
     pub solve_ms_median: Option<f64>,
@@ -90,6 +118,27 @@ pub struct MetricInputs {
     pub is_step: bool,
     pub settle_position_m: f64,
     pub settle_yaw_rad: f64,
+    pub limit_cycle: LimitCycleInputs,
+}
+
+/// The limit-cycle detector's settings and each signal's noise floor (amplitude).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LimitCycleInputs {
+    pub settings: LimitCycleSettings,
+    pub floor_position_m: f64,
+    pub floor_yaw_rad: f64,
+    pub floor_force_n: f64,
+}
+
+/// One DOF of a step.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DofStep {
+    /// "x", "y", "z" or "yaw".
+    pub dof: &'static str,
+    /// Goal − start (m, or deg for yaw).
+    pub step: f64,
+    pub overshoot_pct: f64,
+    pub settle_2pct_s: Option<f64>,
 }
 
 /// Computes the metrics of `trace` (see the module doc).
@@ -97,6 +146,7 @@ pub fn metrics(trace: &Trace, m: &MetricInputs) -> Metrics {
     let n = trace.t_s.len();
     let dt = m.dt_s;
     let (mut sum_p2, mut max_p, mut sum_y2, mut iae) = (0.0, 0.0_f64, 0.0, 0.0);
+    let mut iae_yaw = 0.0;
     for k in 0..n {
         let ep = trace.position_error_m(k);
         let ey = trace.yaw_error_rad(k);
@@ -104,6 +154,7 @@ pub fn metrics(trace: &Trace, m: &MetricInputs) -> Metrics {
         sum_y2 += ey * ey;
         max_p = max_p.max(ep);
         iae += ep * dt;
+        iae_yaw += ey.abs() * dt;
     }
     let count = n.max(1) as f64;
     let goal_p = Vector3::new(m.goal.x_m, m.goal.y_m, m.goal.z_m);
@@ -122,13 +173,29 @@ pub fn metrics(trace: &Trace, m: &MetricInputs) -> Metrics {
     let energy_j = trace.power_w.iter().sum::<f64>() * dt;
     let saturated_s = trace.saturated.iter().filter(|s| **s).count() as f64 * dt;
     let (median, p99, max) = percentiles(&trace.solve_ms);
+    let step_dofs = (m.is_step && n > 0).then(|| step_dofs(trace, m));
+    let smooth = smoothness(&trace.t_s, &trace.pwm_us);
+    let cycle = limit_cycle(trace, m);
     Metrics {
         rms_pos_m: (sum_p2 / count).sqrt(),
         max_pos_m: max_p,
         rms_yaw_deg: (sum_y2 / count).sqrt().to_degrees(),
         iae,
+        iae_yaw_deg_s: iae_yaw.to_degrees(),
         settle_s,
         overshoot_pct,
+        settle_2pct_s: step_dofs
+            .as_ref()
+            .and_then(|d| combined_settle(d, trace.diverged)),
+        overshoot_max_pct: step_dofs
+            .as_ref()
+            .map(|d| d.iter().map(|s| s.overshoot_pct).fold(0.0, f64::max)),
+        step_dofs,
+        pwm_variation_us_s: smooth.pwm_variation_us_s,
+        reversals_per_s: smooth.reversals_per_s,
+        limit_cycle: cycle.is_some(),
+        limit_cycle_signal: cycle.as_ref().map(|(name, _)| name.clone()),
+        limit_cycle_period_s: cycle.map(|(_, o)| o.period_s),
         energy_j,
         saturated_s,
         solve_ms_median: median,
@@ -137,6 +204,88 @@ pub fn metrics(trace: &Trace, m: &MetricInputs) -> Metrics {
         fallbacks: trace.fallbacks,
         diverged: trace.diverged,
     }
+}
+
+/// The latest settling time over the DOFs; `None` if one does not settle (or the run diverged).
+fn combined_settle(dofs: &[DofStep], diverged: bool) -> Option<f64> {
+    if diverged {
+        return None;
+    }
+    dofs.iter()
+        .try_fold(0.0_f64, |acc, d| d.settle_2pct_s.map(|s| acc.max(s)))
+}
+
+/// Overshoot and 2 % settling of each DOF that the step moves.
+fn step_dofs(trace: &Trace, m: &MetricInputs) -> Vec<DofStep> {
+    let dofs: [(&'static str, usize, f64, f64); 4] = [
+        ("x", 0, m.start.x_m, m.goal.x_m),
+        ("y", 1, m.start.y_m, m.goal.y_m),
+        ("z", 2, m.start.z_m, m.goal.z_m),
+        ("yaw", 5, m.start.yaw_rad, m.goal.yaw_rad),
+    ];
+    let mut out = Vec::with_capacity(4);
+    for (name, i, a, b) in dofs {
+        let is_yaw = i == 5;
+        let step = if is_yaw { wrap_pi(b - a) } else { b - a };
+        if step.abs() < 1e-6 {
+            continue;
+        }
+        // Signed distance past the goal, in the step's direction (yaw on the circle).
+        let past = |k: usize| {
+            let d = trace.eta[k][i] - b;
+            (if is_yaw { wrap_pi(d) } else { d }) * step.signum()
+        };
+        let n = trace.eta.len();
+        let over = (0..n).map(past).fold(0.0_f64, f64::max) / step.abs() * 100.0;
+        let band = 0.02 * step.abs();
+        let inside = |k: usize| past(k).abs() <= band;
+        let settle = (n > 0 && inside(n - 1)).then(|| {
+            (0..n)
+                .rev()
+                .find(|&k| !inside(k))
+                .map_or(0.0, |k| trace.t_s[k] + m.dt_s)
+        });
+        out.push(DofStep {
+            dof: name,
+            step: if is_yaw { step.to_degrees() } else { step },
+            overshoot_pct: over,
+            settle_2pct_s: settle,
+        });
+    }
+    out
+}
+
+/// The first oscillating signal over the last half of the run: (name, oscillation).
+fn limit_cycle(trace: &Trace, m: &MetricInputs) -> Option<(String, Oscillation)> {
+    let n = trace.t_s.len();
+    if n < 8 || trace.diverged {
+        return None;
+    }
+    let half = n / 2;
+    let lc = &m.limit_cycle;
+    let test = |x: Vec<f64>, floor: f64| detect(&x, m.dt_s, floor, &lc.settings);
+    for (name, i) in [("x", 0), ("y", 1), ("z", 2)] {
+        let e: Vec<f64> = (half..n)
+            .map(|k| trace.eta[k][i] - trace.eta_ref[k][i])
+            .collect();
+        if let Some(o) = test(e, lc.floor_position_m) {
+            return Some((name.to_owned(), o));
+        }
+    }
+    let yaw: Vec<f64> = (half..n).map(|k| trace.yaw_error_rad(k)).collect();
+    if let Some(o) = test(yaw, lc.floor_yaw_rad) {
+        return Some(("yaw".to_owned(), o));
+    }
+    for j in 0..N_THRUSTERS {
+        let f: Vec<f64> = trace.forces_n[half.min(trace.forces_n.len())..]
+            .iter()
+            .map(|f| f[j])
+            .collect();
+        if let Some(o) = test(f, lc.floor_force_n) {
+            return Some((format!("f{}", j + 1), o));
+        }
+    }
+    None
 }
 
 /// Largest excursion past the goal along the move, translation and yaw, in % of the move.
@@ -178,6 +327,17 @@ pub fn percentiles(values: &[f64]) -> (Option<f64>, Option<f64>, Option<f64>) {
 mod tests {
     use super::*;
 
+    const LIMIT_CYCLE: LimitCycleInputs = LimitCycleInputs {
+        settings: LimitCycleSettings {
+            min_correlation: 0.5,
+            min_lag_s: 0.3,
+            max_lag_s: 10.0,
+        },
+        floor_position_m: 0.005,
+        floor_yaw_rad: 0.003,
+        floor_force_n: 0.5,
+    };
+
     fn sp(x: f64, yaw: f64) -> Setpoint {
         Setpoint {
             x_m: x,
@@ -208,6 +368,7 @@ mod tests {
                 is_step: true,
                 settle_position_m: 0.1,
                 settle_yaw_rad: 0.1,
+                limit_cycle: LIMIT_CYCLE,
             },
         );
         assert!((m.overshoot_pct.unwrap() - 20.0).abs() < 1e-9);

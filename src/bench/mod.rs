@@ -6,6 +6,14 @@
 //! and a first-order thruster lag, in a constant current. Each run yields the [`metrics::Metrics`]; the
 //! report prints them as a table or JSON and draws PNG plots (feature `plots`).
 //!
+//! Plants: the bench's own (`[plant]` and `--plant-vehicle`), or with `--grid` every point of the
+//! robustness grid ([`grid`], `[grid]` in bench.toml): plant-side variations the controllers do not
+//! know (vehicle file, mass scale, no added mass, thruster lag, battery, the plant's thruster curve and
+//! effectiveness from [`crate::sim::thrusters`], and the `ardusub` sensor mode, which reuses the built-in
+//! simulator's sensor models, the daemon's telemetry decoder and rovctl's estimator:
+//! [`ardusub_sensors`]). Smoothness ([`smoothness`]) and the limit-cycle detector ([`limit_cycle`]) are
+//! defined once and also used by the demo's summary.
+//!
 //! Controllers: `pid-design-note` (the design note's Table 2 gains, no feed-forward), `pid` (gains by
 //! pole placement on the controller's model, feed-forward on), `mpc` (falls back to `pid`) and
 //! `mpc-no-observer` (the MPC with its disturbance estimate off; by default only in station keeping, to
@@ -13,7 +21,10 @@
 //! uses the same noise sequence for every controller. The MPC's deadline is wall-clock time, so a busy
 //! machine shows up as late solves and fallbacks.
 
+pub mod ardusub_sensors;
 pub mod closed_loop;
+pub mod grid;
+pub mod limit_cycle;
 pub mod metrics;
 pub mod mpc;
 #[cfg(feature = "plots")]
@@ -21,6 +32,7 @@ pub mod plot;
 pub mod progress;
 pub mod report;
 pub mod scenario;
+pub mod smoothness;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -28,12 +40,13 @@ use std::sync::Mutex;
 
 use anyhow::Context;
 
-use crate::actuation::Actuation;
-use crate::config::bench::BenchConfig;
+use crate::actuation::{Actuation, Matrix6x8};
+use crate::config::bench::{BenchConfig, GridPoint, PlantSettings, SensorMode};
 use crate::config::control::ControlConfig;
 use crate::control::mpc::{Mpc, MpcSettings};
 use crate::control::pid::{Pid, PresetName};
-use crate::model::Vehicle;
+use crate::model::{Vehicle, VehicleParams};
+use ardusub_sensors::ArdusubSetup;
 use closed_loop::{Controller, RunInputs};
 use metrics::{MetricInputs, Metrics, Trace};
 use scenario::{Scenario, ScenarioName};
@@ -100,17 +113,97 @@ pub struct BenchOptions {
     pub extra: Vec<(ScenarioName, ControllerName)>,
 }
 
+/// One plant the controllers run against: the bench's own (`[plant]`, `--plant-vehicle`) or a grid
+/// point's.
+#[derive(Debug, Clone)]
+pub struct PlantCase {
+    /// The grid point's name; `None` for the bench's own plant.
+    pub name: Option<String>,
+    pub vehicle: Vehicle,
+    pub settings: PlantSettings,
+    /// The plant's thruster matrix.
+    pub b: Matrix6x8,
+}
+
+impl PlantCase {
+    /// The bench's own plant.
+    pub fn bench(inputs: &BenchInputs) -> Self {
+        Self {
+            name: None,
+            vehicle: inputs.plant_vehicle.clone(),
+            settings: inputs.bench.plant,
+            b: inputs.actuation.allocator.b,
+        }
+    }
+
+    /// A grid point's plant: its vehicle (or the bench's plant vehicle), scaled, with its settings.
+    pub fn grid(inputs: &BenchInputs, point: &GridPoint) -> anyhow::Result<Self> {
+        let params = match &point.vehicle {
+            Some(arg) => {
+                vehicle_params(arg).with_context(|| format!("grid point {}", point.name))?
+            }
+            None => inputs.plant_vehicle.params.clone(),
+        };
+        let vehicle = Vehicle::new(scaled(&params, point.mass_scale, point.added_mass))
+            .map_err(|e| anyhow::anyhow!("grid point {}: {e}", point.name))?;
+        let design_b = inputs.actuation.allocator.b;
+        Ok(Self {
+            name: Some(point.name.clone()),
+            vehicle,
+            settings: point.plant,
+            b: if point.sitl_thruster_matrix {
+                crate::sim::thrusters::sitl_thruster_matrix(&design_b)
+            } else {
+                design_b
+            },
+        })
+    }
+}
+
+/// A vehicle file's parameters: a path, or `builtin:NAME` for an embedded one.
+pub fn vehicle_params(arg: &str) -> Result<VehicleParams, crate::config::ConfigError> {
+    match arg.strip_prefix("builtin:") {
+        Some(name) => crate::config::vehicle::load_builtin(name),
+        None => crate::config::vehicle::load(Some(std::path::Path::new(arg))),
+    }
+}
+
+/// `params` with mass, inertia and added mass × `mass_scale` (added mass zero when `added_mass` is
+/// false). Weight and buoyancy stay: the point varies what the thrust accelerates, not the trim.
+pub fn scaled(params: &VehicleParams, mass_scale: f64, added_mass: bool) -> VehicleParams {
+    let mut p = params.clone();
+    p.mass_kg *= mass_scale;
+    p.inertia_kg_m2 *= mass_scale;
+    p.added_mass = if added_mass {
+        p.added_mass * mass_scale
+    } else {
+        nalgebra::Matrix6::zeros()
+    };
+    p
+}
+
 /// One finished run.
 #[derive(Debug, Clone)]
 pub struct Run {
+    /// The grid point (`None`: the bench's own plant).
+    pub grid_point: Option<String>,
     pub scenario: ScenarioName,
     pub controller: ControllerName,
     pub metrics: Metrics,
     pub trace: Trace,
 }
 
-/// Runs every requested scenario × controller and returns the runs in that order.
+/// Runs every requested scenario × controller on the bench's own plant, in that order.
 pub fn run(inputs: &BenchInputs, opts: &BenchOptions) -> anyhow::Result<Vec<Run>> {
+    run_cases(inputs, &[PlantCase::bench(inputs)], opts)
+}
+
+/// Runs every plant case × scenario × controller (plus `opts.extra`), grouped by case then scenario.
+pub fn run_cases(
+    inputs: &BenchInputs,
+    cases: &[PlantCase],
+    opts: &BenchOptions,
+) -> anyhow::Result<Vec<Run>> {
     let scenarios: Vec<Scenario> = opts
         .scenarios
         .iter()
@@ -124,21 +217,15 @@ pub fn run(inputs: &BenchInputs, opts: &BenchOptions) -> anyhow::Result<Vec<Run>
             )
         })
         .collect();
-    let mut jobs: Vec<(usize, ControllerName)> = (0..scenarios.len())
-        .flat_map(|i| opts.controllers.iter().map(move |c| (i, *c)))
-        .collect();
-    for (s, c) in &opts.extra {
-        if let Some(i) = opts.scenarios.iter().position(|x| x == s) {
-            if !jobs.contains(&(i, *c)) {
-                jobs.push((i, *c));
-            }
-        }
-    }
-    // Keep a scenario's runs together in the report.
-    jobs.sort_by_key(|(i, _)| *i);
+    let ardusub = cases
+        .iter()
+        .any(|c| c.settings.sensors == SensorMode::Ardusub)
+        .then(ArdusubSetup::builtin)
+        .transpose()?;
+    let jobs = job_list(cases.len(), &scenarios, opts);
     let total_cycles: usize = jobs
         .iter()
-        .map(|(i, _)| closed_loop::cycles(&scenarios[*i], &inputs.bench.plant))
+        .map(|j| closed_loop::cycles(&scenarios[j.scenario], &cases[j.case].settings))
         .sum();
     let progress = AtomicUsize::new(0);
     let next = AtomicUsize::new(0);
@@ -151,8 +238,14 @@ pub fn run(inputs: &BenchInputs, opts: &BenchOptions) -> anyhow::Result<Vec<Run>
         for _ in 0..workers {
             scope.spawn(|| loop {
                 let j = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(si, c)) = jobs.get(j) else { break };
-                let result = run_one(inputs, opts, &scenarios[si], c, &progress);
+                let Some(job) = jobs.get(j) else { break };
+                let one = One {
+                    case: &cases[job.case],
+                    scenario: &scenarios[job.scenario],
+                    controller: job.controller,
+                    ardusub: ardusub.as_ref(),
+                };
+                let result = run_one(inputs, opts, &one, &progress);
                 if let Ok(mut r) = results.lock() {
                     r[j] = Some(result);
                 }
@@ -177,31 +270,91 @@ pub fn run(inputs: &BenchInputs, opts: &BenchOptions) -> anyhow::Result<Vec<Run>
         .collect()
 }
 
+/// One job: indices into the cases and scenarios, and the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Job {
+    case: usize,
+    scenario: usize,
+    controller: ControllerName,
+}
+
+/// Every case × scenario × controller plus the extra pairs, grouped by case then scenario.
+fn job_list(n_cases: usize, scenarios: &[Scenario], opts: &BenchOptions) -> Vec<Job> {
+    let mut jobs = Vec::new();
+    for case in 0..n_cases {
+        let mut per_case: Vec<Job> = (0..scenarios.len())
+            .flat_map(|scenario| {
+                opts.controllers.iter().map(move |c| Job {
+                    case,
+                    scenario,
+                    controller: *c,
+                })
+            })
+            .collect();
+        for (s, c) in &opts.extra {
+            if let Some(scenario) = opts.scenarios.iter().position(|x| x == s) {
+                let job = Job {
+                    case,
+                    scenario,
+                    controller: *c,
+                };
+                if !per_case.contains(&job) {
+                    per_case.push(job);
+                }
+            }
+        }
+        // Keep a scenario's runs together in the report.
+        per_case.sort_by_key(|j| j.scenario);
+        jobs.extend(per_case);
+    }
+    jobs
+}
+
+/// What one run needs beyond the shared inputs.
+struct One<'a> {
+    case: &'a PlantCase,
+    scenario: &'a Scenario,
+    controller: ControllerName,
+    ardusub: Option<&'a ArdusubSetup>,
+}
+
 fn run_one(
     inputs: &BenchInputs,
     opts: &BenchOptions,
-    sc: &Scenario,
-    name: ControllerName,
+    one: &One<'_>,
     progress: &AtomicUsize,
 ) -> anyhow::Result<Run> {
+    let (sc, name) = (one.scenario, one.controller);
     let mut controller = controller(inputs, name)?;
-    let plant = &inputs.bench.plant;
+    let plant = &one.case.settings;
     // Same noise for every controller in a scenario: the seed depends on the scenario only.
     let seed = opts.seed ^ (sc.name as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
     let trace = closed_loop::run(
         &mut controller,
         &RunInputs {
             scenario: sc,
-            plant: &inputs.plant_vehicle,
+            plant: &one.case.vehicle,
             actuation: &inputs.actuation,
             plant_settings: plant,
+            plant_b: &one.case.b,
             noise: &inputs.bench.noise,
+            ardusub: one.ardusub,
             saturation_margin_n: inputs.bench.metrics.saturation_margin_n,
             seed,
             progress,
         },
     )
-    .with_context(|| format!("{} × {}", sc.name.as_str(), name.as_str()))?;
+    .with_context(|| {
+        format!(
+            "{}{} × {}",
+            one.case
+                .name
+                .as_deref()
+                .map_or(String::new(), |n| format!("{n}: ")),
+            sc.name.as_str(),
+            name.as_str()
+        )
+    })?;
     let goal = sc.waypoints.last().copied().unwrap_or(sc.start);
     let m = metrics::metrics(
         &trace,
@@ -212,9 +365,11 @@ fn run_one(
             is_step: sc.is_step,
             settle_position_m: inputs.bench.metrics.settle_position_m,
             settle_yaw_rad: inputs.bench.metrics.settle_yaw_rad,
+            limit_cycle: inputs.bench.metrics.limit_cycle,
         },
     );
     Ok(Run {
+        grid_point: one.case.name.clone(),
         scenario: sc.name,
         controller: name,
         metrics: m,

@@ -5,6 +5,7 @@ use std::fmt::Write as _;
 
 use nalgebra::Vector6;
 
+use super::grid::Worst;
 use super::metrics::Metrics;
 use super::Run;
 use crate::control::gains::{closed_loop_poles, dof_plants, DOF_NAMES};
@@ -13,6 +14,8 @@ use crate::model::Vehicle;
 
 #[derive(serde::Serialize)]
 struct JsonRun<'a> {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    grid_point: Option<&'a str>,
     scenario: &'a str,
     controller: &'a str,
     #[serde(flatten)]
@@ -22,14 +25,19 @@ struct JsonRun<'a> {
 #[derive(serde::Serialize)]
 struct JsonReport<'a> {
     runs: Vec<JsonRun<'a>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    worst: Option<&'a [Worst]>,
 }
 
 /// `{"runs":[{"scenario", "controller", metrics…}]}`; absent values (e.g. a PID's solve time) are null.
-pub fn json(runs: &[Run]) -> anyhow::Result<String> {
+/// A grid run adds each run's `grid_point` and `"worst": [...]` (see [`super::grid`]).
+pub fn json(runs: &[Run], worst: Option<&[Worst]>) -> anyhow::Result<String> {
     let report = JsonReport {
+        worst,
         runs: runs
             .iter()
             .map(|r| JsonRun {
+                grid_point: r.grid_point.as_deref(),
                 scenario: r.scenario.as_str(),
                 controller: r.controller.as_str(),
                 metrics: &r.metrics,
@@ -46,55 +54,103 @@ fn opt(v: Option<f64>, width: usize, prec: usize) -> String {
     }
 }
 
-/// The metrics as a fixed-width table.
+/// The metrics as a fixed-width table (a grid point column when the runs have one).
 pub fn table(runs: &[Run]) -> String {
+    let point_w = runs
+        .iter()
+        .filter_map(|r| r.grid_point.as_deref().map(str::len))
+        .max()
+        .map(|w| w.max(5) + 1);
     let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "{:<16} {:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>22} {:>5}",
-        "scenario",
-        "controller",
-        "rms_pos",
-        "max_pos",
-        "rms_yaw",
-        "iae",
-        "settle",
-        "overshoot",
-        "energy",
-        "sat",
-        "solve med/p99/max",
-        "fb"
-    );
-    let _ = writeln!(
-        s,
-        "{:<16} {:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>7} {:>22} {:>5}",
-        "", "", "m", "m", "deg", "m s", "s", "%", "kJ", "s", "ms", ""
-    );
-    for r in runs {
-        let m = &r.metrics;
-        let solve = match (m.solve_ms_median, m.solve_ms_p99, m.solve_ms_max) {
-            (Some(a), Some(b), Some(c)) => format!("{a:.2}/{b:.2}/{c:.2}"),
-            _ => "-".to_owned(),
-        };
+    let head = |s: &mut String, cols: [&str; 19]| {
+        if let Some(w) = point_w {
+            let _ = write!(
+                s,
+                "{:<w$}",
+                if cols[0] == "scenario" { "point" } else { "" }
+            );
+        }
         let _ = writeln!(
             s,
-            "{:<16} {:<16} {:>8.3} {:>8.3} {:>8.2} {:>8.2} {} {} {:>9.2} {:>7.2} {:>22} {:>5}{}",
-            r.scenario.as_str(),
-            r.controller.as_str(),
-            m.rms_pos_m,
-            m.max_pos_m,
-            m.rms_yaw_deg,
-            m.iae,
-            opt(m.settle_s, 8, 1),
-            opt(m.overshoot_pct, 9, 1),
-            m.energy_j / 1000.0,
-            m.saturated_s,
-            solve,
-            m.fallbacks,
-            if m.diverged { "  DIVERGED" } else { "" }
+            "{:<16} {:<16} {:>7} {:>7} {:>7} {:>7} {:>8} {:>6} {:>6} {:>6} {:>6} {:>7} {:>6} {:>4} {:>7} {:>6} {:>18} {:>4} {}",
+            cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6], cols[7], cols[8], cols[9],
+            cols[10], cols[11], cols[12], cols[13], cols[14], cols[15], cols[16], cols[17], cols[18]
         );
+    };
+    head(
+        &mut s,
+        [
+            "scenario",
+            "controller",
+            "rms_pos",
+            "max_pos",
+            "rms_yaw",
+            "iae",
+            "iae_yaw",
+            "settle",
+            "set2%",
+            "ovs",
+            "ovs_max",
+            "pwm_var",
+            "rev",
+            "LC",
+            "energy",
+            "sat",
+            "solve med/p99/max",
+            "fb",
+            "",
+        ],
+    );
+    head(
+        &mut s,
+        [
+            "", "", "m", "m", "deg", "m s", "deg s", "s", "s", "%", "%", "us/s", "1/s", "", "kJ",
+            "s", "ms", "", "",
+        ],
+    );
+    for r in runs {
+        row(&mut s, r, point_w);
     }
     s
+}
+
+fn row(s: &mut String, r: &Run, point_w: Option<usize>) {
+    let m = &r.metrics;
+    let solve = match (m.solve_ms_median, m.solve_ms_p99, m.solve_ms_max) {
+        (Some(a), Some(b), Some(c)) => format!("{a:.2}/{b:.2}/{c:.2}"),
+        _ => "-".to_owned(),
+    };
+    if let Some(w) = point_w {
+        let _ = write!(s, "{:<w$}", r.grid_point.as_deref().unwrap_or(""));
+    }
+    let lc = match (&m.limit_cycle_signal, m.limit_cycle_period_s) {
+        (Some(sig), Some(p)) => format!("  limit cycle: {sig} {p:.1} s"),
+        _ => String::new(),
+    };
+    let _ = writeln!(
+        s,
+        "{:<16} {:<16} {:>7.3} {:>7.3} {:>7.2} {:>7.2} {:>8.1} {} {} {} {} {:>7.1} {:>6.2} {:>4} {:>7.2} {:>6.2} {:>18} {:>4}{}{}",
+        r.scenario.as_str(),
+        r.controller.as_str(),
+        m.rms_pos_m,
+        m.max_pos_m,
+        m.rms_yaw_deg,
+        m.iae,
+        m.iae_yaw_deg_s,
+        opt(m.settle_s, 6, 1),
+        opt(m.settle_2pct_s, 6, 1),
+        opt(m.overshoot_pct, 6, 1),
+        opt(m.overshoot_max_pct, 6, 1),
+        m.pwm_variation_us_s,
+        m.reversals_per_s,
+        if m.limit_cycle { "yes" } else { "no" },
+        m.energy_j / 1000.0,
+        m.saturated_s,
+        solve,
+        m.fallbacks,
+        if m.diverged { "  DIVERGED" } else { "" },
+        lc
+    );
 }
 
 /// Closed-loop poles of each linearised DOF of `vehicle` under both presets, the slowest time constant,

@@ -2,6 +2,7 @@
 //!
 //! `rovctl bench` runs every scenario × controller (or those named with `--scenario`/`--controller`),
 //! prints the metrics table (or `--json`) and writes PNG plots to `--out` (default `out/bench`).
+//! `rovctl bench --grid [--grid-points NAMES]` runs the robustness grid (see `bench::grid`).
 //! `rovctl bench mpc` times the MPC cycle alone (see `bench::mpc`).
 
 use std::path::{Path, PathBuf};
@@ -51,6 +52,11 @@ struct RunArgs {
     /// mpc.toml's `thruster_lag_s`. The plant's lag is --thruster-lag.
     #[arg(long, value_name = "S")]
     mpc_thruster_lag: Option<f64>,
+    /// Time budget of one MPC solve (s, 0.001..10), replacing mpc.toml's `deadline.time_budget_s`. The
+    /// budget is wall-clock time: on a loaded machine late solves fall back to the PID, so a large
+    /// budget (e.g. 1) measures the controller rather than the machine's load.
+    #[arg(long, value_name = "S")]
+    mpc_time_budget: Option<f64>,
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -88,6 +94,14 @@ struct RunArgs {
     /// No progress bar on stderr.
     #[arg(long)]
     quiet: bool,
+    /// Run the robustness grid (bench.toml [grid]): every point × pid, mpc × station keeping, coupled
+    /// step, survey (or those named with --scenario/--controller), then the worst case per controller
+    /// and metric with the targets ([targets]) and PASS/FAIL.
+    #[arg(long)]
+    grid: bool,
+    /// Grid points or sets to run (comma-separated, e.g. `nominal,sitl-like` or `ci`); implies --grid.
+    #[arg(long, value_name = "NAMES", value_delimiter = ',')]
+    grid_points: Vec<String>,
 }
 
 #[derive(clap::Args)]
@@ -192,10 +206,7 @@ fn run_mpc(args: &MpcArgs) -> ExitCode {
 fn vehicle(arg: Option<&str>) -> Result<VehicleParams, ConfigError> {
     match arg {
         None => config::vehicle::load(None),
-        Some(s) => match s.strip_prefix("builtin:") {
-            Some(name) => config::vehicle::load_builtin(name),
-            None => config::vehicle::load(Some(Path::new(s))),
-        },
+        Some(s) => bench::vehicle_params(s),
     }
 }
 
@@ -226,6 +237,13 @@ fn run_bench(a: &RunArgs) -> ExitCode {
             }
         }
     }
+    if let Some(b) = a.mpc_time_budget {
+        if !(b.is_finite() && (0.001..=10.0).contains(&b)) {
+            return super::bad_input(format!(
+                "--mpc-time-budget: {b} is outside the allowed range [0.001, 10] s"
+            ));
+        }
+    }
     if a.jobs == Some(0) {
         return super::bad_input("--jobs: 0 is outside the allowed range [1, 256]");
     }
@@ -239,40 +257,46 @@ fn run_bench(a: &RunArgs) -> ExitCode {
     if let Some(t) = a.mpc_thruster_lag {
         inputs.mpc.thruster_lag_s = t;
     }
-    let opts = BenchOptions {
-        scenarios: if a.scenario.is_empty() {
-            ScenarioName::ALL.to_vec()
-        } else {
-            dedup(&a.scenario)
-        },
-        controllers: if a.controller.is_empty() {
-            ControllerName::ALL.to_vec()
-        } else {
-            dedup(&a.controller)
-        },
-        current_m_s: a.current,
-        duration_s: a.duration,
-        seed: a.seed,
-        jobs: a.jobs.unwrap_or_else(|| {
-            std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-        }),
-        progress: !a.quiet,
-        // The default run also shows station keeping with the MPC's disturbance estimate off.
-        extra: if a.controller.is_empty() {
-            vec![(ScenarioName::StationKeeping, ControllerName::MpcNoObserver)]
-        } else {
-            Vec::new()
-        },
-    };
-    let runs = match bench::run(&inputs, &opts) {
-        Ok(r) => r,
-        Err(e) => return super::failure(e),
+    if let Some(b) = a.mpc_time_budget {
+        inputs.mpc.time_budget_s = b;
+    }
+    let grid = a.grid || !a.grid_points.is_empty();
+    let opts = options(a, grid);
+    let started = std::time::Instant::now();
+    let (runs, worst) = if grid {
+        let cases = match bench::grid::cases(&inputs, &a.grid_points) {
+            Ok(c) => c,
+            Err(e) => return super::bad_input(e),
+        };
+        let runs = match bench::run_cases(&inputs, &cases, &opts) {
+            Ok(r) => r,
+            Err(e) => return super::failure(e),
+        };
+        let worst = bench::grid::worst_cases(&runs, &inputs.bench.targets);
+        eprintln!(
+            "bench: grid of {} points, {} runs in {:.1} s ({} jobs)",
+            cases.len(),
+            runs.len(),
+            started.elapsed().as_secs_f64(),
+            opts.jobs
+        );
+        (runs, Some(worst))
+    } else {
+        match bench::run(&inputs, &opts) {
+            Ok(r) => (r, None),
+            Err(e) => return super::failure(e),
+        }
     };
     if a.json {
-        match bench::report::json(&runs) {
+        match bench::report::json(&runs, worst.as_deref()) {
             Ok(text) => println!("{text}"),
             Err(e) => return super::failure(e),
         }
+    } else if let Some(worst) = &worst {
+        print!("{}", bench::report::table(&runs));
+        println!();
+        println!("Worst case over the grid, per controller and metric:");
+        print!("{}", bench::grid::worst_table(worst));
     } else {
         print!("{}", bench::report::table(&runs));
         println!();
@@ -284,12 +308,46 @@ fn run_bench(a: &RunArgs) -> ExitCode {
             bench::report::gain_analysis(&inputs.control.pid, &inputs.controller_vehicle, current)
         );
     }
-    if !a.no_plots {
+    if !a.no_plots && !grid {
         if let Err(e) = plots(&a.out, &runs) {
             return super::failure(e);
         }
     }
     ExitCode::SUCCESS
+}
+
+/// What to run: the flags, or the grid's scenarios and controllers by default.
+fn options(a: &RunArgs, grid: bool) -> BenchOptions {
+    let (default_scenarios, default_controllers): (&[ScenarioName], &[ControllerName]) = if grid {
+        (&bench::grid::SCENARIOS, &bench::grid::CONTROLLERS)
+    } else {
+        (&ScenarioName::ALL, &ControllerName::ALL)
+    };
+    BenchOptions {
+        scenarios: if a.scenario.is_empty() {
+            default_scenarios.to_vec()
+        } else {
+            dedup(&a.scenario)
+        },
+        controllers: if a.controller.is_empty() {
+            default_controllers.to_vec()
+        } else {
+            dedup(&a.controller)
+        },
+        current_m_s: a.current,
+        duration_s: a.duration,
+        seed: a.seed,
+        jobs: a.jobs.unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+        }),
+        progress: !a.quiet,
+        // The default run also shows station keeping with the MPC's disturbance estimate off.
+        extra: if a.controller.is_empty() && !grid {
+            vec![(ScenarioName::StationKeeping, ControllerName::MpcNoObserver)]
+        } else {
+            Vec::new()
+        },
+    }
 }
 
 #[cfg(feature = "plots")]

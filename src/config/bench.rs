@@ -5,6 +5,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
+use super::sim::{PlantThrusters, RawThrusterModel};
 use super::{check_range, ConfigError, Document, Origin};
 use crate::control::Setpoint;
 
@@ -18,6 +19,68 @@ pub struct PlantSettings {
     pub control_rate_hz: f64,
     pub thruster_time_constant_s: f64,
     pub battery_voltage_v: f64,
+    /// The plant's thruster curve and effectiveness (the controller keeps inverting the T200 tables).
+    pub thrusters: PlantThrusters,
+    /// What the controller sees.
+    pub sensors: SensorMode,
+}
+
+/// Where the controller's state comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SensorMode {
+    /// The true state plus `[noise]` white noise at each control instant.
+    WhiteNoise,
+    /// rovctl's estimator fed with ArduSub's messages at the daemon's rates (`bench::ardusub_sensors`).
+    Ardusub,
+}
+
+impl SensorMode {
+    pub fn name(&self) -> &'static str {
+        match self {
+            SensorMode::WhiteNoise => "white_noise",
+            SensorMode::Ardusub => "ardusub",
+        }
+    }
+}
+
+/// One named plant of the robustness grid: overrides of `[plant]` and of the plant's vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GridPoint {
+    pub name: String,
+    /// Plant vehicle file (`builtin:NAME` for an embedded one); `None`: the bench's plant vehicle.
+    pub vehicle: Option<String>,
+    /// Multiplies the plant's mass, inertia and added mass (W and B unchanged).
+    pub mass_scale: f64,
+    /// false: the plant has no added mass.
+    pub added_mass: bool,
+    /// true (`thruster_matrix = "sitl"`): the plant's B is ArduSub SITL's (unit force factors, 0.25 m
+    /// moment arms); false (`"design"`): the controller's.
+    pub sitl_thruster_matrix: bool,
+    pub plant: PlantSettings,
+}
+
+/// The robustness grid: its points in file order and named subsets.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Grid {
+    pub points: Vec<GridPoint>,
+    /// Named subsets (e.g. `ci`), each a list of point names.
+    pub sets: Vec<(String, Vec<String>)>,
+}
+
+/// The targets, worst case over the grid (`[targets]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Targets {
+    pub station_pwm_variation_us_s: f64,
+    pub station_reversals_per_s: f64,
+    pub step_pwm_variation_us_s: f64,
+    pub station_rms_pos_m: f64,
+    pub station_rms_yaw_deg: f64,
+    pub step_settle_2pct_s: f64,
+    pub step_overshoot_pct: f64,
+    /// The MPC's IAE at most (1 − this) × the PID's (coupled step, survey).
+    pub mpc_iae_reduction: f64,
+    /// The MPC's energy at most this × the PID's (coupled step, survey).
+    pub mpc_energy_ratio: f64,
 }
 
 /// 1σ sensor noise on the state the controller sees.
@@ -36,6 +99,7 @@ pub struct MetricSettings {
     pub settle_position_m: f64,
     pub settle_yaw_rad: f64,
     pub saturation_margin_n: f64,
+    pub limit_cycle: crate::bench::metrics::LimitCycleInputs,
 }
 
 /// A constant current: speed and the direction it flows toward (rad from north, clockwise).
@@ -84,6 +148,8 @@ pub struct BenchConfig {
     pub coupled_step: Step,
     pub survey: Survey,
     pub saturation: Step,
+    pub grid: Grid,
+    pub targets: Targets,
 }
 
 #[derive(Debug, Deserialize)]
@@ -96,6 +162,9 @@ struct RawBench {
     coupled_step: RawStep,
     survey: RawSurvey,
     saturation: RawStep,
+    #[serde(default)]
+    grid: RawGrid,
+    targets: RawTargets,
 }
 
 #[derive(Debug, Deserialize)]
@@ -105,6 +174,59 @@ struct RawPlant {
     control_rate_hz: f64,
     thruster_time_constant_s: f64,
     battery_voltage_v: f64,
+    #[serde(default)]
+    sensors: Option<String>,
+    #[serde(default)]
+    thruster_model: Option<String>,
+    #[serde(default)]
+    thrust_effectiveness: Option<f64>,
+    #[serde(default)]
+    quadratic_max_thrust_n: Option<f64>,
+    #[serde(default)]
+    quadratic_full_scale_us: Option<f64>,
+    #[serde(default)]
+    quadratic_dead_zone_us: Option<f64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGrid {
+    #[serde(default)]
+    points: Vec<RawGridPoint>,
+    #[serde(default)]
+    sets: std::collections::BTreeMap<String, Vec<String>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGridPoint {
+    name: String,
+    vehicle: Option<String>,
+    mass_scale: Option<f64>,
+    added_mass: Option<bool>,
+    thruster_matrix: Option<String>,
+    thruster_time_constant_s: Option<f64>,
+    battery_voltage_v: Option<f64>,
+    sensors: Option<String>,
+    thruster_model: Option<String>,
+    thrust_effectiveness: Option<f64>,
+    quadratic_max_thrust_n: Option<f64>,
+    quadratic_full_scale_us: Option<f64>,
+    quadratic_dead_zone_us: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTargets {
+    station_pwm_variation_us_s: f64,
+    station_reversals_per_s: f64,
+    step_pwm_variation_us_s: f64,
+    station_rms_pos_m: f64,
+    station_rms_yaw_deg: f64,
+    step_settle_2pct_s: f64,
+    step_overshoot_pct: f64,
+    mpc_iae_reduction: f64,
+    mpc_energy_ratio: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -124,6 +246,11 @@ struct RawMetrics {
     settle_position_m: f64,
     settle_yaw_deg: f64,
     saturation_margin_n: f64,
+    limit_cycle_min_correlation: f64,
+    limit_cycle_lag_s: [f64; 2],
+    limit_cycle_floor_position_m: f64,
+    limit_cycle_floor_yaw_deg: f64,
+    limit_cycle_floor_force_n: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -200,6 +327,20 @@ fn resolve(o: &Origin, raw: &RawBench) -> Result<BenchConfig, ConfigError> {
             20.0,
             "V",
         )?,
+        thrusters: RawThrusterModel {
+            thruster_model: p.thruster_model.clone(),
+            thrust_effectiveness: p.thrust_effectiveness,
+            quadratic_max_thrust_n: p.quadratic_max_thrust_n,
+            quadratic_full_scale_us: p.quadratic_full_scale_us,
+            quadratic_dead_zone_us: p.quadratic_dead_zone_us,
+        }
+        .resolve(o, "plant", PlantThrusters::default())?,
+        sensors: sensor_mode(
+            o,
+            "plant.sensors",
+            p.sensors.as_deref(),
+            SensorMode::WhiteNoise,
+        )?,
     };
     let ratio = plant.rate_hz / plant.control_rate_hz;
     if (ratio - ratio.round()).abs() > 1e-9 {
@@ -248,6 +389,7 @@ fn resolve(o: &Origin, raw: &RawBench) -> Result<BenchConfig, ConfigError> {
             10.0,
             "N",
         )?,
+        limit_cycle: limit_cycle(o, m)?,
     };
     let s = &raw.station_keeping;
     let station_keeping = StationKeeping {
@@ -299,6 +441,198 @@ fn resolve(o: &Origin, raw: &RawBench) -> Result<BenchConfig, ConfigError> {
         coupled_step: step(o, "coupled_step", &raw.coupled_step)?,
         survey,
         saturation: step(o, "saturation", &raw.saturation)?,
+        grid: grid(o, &raw.grid, &plant)?,
+        targets: targets(o, &raw.targets)?,
+    })
+}
+
+fn sensor_mode(
+    o: &Origin,
+    field: &str,
+    v: Option<&str>,
+    base: SensorMode,
+) -> Result<SensorMode, ConfigError> {
+    match v {
+        None => Ok(base),
+        Some("white_noise") => Ok(SensorMode::WhiteNoise),
+        Some("ardusub") => Ok(SensorMode::Ardusub),
+        Some(other) => Err(ConfigError::new(
+            o,
+            field,
+            format!("\"{other}\" is not one of \"white_noise\", \"ardusub\""),
+        )),
+    }
+}
+
+fn limit_cycle(
+    o: &Origin,
+    m: &RawMetrics,
+) -> Result<crate::bench::metrics::LimitCycleInputs, ConfigError> {
+    let lag = m.limit_cycle_lag_s;
+    let lo = check_range(o, "metrics.limit_cycle_lag_s[0]", lag[0], 0.05, 60.0, "s")?;
+    let hi = check_range(o, "metrics.limit_cycle_lag_s[1]", lag[1], lo, 120.0, "s")?;
+    Ok(crate::bench::metrics::LimitCycleInputs {
+        settings: crate::bench::limit_cycle::LimitCycleSettings {
+            min_correlation: check_range(
+                o,
+                "metrics.limit_cycle_min_correlation",
+                m.limit_cycle_min_correlation,
+                0.05,
+                0.99,
+                "",
+            )?,
+            min_lag_s: lo,
+            max_lag_s: hi,
+        },
+        floor_position_m: check_range(
+            o,
+            "metrics.limit_cycle_floor_position_m",
+            m.limit_cycle_floor_position_m,
+            0.0,
+            1.0,
+            "m",
+        )?,
+        floor_yaw_rad: check_range(
+            o,
+            "metrics.limit_cycle_floor_yaw_deg",
+            m.limit_cycle_floor_yaw_deg,
+            0.0,
+            30.0,
+            "deg",
+        )?
+        .to_radians(),
+        floor_force_n: check_range(
+            o,
+            "metrics.limit_cycle_floor_force_n",
+            m.limit_cycle_floor_force_n,
+            0.0,
+            50.0,
+            "N",
+        )?,
+    })
+}
+
+fn grid(o: &Origin, g: &RawGrid, base: &PlantSettings) -> Result<Grid, ConfigError> {
+    let mut points: Vec<GridPoint> = Vec::with_capacity(g.points.len());
+    for (i, p) in g.points.iter().enumerate() {
+        let at = format!("grid.points[{i}]");
+        if p.name.is_empty()
+            || points.iter().any(|q| q.name == p.name)
+            || g.sets.contains_key(&p.name)
+        {
+            return Err(ConfigError::new(
+                o,
+                &format!("{at}.name"),
+                format!(
+                    "\"{}\" is empty or not unique (among points and sets)",
+                    p.name
+                ),
+            ));
+        }
+        points.push(grid_point(o, &at, p, base)?);
+    }
+    let mut sets = Vec::with_capacity(g.sets.len());
+    for (name, members) in &g.sets {
+        if let Some(m) = members
+            .iter()
+            .find(|m| !points.iter().any(|p| &p.name == *m))
+        {
+            return Err(ConfigError::new(
+                o,
+                &format!("grid.sets.{name}"),
+                format!("\"{m}\" is not a grid point"),
+            ));
+        }
+        sets.push((name.clone(), members.clone()));
+    }
+    Ok(Grid { points, sets })
+}
+
+fn grid_point(
+    o: &Origin,
+    at: &str,
+    p: &RawGridPoint,
+    base: &PlantSettings,
+) -> Result<GridPoint, ConfigError> {
+    let f = |k: &str| format!("{at}.{k}");
+    let mut plant = *base;
+    if let Some(t) = p.thruster_time_constant_s {
+        plant.thruster_time_constant_s =
+            check_range(o, &f("thruster_time_constant_s"), t, 0.0, 2.0, "s")?;
+    }
+    if let Some(v) = p.battery_voltage_v {
+        plant.battery_voltage_v = check_range(o, &f("battery_voltage_v"), v, 10.0, 20.0, "V")?;
+    }
+    plant.sensors = sensor_mode(o, &f("sensors"), p.sensors.as_deref(), base.sensors)?;
+    plant.thrusters = RawThrusterModel {
+        thruster_model: p.thruster_model.clone(),
+        thrust_effectiveness: p.thrust_effectiveness,
+        quadratic_max_thrust_n: p.quadratic_max_thrust_n,
+        quadratic_full_scale_us: p.quadratic_full_scale_us,
+        quadratic_dead_zone_us: p.quadratic_dead_zone_us,
+    }
+    .resolve(o, at, base.thrusters)?;
+    Ok(GridPoint {
+        name: p.name.clone(),
+        vehicle: p.vehicle.clone(),
+        mass_scale: match p.mass_scale {
+            Some(k) => check_range(o, &f("mass_scale"), k, 0.1, 10.0, "")?,
+            None => 1.0,
+        },
+        added_mass: p.added_mass.unwrap_or(true),
+        sitl_thruster_matrix: match p.thruster_matrix.as_deref() {
+            None | Some("design") => false,
+            Some("sitl") => true,
+            Some(other) => {
+                return Err(ConfigError::new(
+                    o,
+                    &f("thruster_matrix"),
+                    format!("\"{other}\" is not one of \"design\", \"sitl\""),
+                ))
+            }
+        },
+        plant,
+    })
+}
+
+fn targets(o: &Origin, t: &RawTargets) -> Result<Targets, ConfigError> {
+    let c = |k: &str, v: f64, lo: f64, hi: f64, unit: &str| {
+        check_range(o, &format!("targets.{k}"), v, lo, hi, unit)
+    };
+    Ok(Targets {
+        station_pwm_variation_us_s: c(
+            "station_pwm_variation_us_s",
+            t.station_pwm_variation_us_s,
+            0.0,
+            1e5,
+            "us/s",
+        )?,
+        station_reversals_per_s: c(
+            "station_reversals_per_s",
+            t.station_reversals_per_s,
+            0.0,
+            100.0,
+            "1/s",
+        )?,
+        step_pwm_variation_us_s: c(
+            "step_pwm_variation_us_s",
+            t.step_pwm_variation_us_s,
+            0.0,
+            1e5,
+            "us/s",
+        )?,
+        station_rms_pos_m: c("station_rms_pos_m", t.station_rms_pos_m, 0.0, 10.0, "m")?,
+        station_rms_yaw_deg: c(
+            "station_rms_yaw_deg",
+            t.station_rms_yaw_deg,
+            0.0,
+            90.0,
+            "deg",
+        )?,
+        step_settle_2pct_s: c("step_settle_2pct_s", t.step_settle_2pct_s, 0.0, 3600.0, "s")?,
+        step_overshoot_pct: c("step_overshoot_pct", t.step_overshoot_pct, 0.0, 1000.0, "%")?,
+        mpc_iae_reduction: c("mpc_iae_reduction", t.mpc_iae_reduction, 0.0, 0.99, "")?,
+        mpc_energy_ratio: c("mpc_energy_ratio", t.mpc_energy_ratio, 0.1, 10.0, "")?,
     })
 }
 

@@ -6,6 +6,7 @@
 //! table (this module does not know the table), so [`SimConfig::origin`] is kept for that error.
 
 use super::{check_int, check_range, ConfigError, Document, Origin};
+pub use crate::sim::thrusters::{PlantThrusters, ThrusterModel};
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -117,6 +118,8 @@ pub struct PhysicsConfig {
     pub rate_hz: f64,
     pub thruster_time_constant_s: f64,
     pub hull_below_co_m: f64,
+    /// The plant's thrusters: curve and effectiveness (`thruster_model`, `thrust_effectiveness`).
+    pub thrusters_model: PlantThrusters,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -249,6 +252,87 @@ struct RawPhysics {
     rate_hz: f64,
     thruster_time_constant_s: f64,
     hull_below_co_m: f64,
+    thruster_model: Option<String>,
+    thrust_effectiveness: Option<f64>,
+    quadratic_max_thrust_n: Option<f64>,
+    quadratic_full_scale_us: Option<f64>,
+    quadratic_dead_zone_us: Option<f64>,
+}
+
+/// `thruster_model`, `thrust_effectiveness` and the quadratic curve's figures: the same keys in
+/// `sim.toml [physics]` and `bench.toml [plant]` (and a bench grid point).
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+pub struct RawThrusterModel {
+    /// "t200" (default) or "quadratic".
+    pub thruster_model: Option<String>,
+    /// Plant thrust = this × curve force (default 1).
+    pub thrust_effectiveness: Option<f64>,
+    pub quadratic_max_thrust_n: Option<f64>,
+    pub quadratic_full_scale_us: Option<f64>,
+    pub quadratic_dead_zone_us: Option<f64>,
+}
+
+impl RawThrusterModel {
+    /// Validates the keys present, starting from `base` for those absent; `section` prefixes the
+    /// field names in errors (e.g. "physics").
+    pub fn resolve(
+        &self,
+        o: &Origin,
+        section: &str,
+        base: PlantThrusters,
+    ) -> Result<PlantThrusters, ConfigError> {
+        let f = |k: &str| format!("{section}.{k}");
+        let effectiveness = match self.thrust_effectiveness {
+            Some(e) => check_range(o, &f("thrust_effectiveness"), e, 0.2, 5.0, "")?,
+            None => base.effectiveness,
+        };
+        // Absent quadratic figures: the base's when it is quadratic, else SITL's.
+        let (m0, s0, d0) = quadratic_figures(&base.model)
+            .or_else(|| quadratic_figures(&ThrusterModel::SITL))
+            .unwrap_or((51.48, 400.0, 25.0));
+        let quadratic = ThrusterModel::Quadratic {
+            max_thrust_n: match self.quadratic_max_thrust_n {
+                Some(v) => check_range(o, &f("quadratic_max_thrust_n"), v, 1.0, 500.0, "N")?,
+                None => m0,
+            },
+            full_scale_us: match self.quadratic_full_scale_us {
+                Some(v) => check_range(o, &f("quadratic_full_scale_us"), v, 100.0, 500.0, "us")?,
+                None => s0,
+            },
+            dead_zone_us: match self.quadratic_dead_zone_us {
+                Some(v) => check_range(o, &f("quadratic_dead_zone_us"), v, 0.0, 100.0, "us")?,
+                None => d0,
+            },
+        };
+        let model = match self.thruster_model.as_deref() {
+            None if matches!(base.model, ThrusterModel::T200) => ThrusterModel::T200,
+            None | Some("quadratic") => quadratic,
+            Some("t200") => ThrusterModel::T200,
+            Some(other) => {
+                return Err(ConfigError::new(
+                    o,
+                    &f("thruster_model"),
+                    format!("\"{other}\" is not one of \"t200\", \"quadratic\""),
+                ))
+            }
+        };
+        Ok(PlantThrusters {
+            model,
+            effectiveness,
+        })
+    }
+}
+
+/// (max thrust N, full scale µs, dead zone µs) of a quadratic model.
+fn quadratic_figures(m: &ThrusterModel) -> Option<(f64, f64, f64)> {
+    match *m {
+        ThrusterModel::Quadratic {
+            max_thrust_n,
+            full_scale_us,
+            dead_zone_us,
+        } => Some((max_thrust_n, full_scale_us, dead_zone_us)),
+        ThrusterModel::T200 => None,
+    }
 }
 
 #[derive(Deserialize)]
@@ -427,6 +511,14 @@ impl RawPhysics {
                 2.0,
                 "m",
             )?,
+            thrusters_model: RawThrusterModel {
+                thruster_model: self.thruster_model,
+                thrust_effectiveness: self.thrust_effectiveness,
+                quadratic_max_thrust_n: self.quadratic_max_thrust_n,
+                quadratic_full_scale_us: self.quadratic_full_scale_us,
+                quadratic_dead_zone_us: self.quadratic_dead_zone_us,
+            }
+            .resolve(o, "physics", PlantThrusters::default())?,
         })
     }
 }
@@ -823,5 +915,27 @@ mod tests {
     fn ocv_table_must_rise() {
         let e = with(|t| t.replace("0.0, 0.05, 0.10", "0.0, 0.10, 0.05")).unwrap_err();
         assert_eq!(e.field, "battery.ocv_soc");
+    }
+
+    #[test]
+    fn thruster_model_is_checked_and_quadratic_takes_sitl_s_figures() {
+        let e = with(|t| t.replace("thruster_model = \"t200\"", "thruster_model = \"t300\""))
+            .unwrap_err();
+        assert_eq!(e.field, "physics.thruster_model");
+        assert!(e.message.contains("quadratic"), "{e}");
+        let e = with(|t| t.replace("thrust_effectiveness = 1.0", "thrust_effectiveness = 9.0"))
+            .unwrap_err();
+        assert_eq!(e.field, "physics.thrust_effectiveness");
+        assert!(e.message.contains("[0.2, 5]"), "{e}");
+        let c = with(|t| {
+            t.replace(
+                "thruster_model = \"t200\"",
+                "thruster_model = \"quadratic\"",
+            )
+            .replace("thrust_effectiveness = 1.0", "thrust_effectiveness = 2.0")
+        })
+        .unwrap();
+        assert_eq!(c.physics.thrusters_model.model, ThrusterModel::SITL);
+        assert_eq!(c.physics.thrusters_model.effectiveness, 2.0);
     }
 }

@@ -29,6 +29,9 @@ pub const DEFAULT: &str = "bluerov2-heavy.toml";
 /// The alternative set B (Wu 2018).
 pub const WU2018: &str = "bluerov2-heavy-wu2018.toml";
 
+/// ArduSub SITL's physics as a vehicle (the bench grid's `sitl-like` point).
+pub const SITL_LIKE: &str = "sitl-like.toml";
+
 /// Shipped `config/` documents of this area, embedded in the binary.
 pub const BUILTIN: &[(&str, &str)] = &[
     (DEFAULT, include_str!("../../config/bluerov2-heavy.toml")),
@@ -36,6 +39,7 @@ pub const BUILTIN: &[(&str, &str)] = &[
         WU2018,
         include_str!("../../config/bluerov2-heavy-wu2018.toml"),
     ),
+    (SITL_LIKE, include_str!("../../config/sitl-like.toml")),
 ];
 
 // Allowed ranges: generous bounds for a small ROV that still catch unit slips (g for kg, cm for m).

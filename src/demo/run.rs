@@ -960,6 +960,8 @@ impl Demo {
             waypoints: legs.len(),
             hold_s: self.opts.mission.hold_s,
             energy_j: legs.iter().fold(0.0, |e, l| e + l.energy_j),
+            pwm_variation_us_s: smoothness_over(&self.legs).map(|m| m.pwm_variation_us_s),
+            reversals_per_s: smoothness_over(&self.legs).map(|m| m.reversals_per_s),
             legs,
             mission_s: first.zip(last).map(|(a, b)| b - a),
             battery_energy_j: self
@@ -1058,4 +1060,15 @@ mod tests {
         assert_eq!(parse_listening("listening tcpin:127.0.0.1:5760"), None);
         assert_eq!(parse_listening("something else"), None);
     }
+}
+
+/// PWM variation and reversals over every leg's samples (the legs' sums over their summed time).
+fn smoothness_over(legs: &[LegRecord]) -> Option<crate::bench::smoothness::Smoothness> {
+    let time_s: f64 = legs.iter().map(LegRecord::sample_time_s).sum();
+    let mut total = crate::bench::smoothness::SmoothnessCounter::default();
+    for l in legs {
+        total.variation_us += l.smooth.variation_us;
+        total.reversals += l.smooth.reversals;
+    }
+    (time_s > 0.0).then(|| total.result(time_s))
 }

@@ -1,9 +1,11 @@
-//! The end-of-run summary: per leg time, path error (RMS, max), error over the final hold, energy, MPC
-//! solve time p99 and failsafe events; printed as a table and written as `summary.json` and
-//! `summary.txt`.
+//! The end-of-run summary: per leg time, path error (RMS, max), error over the final hold, energy, PWM
+//! variation and thrust reversals (`crate::bench::smoothness`, the bench's definitions, on the plant's
+//! SERVO_OUTPUT_RAW as sampled with each LOCAL_POSITION_NED), MPC solve time p99 and failsafe events;
+//! printed as a table and written as `summary.json` and `summary.txt`.
 
 use super::mission::{Leg, LegStatus, Pose};
 use super::record::{percentile, rms, Sample};
+use crate::bench::smoothness::SmoothnessCounter;
 use serde::Serialize;
 use std::fmt::Write as _;
 
@@ -77,6 +79,10 @@ pub struct LegSummary {
     pub hold_yaw_err_deg: Option<f64>,
     /// ∫ V·I dt over the leg (J).
     pub energy_j: f64,
+    /// Σ|ΔPWM| / time / 8 over the leg (µs/s per thruster); `None` with fewer than two samples.
+    pub pwm_variation_us_s: Option<f64>,
+    /// Thrust sign reversals / time / 8 over the leg (per second per thruster).
+    pub reversals_per_s: Option<f64>,
     /// p99 of the daemon's reported MPC solve times during the leg (ms); `None` without MPC solves.
     pub solve_p99_ms: Option<f64>,
     /// p99 of the daemon's reported control-step times (ms).
@@ -101,6 +107,9 @@ pub struct LegRecord {
     /// (t, position error, yaw error) for the hold window statistics.
     pub errors: Vec<(f64, f64, f64)>,
     pub energy_j: f64,
+    /// PWM variation and reversals over the leg's samples, and the samples' time span.
+    pub smooth: SmoothnessCounter,
+    pub sample_span_s: Option<(f64, f64)>,
     pub solve_ms: Vec<f64>,
     pub loop_ms: Vec<f64>,
     pub failsafes: usize,
@@ -119,6 +128,8 @@ impl LegRecord {
             path_err_m: Vec::new(),
             errors: Vec::new(),
             energy_j: 0.0,
+            smooth: SmoothnessCounter::default(),
+            sample_span_s: None,
             solve_ms: Vec::new(),
             loop_ms: Vec::new(),
             failsafes: 0,
@@ -129,6 +140,16 @@ impl LegRecord {
     pub fn add_sample(&mut self, s: &Sample) {
         self.path_err_m.push(s.path_err_m);
         self.errors.push((s.t_s, s.pos_err_m, s.yaw_err_rad));
+        self.smooth.push(&s.pwm_us);
+        self.sample_span_s = Some(
+            self.sample_span_s
+                .map_or((s.t_s, s.t_s), |(a, _)| (a, s.t_s)),
+        );
+    }
+
+    /// Time spanned by the leg's samples (s).
+    pub fn sample_time_s(&self) -> f64 {
+        self.sample_span_s.map_or(0.0, |(a, b)| b - a)
     }
 
     pub fn result(&self) -> LegResult {
@@ -169,6 +190,8 @@ impl LegRecord {
             .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
         // PID steps report a solve time of 0: only real solves count.
         let solves: Vec<f64> = self.solve_ms.iter().copied().filter(|v| *v > 0.0).collect();
+        let span_s = self.sample_time_s();
+        let smooth = (span_s > 0.0).then(|| self.smooth.result(span_s));
         LegSummary {
             index: self.index,
             name: self.leg.name.clone(),
@@ -179,6 +202,8 @@ impl LegRecord {
             hold_err_m,
             hold_yaw_err_deg,
             energy_j: self.energy_j,
+            pwm_variation_us_s: smooth.map(|m| m.pwm_variation_us_s),
+            reversals_per_s: smooth.map(|m| m.reversals_per_s),
             solve_p99_ms: percentile(&solves, 0.99),
             loop_p99_ms: percentile(&self.loop_ms, 0.99),
             failsafes: self.failsafes,
@@ -222,6 +247,9 @@ pub struct Summary {
     /// ∫ V·I dt over the legs (J) and the battery's own counter over the same span (J, 100 J steps).
     pub energy_j: f64,
     pub battery_energy_j: Option<f64>,
+    /// Over every leg's samples: Σ|ΔPWM| / time / 8 (µs/s per thruster) and reversals / time / 8 (/s).
+    pub pwm_variation_us_s: Option<f64>,
+    pub reversals_per_s: Option<f64>,
     pub solve_p99_ms: Option<f64>,
     pub loop_p99_ms: Option<f64>,
     pub events: Vec<Event>,
@@ -270,14 +298,14 @@ impl Summary {
         );
         let _ = writeln!(
             s,
-            "{:>2}  {:<8} {:>6} {:>6} {:>5} {:>5}  {:>6}  {:>6} {:>6}  {:>6} {:>6}  {:>8}  {:>9}  {:>3}  result",
+            "{:>2}  {:<8} {:>6} {:>6} {:>5} {:>5}  {:>6}  {:>6} {:>6}  {:>6} {:>6}  {:>8}  {:>7} {:>5}  {:>9}  {:>3}  result",
             "#", "leg", "N m", "E m", "D m", "yaw°", "time s", "RMS m", "max m", "hold m", "yaw°",
-            "energy J", "solve p99", "fs"
+            "energy J", "pwm µs/s", "rev/s", "solve p99", "fs"
         );
         for l in &self.legs {
             let _ = writeln!(
                 s,
-                "{:>2}  {:<8} {:>6.2} {:>6.2} {:>5.2} {:>5.0}  {:>6}  {:>6} {:>6}  {:>6} {:>6}  {:>8.0}  {:>9}  {:>3}  {}",
+                "{:>2}  {:<8} {:>6.2} {:>6.2} {:>5.2} {:>5.0}  {:>6}  {:>6} {:>6}  {:>6} {:>6}  {:>8.0}  {:>7} {:>5}  {:>9}  {:>3}  {}",
                 l.index,
                 l.name,
                 tidy(l.target[0], 2),
@@ -290,6 +318,8 @@ impl Summary {
                 opt(l.hold_err_m, 3),
                 opt(l.hold_yaw_err_deg, 1),
                 l.energy_j,
+                opt(l.pwm_variation_us_s, 1),
+                opt(l.reversals_per_s, 2),
                 opt_ms(l.solve_p99_ms),
                 l.failsafes,
                 l.result.name()
@@ -297,11 +327,13 @@ impl Summary {
         }
         let _ = writeln!(
             s,
-            "    {:<30}  {:>6}  {:>36}  {:>8.0}  {:>9}  {:>3}",
+            "    {:<30}  {:>6}  {:>36}  {:>8.0}  {:>7} {:>5}  {:>9}  {:>3}",
             format!("total: {} of {} reached", self.reached, self.waypoints),
             opt(self.mission_s, 1),
             "",
             self.energy_j,
+            opt(self.pwm_variation_us_s, 1),
+            opt(self.reversals_per_s, 2),
             opt(self.solve_p99_ms, 2)
                 + if self.solve_p99_ms.is_some() {
                     " ms"
@@ -315,6 +347,11 @@ impl Summary {
             "time: setpoint to arrival (start of the {:.0} s hold); RMS/max: distance from the straight path; \
              hold: mean error over the final hold; fs: failsafe events",
             self.hold_s
+        );
+        let _ = writeln!(
+            s,
+            "pwm: Σ|ΔPWM| / time / 8 (µs/s per thruster); rev: thrust sign reversals (±25 µs band about 1500) \
+             per second per thruster; both from SERVO_OUTPUT_RAW"
         );
         let _ = writeln!(
             s,

@@ -57,6 +57,7 @@ pub mod rc;
 pub mod sensors;
 pub mod server;
 pub mod streams;
+pub mod thrusters;
 pub mod wire;
 
 use crate::config::sim::SimConfig;

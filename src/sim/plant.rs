@@ -5,7 +5,9 @@
 //! 1. Battery and thrusters: the current each T200 draws at its PWM and the battery voltage (Blue Robotics'
 //!    tables), the hotel load, and the terminal voltage V = V_oc − R·I, solved together by fixed-point
 //!    iteration (the map contracts: R·dI/dV ≪ 1).
-//! 2. Thrust: the tables' force at that PWM and voltage is the commanded thrust; the delivered thrust
+//! 2. Thrust: the plant's thruster model (`[physics] thruster_model`: the T200 tables at that PWM and
+//!    voltage, or ArduSub SITL's quadratic curve with its dead zone, see [`super::thrusters`]) times
+//!    `thrust_effectiveness` is the commanded thrust; the delivered thrust
 //!    follows it through a first-order lag, discretised exactly: f ← f + (f_cmd − f)(1 − e^(−dt/T)). A PWM
 //!    of 0 (no pulse) stops the ESC: no thrust, no current.
 //! 3. τ = B f with B from the plant's own thruster geometry (channel k+1 drives thruster k).
@@ -19,6 +21,7 @@
 //! 7. A non-finite state (it should not happen) is replaced by the last good one at rest, with a log line.
 
 use super::battery::Battery;
+use super::thrusters::PlantThrusters;
 use crate::actuation::{
     thruster_matrix, Matrix6x8, T200Curves, ThrusterGeometry, Vector8, N_THRUSTERS,
 };
@@ -73,6 +76,8 @@ pub struct Plant {
     vehicle: Vehicle,
     b: Matrix6x8,
     curves: T200Curves,
+    /// The force the thrusters really give at a pulse (curve × effectiveness).
+    thrusters: PlantThrusters,
     /// Output channel (0-based) that drives thruster k.
     channel: [usize; N_THRUSTERS],
     thruster_tc_s: f64,
@@ -118,6 +123,7 @@ impl Plant {
             b: thruster_matrix(&parts.geometry),
             vehicle: parts.vehicle,
             curves: parts.curves,
+            thrusters: cfg.physics.thrusters_model,
             channel,
             thruster_tc_s: cfg.physics.thruster_time_constant_s,
             hull_below_co_m: cfg.physics.hull_below_co_m,
@@ -199,7 +205,7 @@ impl Plant {
             let f_cmd = if p == 0 {
                 0.0
             } else {
-                self.curves.force_n(esc_pwm(p), voltage_v)
+                self.thrusters.force_n(&self.curves, esc_pwm(p), voltage_v)
             };
             self.thrust_n[k] += (f_cmd - self.thrust_n[k]) * alpha;
         }

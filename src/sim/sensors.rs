@@ -19,7 +19,7 @@ use super::plant::Plant;
 use crate::config::sim::{DvlConfig, EnvironmentConfig, NoiseConfig, SimConfig};
 use crate::model;
 use mavlink::dialects::ardupilotmega::*;
-use nalgebra::Vector3;
+use nalgebra::{Vector3, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
@@ -37,6 +37,37 @@ struct DvlWindow {
     angles_rad: Vector3<f64>,
 }
 
+/// The plant's truth the sensors read: the sim's [`Plant`] or any other integrator's state (the
+/// bench's estimator-in-the-loop mode feeds these same sensors from its own plant).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Truth {
+    pub eta: Vector6<f64>,
+    pub nu: Vector6<f64>,
+    /// Velocity over ground in NED (m/s).
+    pub velocity_ned: Vector3<f64>,
+}
+
+impl Truth {
+    pub fn of_plant(plant: &Plant) -> Self {
+        Self {
+            eta: plant.eta(),
+            nu: plant.nu(),
+            velocity_ned: plant.velocity_ned(),
+        }
+    }
+
+    /// From a model state x = [ν; η].
+    pub fn of_state(x: &model::State) -> Self {
+        let (eta, nu) = (model::eta(x), model::nu(x));
+        let r = model::rotation_zyx(eta[3], eta[4], eta[5]);
+        Self {
+            eta,
+            nu,
+            velocity_ned: r * Vector3::new(nu[0], nu[1], nu[2]),
+        }
+    }
+}
+
 /// The sensor suite.
 #[derive(Debug, Clone)]
 pub struct Sensors {
@@ -52,7 +83,11 @@ pub struct Sensors {
 
 impl Sensors {
     pub fn new(cfg: &SimConfig, seed: u64, plant: &Plant) -> Self {
-        let eta = plant.eta();
+        Self::at(cfg, seed, &plant.eta())
+    }
+
+    /// The sensors of a vehicle at pose `eta` (the DVL's angle window starts there).
+    pub fn at(cfg: &SimConfig, seed: u64, eta: &Vector6<f64>) -> Self {
         Sensors {
             rng: StdRng::seed_from_u64(seed),
             noise: cfg.noise.clone(),
@@ -88,7 +123,11 @@ impl Sensors {
     }
 
     pub fn attitude(&mut self, plant: &Plant, time_boot_ms: u32) -> ATTITUDE_DATA {
-        let (eta, nu) = (plant.eta(), plant.nu());
+        self.attitude_of(&Truth::of_plant(plant), time_boot_ms)
+    }
+
+    pub fn attitude_of(&mut self, truth: &Truth, time_boot_ms: u32) -> ATTITUDE_DATA {
+        let (eta, nu) = (truth.eta, truth.nu);
         let (sa, sr) = (self.noise.attitude_rad, self.noise.rate_rad_s);
         ATTITUDE_DATA {
             time_boot_ms,
@@ -111,7 +150,15 @@ impl Sensors {
     }
 
     pub fn scaled_pressure2(&mut self, plant: &Plant, time_boot_ms: u32) -> SCALED_PRESSURE2_DATA {
-        let p_pa = self.water_pressure_pa(plant.depth_m()) + self.n(self.noise.pressure_pa);
+        self.scaled_pressure2_of(&Truth::of_plant(plant), time_boot_ms)
+    }
+
+    pub fn scaled_pressure2_of(
+        &mut self,
+        truth: &Truth,
+        time_boot_ms: u32,
+    ) -> SCALED_PRESSURE2_DATA {
+        let p_pa = self.water_pressure_pa(truth.eta[2]) + self.n(self.noise.pressure_pa);
         SCALED_PRESSURE2_DATA {
             time_boot_ms,
             press_abs: (p_pa / 100.0) as f32,
@@ -137,7 +184,15 @@ impl Sensors {
         plant: &Plant,
         time_boot_ms: u32,
     ) -> LOCAL_POSITION_NED_DATA {
-        let (eta, v) = (plant.eta(), plant.velocity_ned());
+        self.local_position_ned_of(&Truth::of_plant(plant), time_boot_ms)
+    }
+
+    pub fn local_position_ned_of(
+        &mut self,
+        truth: &Truth,
+        time_boot_ms: u32,
+    ) -> LOCAL_POSITION_NED_DATA {
+        let (eta, v) = (truth.eta, truth.velocity_ned);
         let (sp, sv) = (self.noise.position_m, self.noise.velocity_m_s);
         let sz = self.depth_sigma_m();
         LOCAL_POSITION_NED_DATA {

@@ -1,0 +1,382 @@
+//! Issue 10's measurement infrastructure: the smoothness, step and limit-cycle metrics against numbers
+//! worked out by hand on synthetic traces, the plant-side variations against physics, the
+//! estimator-in-the-loop sensor mode, and the robustness grid's plumbing. No controller targets here.
+
+use nalgebra::{Vector3, Vector6};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+use rovctl::actuation::Vector8;
+use rovctl::bench::ardusub_sensors::{ArdusubSensors, ArdusubSetup};
+use rovctl::bench::metrics::{metrics, LimitCycleInputs, MetricInputs, Trace};
+use rovctl::bench::scenario::ScenarioName;
+use rovctl::bench::smoothness::smoothness;
+use rovctl::bench::{self, grid, BenchInputs, BenchOptions, ControllerName, PlantCase};
+use rovctl::config;
+use rovctl::control::Setpoint;
+use rovctl::model::{self, Environment, Integrator, Vehicle};
+use rovctl::sim::thrusters::{PlantThrusters, ThrusterModel};
+
+const DT_S: f64 = 0.05;
+
+fn inputs() -> BenchInputs {
+    let controller = config::vehicle::load_vehicle(None).unwrap();
+    BenchInputs {
+        plant_vehicle: controller.clone(),
+        controller_vehicle: controller,
+        actuation: config::actuation::load(None).unwrap().build().unwrap(),
+        control: config::control::load(None).unwrap(),
+        bench: config::bench::load(None).unwrap(),
+        mpc: config::mpc::load(None).unwrap(),
+    }
+}
+
+fn limit_cycle_inputs() -> LimitCycleInputs {
+    config::bench::load(None).unwrap().metrics.limit_cycle
+}
+
+fn sp(x: f64, y: f64, z: f64, yaw_deg: f64) -> Setpoint {
+    Setpoint {
+        x_m: x,
+        y_m: y,
+        z_m: z,
+        yaw_rad: yaw_deg.to_radians(),
+    }
+}
+
+fn metric_inputs(start: Setpoint, goal: Setpoint, is_step: bool, dt_s: f64) -> MetricInputs {
+    MetricInputs {
+        dt_s,
+        start,
+        goal,
+        is_step,
+        settle_position_m: 0.1,
+        settle_yaw_rad: 0.05,
+        limit_cycle: limit_cycle_inputs(),
+    }
+}
+
+/// A trace of `n` samples at `dt_s` holding the origin, with `f(k)` giving (η, forces, PWM).
+fn trace(n: usize, dt_s: f64, f: impl Fn(usize) -> (Vector6<f64>, Vector8, u16)) -> Trace {
+    let mut t = Trace::with_capacity(n);
+    for k in 0..n {
+        let (eta, forces, pwm) = f(k);
+        t.t_s.push(k as f64 * dt_s);
+        t.eta.push(eta);
+        t.eta_ref.push(Vector6::zeros());
+        t.forces_n.push(forces);
+        t.pwm_us.push([pwm; 8]);
+        t.power_w.push(0.0);
+        t.saturated.push(false);
+    }
+    t
+}
+
+#[test]
+fn square_wave_pwm_gives_its_exact_variation_and_reversals() {
+    // ±100 µs about 1500 at 0.5 Hz, sampled at 20 Hz for 10 s (201 samples): a flip every 20 samples,
+    // 10 flips of 200 µs in 10 s: 200 µs/s = 4 A f, and 10 reversals in 10 s: 1 /s = 2 f.
+    let t: Vec<f64> = (0..=200).map(|k| k as f64 * DT_S).collect();
+    let square = |amp: u16| -> Vec<[u16; 8]> {
+        (0..=200)
+            .map(|k| {
+                [if (k / 20) % 2 == 0 {
+                    1500 + amp
+                } else {
+                    1500 - amp
+                }; 8]
+            })
+            .collect()
+    };
+    let m = smoothness(&t, &square(100));
+    assert!((m.pwm_variation_us_s - 200.0).abs() < 1e-9, "{m:?}");
+    assert!((m.reversals_per_s - 1.0).abs() < 1e-9, "{m:?}");
+    // ±20 µs stays inside the ±25 µs band: 80 µs/s of variation and no reversal.
+    let m = smoothness(&t, &square(20));
+    assert!((m.pwm_variation_us_s - 80.0).abs() < 1e-9, "{m:?}");
+    assert_eq!(m.reversals_per_s, 0.0);
+}
+
+#[test]
+fn known_step_response_gives_its_overshoot_and_2pct_settling() {
+    // x: 0 → 2 m, peaking at 2.3 (15 %), last outside the 0.04 m band at t = 2.0 s (2.1 m): settles
+    // at 2.5 s. Yaw: 0 → 90°, peaking at 91° (1.11 %), last outside 1.8° at t = 1.0 s (85°): 1.5 s.
+    let xs = [0.0, 1.0, 2.0, 2.3, 2.1, 2.03, 2.0, 2.0, 2.0, 2.0];
+    let yaws = [0.0, 45.0, 85.0, 91.0, 90.0, 90.0, 90.0, 90.0, 90.0, 90.0];
+    let dt = 0.5;
+    let t = trace(xs.len(), dt, |k| {
+        let eta = Vector6::new(xs[k], 0.0, 0.0, 0.0, 0.0, f64::to_radians(yaws[k]));
+        (eta, Vector8::zeros(), 1500)
+    });
+    let m = metrics(
+        &t,
+        &metric_inputs(sp(0.0, 0.0, 0.0, 0.0), sp(2.0, 0.0, 0.0, 90.0), true, dt),
+    );
+    let dofs = m.step_dofs.as_ref().unwrap();
+    assert_eq!(dofs.len(), 2, "only x and yaw move: {dofs:?}");
+    assert_eq!(dofs[0].dof, "x");
+    assert!((dofs[0].overshoot_pct - 15.0).abs() < 1e-9, "{dofs:?}");
+    assert_eq!(dofs[0].settle_2pct_s, Some(2.5));
+    assert_eq!(dofs[1].dof, "yaw");
+    assert!(
+        (dofs[1].overshoot_pct - 100.0 / 90.0).abs() < 1e-9,
+        "{dofs:?}"
+    );
+    assert_eq!(dofs[1].settle_2pct_s, Some(1.5));
+    assert_eq!(m.settle_2pct_s, Some(2.5));
+    assert!((m.overshoot_max_pct.unwrap() - 15.0).abs() < 1e-9);
+}
+
+#[test]
+fn a_step_that_never_settles_has_no_settling_time() {
+    let dt = 0.5;
+    let t = trace(10, dt, |k| {
+        let x = if k % 2 == 0 { 1.8 } else { 2.2 };
+        (
+            Vector6::new(x, 0.0, 0.0, 0.0, 0.0, 0.0),
+            Vector8::zeros(),
+            1500,
+        )
+    });
+    let m = metrics(
+        &t,
+        &metric_inputs(sp(0.0, 0.0, 0.0, 0.0), sp(2.0, 0.0, 0.0, 0.0), true, dt),
+    );
+    assert_eq!(m.settle_2pct_s, None);
+}
+
+#[test]
+fn a_yaw_oscillation_is_a_limit_cycle_and_white_noise_is_not() {
+    // ±3° at 0.5 Hz over 60 s: found in the yaw error, period 2 s.
+    let n = 1200;
+    let t = trace(n, DT_S, |k| {
+        let yaw = 3f64.to_radians() * (std::f64::consts::PI * k as f64 * DT_S).sin();
+        (
+            Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, yaw),
+            Vector8::zeros(),
+            1500,
+        )
+    });
+    let goal = sp(0.0, 0.0, 0.0, 0.0);
+    let m = metrics(&t, &metric_inputs(goal, goal, false, DT_S));
+    assert!(m.limit_cycle, "{m:?}");
+    assert_eq!(m.limit_cycle_signal.as_deref(), Some("yaw"));
+    assert!((m.limit_cycle_period_s.unwrap() - 2.0).abs() < 1e-9);
+
+    // White noise well above every floor, in every signal: no limit cycle.
+    let mut rng = StdRng::seed_from_u64(11);
+    let normal = Normal::new(0.0, 1.0).unwrap();
+    let mut draws: Vec<f64> = (0..n * 12).map(|_| normal.sample(&mut rng)).collect();
+    let t = trace(n, DT_S, |k| {
+        let d = &mut draws.clone()[k * 12..(k + 1) * 12].to_vec();
+        let eta = Vector6::new(0.05 * d[0], 0.05 * d[1], 0.05 * d[2], 0.0, 0.0, 0.05 * d[3]);
+        let f = Vector8::from_iterator(d[4..12].iter().map(|v| 5.0 * v));
+        (eta, f, 1500)
+    });
+    draws.clear();
+    let m = metrics(&t, &metric_inputs(goal, goal, false, DT_S));
+    assert!(!m.limit_cycle, "{:?}", m.limit_cycle_signal);
+}
+
+#[test]
+fn a_thruster_force_oscillation_is_a_limit_cycle() {
+    // Thruster 3 swings ±4 N at 1.25 Hz (0.8 s), everything else still.
+    let t = trace(1200, DT_S, |k| {
+        let mut f = Vector8::zeros();
+        f[2] = 4.0 * (2.0 * std::f64::consts::PI * 1.25 * k as f64 * DT_S).sin();
+        (Vector6::zeros(), f, 1500)
+    });
+    let goal = sp(0.0, 0.0, 0.0, 0.0);
+    let m = metrics(&t, &metric_inputs(goal, goal, false, DT_S));
+    assert_eq!(m.limit_cycle_signal.as_deref(), Some("f3"), "{m:?}");
+    assert!((m.limit_cycle_period_s.unwrap() - 0.8).abs() < 1e-9);
+}
+
+#[test]
+fn quadratic_thrusters_follow_the_published_sitl_formula() {
+    let curves = config::actuation::load(None)
+        .unwrap()
+        .build()
+        .unwrap()
+        .curves;
+    let q = ThrusterModel::SITL;
+    // F = 51.48 N · s|s|, s = (pwm − 1500)/400; 0 within 1475..1525.
+    for (pwm, f) in [
+        (1600.0, 3.2175),
+        (1400.0, -3.2175),
+        (1900.0, 51.48),
+        (1100.0, -51.48),
+        (1510.0, 0.0),
+        (1475.0, 0.0),
+        (1550.0, 51.48 * 0.125 * 0.125),
+    ] {
+        assert!(
+            (q.force_n(&curves, pwm, 16.0) - f).abs() < 1e-9,
+            "{pwm} µs: {}",
+            q.force_n(&curves, pwm, 16.0)
+        );
+    }
+    // Effectiveness multiplies either curve.
+    let t200 = PlantThrusters {
+        model: ThrusterModel::T200,
+        effectiveness: 2.5,
+    };
+    let table = curves.force_n(1700.0, 16.0);
+    assert!((t200.force_n(&curves, 1700.0, 16.0) - 2.5 * table).abs() < 1e-12);
+}
+
+/// Heave acceleration from rest of a plant under 4 vertical thrusters at `pwm`: (m + Z_ẇ) ẇ = F + W − B
+/// (the velocity is zero, so no damping or Coriolis), from one short model step.
+fn heave_accel(vehicle: &Vehicle, thrusters: &PlantThrusters, pwm: f64) -> f64 {
+    let curves = config::actuation::load(None)
+        .unwrap()
+        .build()
+        .unwrap()
+        .curves;
+    let f = thrusters.force_n(&curves, pwm, 16.0);
+    let tau = Vector6::new(0.0, 0.0, 4.0 * f, 0.0, 0.0, 0.0);
+    let x0 = model::state(
+        &Vector6::zeros(),
+        &Vector6::new(0.0, 0.0, 5.0, 0.0, 0.0, 0.0),
+    );
+    let h = 1e-4;
+    let x = vehicle.step(&x0, &tau, &Environment::default(), h, Integrator::Rk4);
+    x[2] / h
+}
+
+#[test]
+fn effectiveness_and_mass_scale_change_the_heave_acceleration_as_physics_says() {
+    let params = config::vehicle::load(None).unwrap();
+    let nominal = Vehicle::new(params.clone()).unwrap();
+    let corner = Vehicle::new(bench::scaled(&params, 0.5, false)).unwrap();
+    let heavy = Vehicle::new(bench::scaled(&params, 2.0, true)).unwrap();
+    let one = PlantThrusters::default();
+    let three = PlantThrusters {
+        model: ThrusterModel::T200,
+        effectiveness: 3.0,
+    };
+    // Set A: m = 13.5 kg, Z_ẇ = 18.68 kg, W − B = 1.0 N (vehicle file); T200 at 1700 µs, 16 V:
+    // 1.82 kgf (t200_16V.csv).
+    let f = 4.0 * 1.82 * 9.80665;
+    let net = params.weight_n - params.buoyancy_n;
+    let a0 = heave_accel(&nominal, &one, 1700.0);
+    assert!((a0 - (f + net) / (13.5 + 18.68)).abs() < 2e-3 * a0, "{a0}");
+    let a_corner = heave_accel(&corner, &three, 1700.0);
+    assert!(
+        (a_corner - (3.0 * f + net) / 6.75).abs() < 2e-3 * a_corner,
+        "{a_corner}"
+    );
+    let a_heavy = heave_accel(&heavy, &one, 1700.0);
+    assert!(
+        (a_heavy - (f + net) / (2.0 * (13.5 + 18.68))).abs() < 2e-3 * a_heavy,
+        "{a_heavy}"
+    );
+}
+
+#[test]
+fn the_estimator_in_the_loop_stays_within_the_noise_of_the_truth() {
+    let setup = ArdusubSetup::builtin().unwrap();
+    // Moving north at 0.3 m/s, 2 m deep, heading 30°, after the warm-up at rest... at the start pose.
+    let eta0 = Vector6::new(1.0, -2.0, 2.0, 0.0, 0.0, 30f64.to_radians());
+    let x_rest = model::state(&Vector6::zeros(), &eta0);
+    let mut s = ArdusubSensors::new(&setup, 5, &x_rest);
+    let v_ned = Vector3::new(0.3, 0.0, 0.0);
+    let r = model::rotation_zyx(0.0, 0.0, eta0[5]);
+    let nu_body = r.transpose() * v_ned;
+    let nu = Vector6::new(nu_body.x, nu_body.y, nu_body.z, 0.0, 0.0, 0.0);
+    let (mut worst_xy, mut worst_z, mut worst_yaw, mut worst_v) =
+        (0.0_f64, 0.0_f64, 0.0_f64, 0.0_f64);
+    let h = 0.005;
+    for k in 1..=4000 {
+        let t = k as f64 * h;
+        let mut eta = eta0;
+        eta[0] += 0.3 * t;
+        let x = model::state(&nu, &eta);
+        s.sample(&x, t);
+        if k % 10 == 0 && t > 2.0 {
+            let e = s.state(t);
+            worst_xy = worst_xy.max(((e[6] - eta[0]).powi(2) + (e[7] - eta[1]).powi(2)).sqrt());
+            worst_z = worst_z.max((e[8] - eta[2]).abs());
+            worst_yaw = worst_yaw.max(model::wrap_pi(e[11] - eta[5]).abs());
+            worst_v = worst_v.max((e[0] - nu[0]).abs().max((e[1] - nu[1]).abs()));
+        }
+    }
+    // sim.toml [noise]: LOCAL_POSITION_NED 0.05 m at 10 Hz, barometer 20 Pa ≈ 2 mm, attitude 0.002 rad,
+    // velocity 0.01 m/s. The filtered estimate stays within a few of those sigmas, never worse.
+    assert!(worst_xy < 0.15, "horizontal {worst_xy} m");
+    assert!(worst_z < 0.01, "depth {worst_z} m");
+    assert!(worst_yaw < 0.01, "yaw {worst_yaw} rad");
+    assert!(worst_v < 0.05, "velocity {worst_v} m/s");
+    assert_eq!(s.estimator().resets(), 0);
+    assert_eq!(s.refused, 0, "the estimator refused samples");
+}
+
+#[test]
+fn every_grid_point_builds_and_the_ci_set_names_three() {
+    let inp = inputs();
+    let all = grid::cases(&inp, &[]).unwrap();
+    assert!(all.len() >= 15, "{}", all.len());
+    let names: Vec<&str> = all.iter().map(|c| c.name.as_deref().unwrap()).collect();
+    for want in [
+        "nominal",
+        "sitl-like",
+        "wu2018",
+        "worst-corner",
+        "quadratic-deadzone",
+    ] {
+        assert!(names.contains(&want), "{want} missing from {names:?}");
+    }
+    let ci = grid::cases(&inp, &["ci".to_owned()]).unwrap();
+    assert_eq!(ci.len(), 3);
+    // SITL's mixer: unit force factors and 0.25 m moment arms.
+    let sitl: &PlantCase = all
+        .iter()
+        .find(|c| c.name.as_deref() == Some("sitl-like"))
+        .unwrap();
+    assert_eq!(sitl.b[(0, 0)].abs(), 1.0);
+    assert_eq!(sitl.b[(5, 0)].abs(), 0.25);
+    assert_eq!(sitl.b[(4, 4)].abs(), 0.25);
+    assert_eq!(sitl.b[(3, 0)], 0.0);
+    assert!((sitl.vehicle.params.mass_kg - 10.5).abs() < 1e-12);
+    let err = grid::cases(&inp, &["no-such-point".to_owned()]).unwrap_err();
+    assert!(err.to_string().contains("sitl-like"), "{err}");
+}
+
+#[test]
+fn a_short_grid_reports_each_point_and_the_worst_cases() {
+    let inp = inputs();
+    let cases = grid::cases(&inp, &["nominal".to_owned(), "sitl-like".to_owned()]).unwrap();
+    let opts = BenchOptions {
+        scenarios: vec![ScenarioName::StationKeeping],
+        controllers: vec![ControllerName::Pid],
+        current_m_s: None,
+        duration_s: Some(4.0),
+        seed: 3,
+        jobs: 2,
+        progress: false,
+        extra: Vec::new(),
+    };
+    let runs = bench::run_cases(&inp, &cases, &opts).unwrap();
+    assert_eq!(runs.len(), 2);
+    assert_eq!(runs[1].grid_point.as_deref(), Some("sitl-like"));
+    let worst = grid::worst_cases(&runs, &inp.bench.targets);
+    let pwm = worst
+        .iter()
+        .find(|w| {
+            w.controller == "pid"
+                && w.scenario == "station-keeping"
+                && w.metric == "pwm_variation_us_s"
+        })
+        .unwrap();
+    let max = runs
+        .iter()
+        .map(|r| r.metrics.pwm_variation_us_s)
+        .fold(0.0, f64::max);
+    assert_eq!(pwm.value, max);
+    assert_eq!(pwm.target, Some(50.0));
+    let json: serde_json::Value =
+        serde_json::from_str(&bench::report::json(&runs, Some(&worst)).unwrap()).unwrap();
+    assert_eq!(json["runs"][1]["grid_point"], "sitl-like");
+    assert!(json["worst"].as_array().unwrap().len() >= 5);
+}
