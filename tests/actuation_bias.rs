@@ -132,17 +132,46 @@ fn bias_is_continuous_in_the_forces() {
 
 #[test]
 fn a_large_demand_is_not_fought() {
-    // 40 N of heave: every vertical pushes hard the same way; the preload is capped at
-    // max_preload_n per thruster, so the forces stay within that of the allocation's.
+    // 40 N of heave: every vertical pushes hard the same way; the preload never exceeds
+    // max_preload_n per thruster, and far beyond the cap it is gone (the plain allocation).
     let chain = shipped_chain();
     let limits = chain.limits(16.0);
-    let tau = Vector6::new(0.0, 0.0, 40.0, 0.0, 0.0, 0.0);
+    let cap = chain.bias.settings().max_preload_n;
+    for heave_n in [5.0, 10.0, 20.0, 40.0] {
+        let tau = Vector6::new(0.0, 0.0, heave_n, 0.0, 0.0, 0.0);
+        let f = chain.allocator.allocate(&tau, &limits).forces_n;
+        let g = chain.bias.apply(&f, &limits);
+        assert!((g - f).amax() <= cap + 1e-9);
+        for i in 4..8 {
+            assert!(g[i] > 0.0, "vertical {i} still pushes down: {}", g[i]);
+        }
+        if heave_n >= 20.0 {
+            assert!(
+                (g - f).amax() < 1e-12,
+                "{heave_n} N: the preload should have faded"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_thruster_loaded_the_other_way_keeps_its_force() {
+    // Station keeping in a current: two horizontals pull 4 N backwards, two push 4 N. The needed
+    // preload (4.8 N per thruster) is beyond the cap, so the backward pair must not be pushed next to
+    // the dead band: each keeps at least 2 N of its own direction.
+    let chain = shipped_chain();
+    let limits = chain.limits(16.0);
+    let f = Vector8::from_column_slice(&[4.0, -4.0, 4.0, -4.0, 0.0, 0.0, 0.0, 0.0]);
+    let tau = chain.allocator.b * f;
     let f = chain.allocator.allocate(&tau, &limits).forces_n;
     let g = chain.bias.apply(&f, &limits);
-    let cap = chain.bias.settings().max_preload_n;
-    assert!((g - f).amax() <= cap + 1e-9);
-    for i in 4..8 {
-        assert!(g[i] > 0.0, "vertical {i} still pushes down: {}", g[i]);
+    for i in 0..4 {
+        assert!(
+            g[i].abs() >= 2.0 && g[i].signum() == f[i].signum(),
+            "{i}: {} -> {}",
+            f[i],
+            g[i]
+        );
     }
 }
 

@@ -17,6 +17,7 @@ fn spec(period_s: f64, delay_samples: usize, gains: &[f64], lags: &[f64]) -> Rob
         period_s,
         min_damping_ratio: 0.25,
         damping_ratio_candidates: SmallSet::new(&[0.7, 0.9, 1.2, 1.5]),
+        damping_credit: 1.0,
     }
 }
 
@@ -135,7 +136,7 @@ fn the_old_roll_gains_oscillate_on_a_stiffer_plant_and_the_robust_ones_ring_down
 
     let s = spec(h, 1, &[0.5, 1.0, 2.0, 3.0, 4.0], &[0.0, 0.15, 0.25]);
     let c = choose(3, &ROLL, 4.0, 0.1, &s);
-    let new = placed_gains(&ROLL, c.natural_frequency_rad_s, c.damping_ratio, 0.1).expect("gains");
+    let new = c.gains;
     for b in [0.5, 1.0, 4.0] {
         for lag in [0.0, 0.25] {
             let (early, late) = simulate_tail_peak(&ROLL, b, lag, new, h);

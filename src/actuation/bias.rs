@@ -21,11 +21,13 @@
 //! ```
 //!
 //! the smallest preload that puts every thruster of the group at least `f_min` on its own side σ_i,
-//! capped at `f_bias_max` per thruster, and reduced further so no force leaves its limits. c is a
-//! continuous (piecewise-linear) function of f, so the bias adds no jump of its own; while the group's
-//! wrench is small each of its thrusters keeps one sign, whatever the noise on f. The wrench is
-//! unchanged to round-off (B n = 0). A large demand that drives a thruster hard the other way simply
-//! saturates c at c_max and the forces cross zero once, as they must.
+//! as long as that is at most `f_bias_max` per thruster; beyond, c fades out as c_max − 2 (c* − c_max)
+//! (c* the preload needed), and it is reduced further so no force leaves its limits. c is a continuous
+//! (piecewise-linear) function of f, so the bias adds no jump of its own; while the group's wrench is
+//! small each of its thrusters keeps one sign, whatever the noise on f. The wrench is unchanged to
+//! round-off (B n = 0). A demand that drives a thruster hard the other way (a current pushing two
+//! horizontals backwards) gets its plain allocation back: holding a capped preload there would park
+//! that thruster next to the band, where noise flips it.
 //!
 //! The null directions are found per group at construction (the null space of B restricted to the
 //! group's columns); a geometry whose groups carry none leaves biasing off. No allocation per call.
@@ -38,6 +40,8 @@ const MAX_DIRECTIONS: usize = 2;
 /// A singular value below this (relative to the largest) counts as zero when looking for a group's
 /// null direction.
 const NULL_TOLERANCE: f64 = 1e-9;
+/// How fast the preload fades once the needed one exceeds the cap (per unit of excess).
+const FADE_SLOPE: f64 = 2.0;
 /// Entries of a null direction below this magnitude are outside its support.
 const SUPPORT_TOLERANCE: f64 = 1e-9;
 
@@ -140,7 +144,15 @@ impl ThrustBias {
             return 0.0;
         }
         let cap = self.settings.max_preload_n / largest;
-        needed.min(cap).min(room).max(0.0)
+        // Beyond the cap the preload fades out (slope FADE_SLOPE), so a thruster loaded the "wrong"
+        // way is handed back its own force instead of being held next to the band by a capped
+        // preload; the one crossing happens over a narrow range of demand.
+        let c = if needed <= cap {
+            needed
+        } else {
+            cap - FADE_SLOPE * (needed - cap)
+        };
+        c.min(room).max(0.0)
     }
 }
 

@@ -93,6 +93,7 @@ struct RawRobust {
     control_period_s: f64,
     min_damping_ratio: f64,
     damping_ratio_candidates: Vec<f64>,
+    damping_credit: f64,
 }
 
 /// Loads `path`, or the embedded `control.toml` when `None`, and validates it.
@@ -310,6 +311,14 @@ fn resolve_robust(origin: &Origin, r: &RawRobust) -> Result<RobustSpec, ConfigEr
             &r.damping_ratio_candidates,
             0.1,
             3.0,
+            "",
+        )?,
+        damping_credit: check_range(
+            origin,
+            &format!("{f}.damping_credit"),
+            r.damping_credit,
+            0.0,
+            1.0,
             "",
         )?,
     })

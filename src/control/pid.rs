@@ -262,13 +262,17 @@ impl Pid {
     }
 }
 
-/// `spec` with each DOF's natural frequency and damping ratio replaced by the robust choice.
-pub fn robust_placement(
+/// Gains of each DOF from the robust choice (natural frequency, damping ratio, credited damping).
+pub fn robust_gains(
     plants: &[super::gains::DofPlant; 6],
     spec: &PolePlacement,
     set: &RobustSpec,
-) -> PolePlacement {
-    let mut out = *spec;
+) -> PidGains {
+    let mut g = PidGains {
+        kp: nalgebra::Vector6::zeros(),
+        ki: nalgebra::Vector6::zeros(),
+        kd: nalgebra::Vector6::zeros(),
+    };
     for (i, plant) in plants.iter().enumerate() {
         let c = robust::choose(
             i,
@@ -277,10 +281,9 @@ pub fn robust_placement(
             spec.integral_pole_fraction[i],
             set,
         );
-        out.natural_frequency_rad_s[i] = c.natural_frequency_rad_s;
-        out.damping_ratio[i] = c.damping_ratio;
+        (g.kp[i], g.ki[i], g.kd[i]) = c.gains;
     }
-    out
+    g
 }
 
 /// Which gain preset of [`PidConfig`].
@@ -346,11 +349,10 @@ impl PidConfig {
                 // The feed-forward is taken at the reference attitude (see `output`), so the righting
                 // stiffness is part of the plant either way.
                 let plants = dof_plants(vehicle, &spec.linearisation_speed, false);
-                let spec = match &preset.robust {
-                    Some(r) => robust_placement(&plants, spec, r),
-                    None => *spec,
-                };
-                pole_placement(&plants, &spec)?
+                match &preset.robust {
+                    Some(r) => robust_gains(&plants, spec, r),
+                    None => pole_placement(&plants, spec)?,
+                }
             }
         };
         Ok(PidSettings {

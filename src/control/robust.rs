@@ -72,6 +72,10 @@ pub struct RobustSpec {
     pub min_damping_ratio: f64,
     /// Damping ratios of the nominal pair tried at each frequency.
     pub damping_ratio_candidates: SmallSet,
+    /// Fraction of the model's hydrodynamic damping the placement counts on (0..=1): the gains
+    /// supply the rest, and the set is checked with the model's damping and with this fraction of it
+    /// (the Wu 2018 set has a third of set A's).
+    pub damping_credit: f64,
 }
 
 /// The choice for one DOF.
@@ -79,6 +83,8 @@ pub struct RobustSpec {
 pub struct RobustChoice {
     pub natural_frequency_rad_s: f64,
     pub damping_ratio: f64,
+    /// (K_p, K_i, K_d) placed on the plant with the credited damping.
+    pub gains: (f64, f64, f64),
     /// ζ_worst over the set at this choice.
     pub worst_damping_ratio: f64,
     /// False when no candidate reached `min_damping_ratio` (the best one was taken).
@@ -109,18 +115,24 @@ pub fn choose(
     alpha: f64,
     spec: &RobustSpec,
 ) -> RobustChoice {
+    let design = DofPlant {
+        d: plant.d * spec.damping_credit,
+        ..*plant
+    };
     let mut best: Option<RobustChoice> = None;
     for step in 0..FREQUENCY_STEPS {
         let omega =
             ceiling_rad_s * FREQUENCY_SPAN.powf(-(step as f64) / (FREQUENCY_STEPS - 1) as f64);
         for &zeta in spec.damping_ratio_candidates.as_slice() {
-            let Some((kp, ki, kd)) = placed_gains(plant, omega, zeta, alpha) else {
+            let Some((kp, ki, kd)) = placed_gains(&design, omega, zeta, alpha) else {
                 continue;
             };
-            let worst = worst_damping_ratio(plant, kp, ki, kd, spec);
+            let worst = worst_damping_ratio(&design, kp, ki, kd, spec)
+                .min(worst_damping_ratio(plant, kp, ki, kd, spec));
             let candidate = RobustChoice {
                 natural_frequency_rad_s: omega,
                 damping_ratio: zeta,
+                gains: (kp, ki, kd),
                 worst_damping_ratio: worst,
                 meets_requirement: worst >= spec.min_damping_ratio,
             };
@@ -145,6 +157,7 @@ pub fn choose(
         }
     }
     let choice = best.unwrap_or(RobustChoice {
+        gains: placed_gains(&design, ceiling_rad_s, 0.9, alpha).unwrap_or((0.0, 0.0, 0.0)),
         natural_frequency_rad_s: ceiling_rad_s,
         damping_ratio: spec
             .damping_ratio_candidates
