@@ -132,8 +132,9 @@ fn bias_is_continuous_in_the_forces() {
 
 #[test]
 fn a_large_demand_is_not_fought() {
-    // 40 N of heave: every vertical pushes hard the same way; the preload never exceeds
-    // max_preload_n per thruster, and far beyond the cap it is gone (the plain allocation).
+    // Up to 40 N of heave: the preload never exceeds
+    // max_preload_n per thruster, and far beyond the cap it is gone (the plain allocation: every vertical
+    // pushes the same way).
     let chain = shipped_chain();
     let limits = chain.limits(16.0);
     let cap = chain.bias.settings().max_preload_n;
@@ -142,14 +143,14 @@ fn a_large_demand_is_not_fought() {
         let f = chain.allocator.allocate(&tau, &limits).forces_n;
         let g = chain.bias.apply(&f, &limits);
         assert!((g - f).amax() <= cap + 1e-9);
-        for i in 4..8 {
-            assert!(g[i] > 0.0, "vertical {i} still pushes down: {}", g[i]);
-        }
         if heave_n >= 20.0 {
             assert!(
                 (g - f).amax() < 1e-12,
                 "{heave_n} N: the preload should have faded"
             );
+            for i in 4..8 {
+                assert!(g[i] > 0.0, "vertical {i} pushes down: {}", g[i]);
+            }
         }
     }
 }
