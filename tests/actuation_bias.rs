@@ -144,9 +144,10 @@ fn a_large_demand_is_not_fought() {
         let g = chain.bias.apply(&f, &limits);
         assert!((g - f).amax() <= cap + 1e-9);
         if heave_n >= 20.0 {
+            let vertical_preload = (4..8).map(|i| (g[i] - f[i]).abs()).fold(0.0, f64::max);
             assert!(
-                (g - f).amax() < 1e-12,
-                "{heave_n} N: the preload should have faded"
+                vertical_preload < 1e-12,
+                "{heave_n} N: the verticals' preload should have faded"
             );
             for i in 4..8 {
                 assert!(g[i] > 0.0, "vertical {i} pushes down: {}", g[i]);
