@@ -69,6 +69,11 @@ pub struct Proc {
 }
 
 impl Proc {
+    /// Spawns `cmd` and keeps its stderr.
+    pub fn spawn_cmd(name: &str, cmd: &mut Command) -> Self {
+        Self::spawn(name, cmd).0
+    }
+
     fn spawn(name: &str, cmd: &mut Command) -> (Self, Option<std::process::ChildStdout>) {
         let mut child = cmd
             .stdin(Stdio::null())
