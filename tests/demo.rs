@@ -322,3 +322,62 @@ fn ctrl_c_stops_both_children_and_leaves_the_plant_neutral() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The CI soak (issue 11 item 5): a short `--mission soak` at `--speed 4`. The daemon's RSS (read by the
+/// demo from /proc/PID/status) grows by at most 1 MB after the baseline, the step and MPC p99 of the last
+/// fifth stay within 1.5 × the first + 1 ms, and the telemetry files rotate and never exceed
+/// keep_files + 1 per recording. Checked here from summary.json and, independently, from the files left
+/// in the telemetry folder. The README records a full hour.
+#[test]
+fn short_soak_keeps_memory_timing_and_telemetry_bounded() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = out_dir("soak");
+    let out = Command::new(EXE)
+        .args([
+            "demo",
+            "--mission",
+            "soak",
+            "--soak-s",
+            "160",
+            "--speed",
+            "4",
+            "--quiet",
+        ])
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("rovctl demo");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let s = summary(&dir);
+    let soak = &s["soak"];
+    assert!(soak.is_object(), "no soak report\n{stdout}");
+    eprintln!(
+        "{}",
+        stdout
+            .lines()
+            .filter(|l| l.starts_with("soak"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+    assert!(soak["rss_samples"].as_u64().unwrap_or(0) >= 5, "{soak}");
+    assert!(f(&soak["rss_growth_kb"]) <= 1024.0, "{soak}");
+    assert!(soak["loop_ok"].as_bool() == Some(true), "{soak}");
+    assert!(soak["mpc_ok"].as_bool() == Some(true), "{soak}");
+    let keep = soak["keep_files"].as_u64().unwrap() as usize;
+    let telemetry = dir.join("telemetry");
+    let count = |ext: &str| {
+        std::fs::read_dir(&telemetry)
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(ext))
+            .count()
+    };
+    let (tlogs, csvs) = (count(".tlog"), count(".csv"));
+    assert!(
+        tlogs > 1 && csvs > 1 && tlogs <= keep + 1 && csvs <= keep + 1,
+        "{tlogs} .tlog, {csvs} .csv with keep_files {keep}"
+    );
+    assert!(soak["ok"].as_bool() == Some(true), "{soak}\n{stdout}");
+    assert!(out.status.success(), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

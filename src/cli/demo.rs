@@ -20,9 +20,12 @@ pub struct Args {
     /// The daemon's controller (default: the one its embedded config starts with).
     #[arg(long, value_enum)]
     controller: Option<Controller>,
-    /// The mission: the README's square, or a dive and one leg.
+    /// The mission: the README's square, a dive and one leg, or an hour-long survey (soak).
     #[arg(long, value_enum, default_value = "square")]
     mission: MissionKind,
+    /// The soak's survey length (plant seconds, 30..14400); `--duration` is raised to cover it.
+    #[arg(long, value_name = "S", default_value_t = 3600.0)]
+    soak_s: f64,
     /// The plant's vehicle file (passed to `rovctl sim --vehicle`): a plant unlike the controller's
     /// model.
     #[arg(long, value_name = "FILE")]
@@ -114,12 +117,14 @@ fn resolve(args: Args) -> Result<DemoOptions, String> {
         kind: args.mission,
         tolerance_m: args.tolerance,
         tolerance_yaw_rad: args.yaw_tolerance.to_radians(),
+        soak_s: args.soak_s,
         ..MissionSettings::default()
     };
     mission.validate().map_err(|e| {
         let flag = match e.field {
             "tolerance_m" => "--tolerance (m)".to_owned(),
             "tolerance_yaw_rad" => "--yaw-tolerance (converted to rad)".to_owned(),
+            "soak_s" => "--soak-s".to_owned(),
             other => other.to_owned(),
         };
         format!("{flag}: {}", e.message)
@@ -131,6 +136,12 @@ fn resolve(args: Args) -> Result<DemoOptions, String> {
     // The plant's vehicle is validated here so a bad file is exit 2 before anything starts.
     let plant = rovctl::config::vehicle::load(args.plant_vehicle.as_deref())
         .map_err(|e| format!("--plant-vehicle: {e}"))?;
+    let duration_s = soak_duration(
+        mission.kind,
+        in_range("--duration", args.duration, DURATION_RANGE)?,
+        mission.soak_s,
+        args.speed,
+    );
     Ok(DemoOptions {
         exe,
         controller: args.controller,
@@ -138,7 +149,7 @@ fn resolve(args: Args) -> Result<DemoOptions, String> {
         plant_vehicle: args.plant_vehicle,
         plant_vehicle_name: plant.name,
         current_m_s: current,
-        duration_s: in_range("--duration", args.duration, DURATION_RANGE)?,
+        duration_s,
         out_dir: args.out,
         speed: in_range("--speed", args.speed, SPEED_RANGE)?,
         seed: args.seed,
@@ -148,6 +159,15 @@ fn resolve(args: Args) -> Result<DemoOptions, String> {
             LiveMode::detect()
         },
     })
+}
+
+/// The wall-clock limit: a soak gets room for its survey at `--speed` (its legs take about 1.3 × the
+/// estimate on a loaded host) plus start-up and shutdown.
+fn soak_duration(kind: MissionKind, duration_s: f64, soak_s: f64, speed: f64) -> f64 {
+    if kind != MissionKind::Soak || !(speed > 0.0) {
+        return duration_s;
+    }
+    duration_s.max(1.5 * soak_s / speed + 120.0)
 }
 
 /// Completes on SIGINT or SIGTERM. The handlers are installed now (not at the first poll), so a Ctrl-C

@@ -66,6 +66,9 @@ pub enum MissionKind {
     Square,
     /// Dive and one straight leg: the quick end-to-end check.
     Short,
+    /// A long lawnmower survey at constant depth and heading (`soak_s` of plant time), then surface:
+    /// the daemon's memory, timing and telemetry rotation over an hour.
+    Soak,
 }
 
 impl MissionKind {
@@ -73,6 +76,7 @@ impl MissionKind {
         match self {
             MissionKind::Square => "square",
             MissionKind::Short => "short",
+            MissionKind::Soak => "soak",
         }
     }
 }
@@ -95,6 +99,8 @@ pub struct MissionSettings {
     /// + `timeout_margin_s` + `hold_s`.
     pub timeout_factor: f64,
     pub timeout_margin_s: f64,
+    /// The soak's survey lasts at least this long at the speed limits (plant time, s).
+    pub soak_s: f64,
 }
 
 impl Default for MissionSettings {
@@ -108,6 +114,7 @@ impl Default for MissionSettings {
             hold_s: 2.0,
             timeout_factor: 2.5,
             timeout_margin_s: 20.0,
+            soak_s: 3600.0,
         }
     }
 }
@@ -171,7 +178,8 @@ impl MissionSettings {
         check("tolerance_yaw_rad", self.tolerance_yaw_rad, 0.001, 0.5)?;
         check("hold_s", self.hold_s, 0.0, 30.0)?;
         check("timeout_factor", self.timeout_factor, 1.0, 20.0)?;
-        check("timeout_margin_s", self.timeout_margin_s, 0.0, 600.0)
+        check("timeout_margin_s", self.timeout_margin_s, 0.0, 600.0)?;
+        check("soak_s", self.soak_s, 30.0, 14_400.0)
     }
 
     /// The legs, starting from `start` (the plant's pose when the demo began). Offsets are in the
@@ -204,6 +212,7 @@ impl MissionSettings {
                 ("dive", at(0.0, 0.0, 0.5 * d, 0)),
                 ("leg", at(0.5 * a, 0.0, 0.5 * d, 0)),
             ],
+            MissionKind::Soak => self.soak_waypoints(limits, &at),
         };
         let mut from = *start;
         waypoints
@@ -222,6 +231,52 @@ impl MissionSettings {
                 leg
             })
             .collect()
+    }
+}
+
+/// What a soak leg takes beyond its travel at the speed limits and its hold (s, plant time): the
+/// reference's acceleration and the settling into the tolerance, as flown on the built-in plant.
+const SOAK_SETTLE_S: f64 = 4.0;
+
+impl MissionSettings {
+    /// The soak: dive, then survey passes (four lanes 2.5 × side long, side / 2 apart, at the start
+    /// heading, and back to the first lane's start) until the travel time at the speed limits reaches
+    /// `soak_s`, then surface.
+    fn soak_waypoints(
+        &self,
+        limits: &SpeedLimits,
+        at: &dyn Fn(f64, f64, f64, i32) -> Pose,
+    ) -> Vec<(&'static str, Pose)> {
+        let (d, lane, step) = (self.depth_m, 2.5 * self.side_m, 0.5 * self.side_m);
+        let pass = [
+            ("lane", at(lane, 0.0, d, 0)),
+            ("step", at(lane, step, d, 0)),
+            ("lane", at(0.0, step, d, 0)),
+            ("step", at(0.0, 2.0 * step, d, 0)),
+            ("lane", at(lane, 2.0 * step, d, 0)),
+            ("step", at(lane, 3.0 * step, d, 0)),
+            ("lane", at(0.0, 3.0 * step, d, 0)),
+            ("return", at(0.0, 0.0, d, 0)),
+        ];
+        let mut out = vec![("dive", at(0.0, 0.0, d, 0))];
+        let mut total_s = 0.0;
+        let mut from = out[0].1;
+        while total_s < self.soak_s {
+            for &(name, to) in &pass {
+                let leg = Leg {
+                    name: String::new(),
+                    from,
+                    to,
+                    timeout_s: 0.0,
+                };
+                // Travel at the limits, the hold, and a few seconds of acceleration and settling.
+                total_s += leg.travel_s(limits) + self.hold_s + SOAK_SETTLE_S;
+                from = to;
+                out.push((name, to));
+            }
+        }
+        out.push(("surface", at(0.0, 0.0, 0.0, 0)));
+        out
     }
 }
 

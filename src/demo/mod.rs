@@ -34,6 +34,7 @@ pub mod progress;
 pub mod record;
 pub mod run;
 pub mod setup;
+pub mod soak;
 pub mod summary;
 
 pub use mission::{MissionKind, MissionSettings};

@@ -16,11 +16,12 @@
 
 use super::children::{read_stdout_until, ChildProc, Stopped};
 use super::gcs::{self, GroundStation};
-use super::mission::{Judge, LegStatus, MissionSettings, Pose};
+use super::mission::{Judge, LegStatus, MissionKind, MissionSettings, Pose};
 use super::observe::{Observer, Update};
 use super::progress::{LiveMode, Progress, Status};
 use super::record::{percentile, EnergyMeter, Sample};
 use super::setup::{self, DaemonPaths, DaemonSetup};
+use super::soak::{self, SoakMonitor, RSS_PERIOD_S};
 use super::summary::{Event, FinalCheck, LegRecord, LegResult, Severity, Source, Summary};
 use crate::actuation::NEUTRAL_PWM_US;
 use crate::link::client::{ClientError, ClientSettings, OperatorClient};
@@ -154,6 +155,9 @@ struct Demo {
     final_check: Option<FinalCheck>,
     waypoints: Vec<Pose>,
     progress: Progress,
+    /// `--mission soak`: the daemon's memory, timing and telemetry files over the run.
+    soak: Option<SoakMonitor>,
+    daemon_started: Option<Instant>,
 }
 
 /// The next frame of an optional subscription (pending forever without one).
@@ -218,6 +222,7 @@ impl Demo {
         let started = Instant::now();
         let deadline = started + Duration::from_secs_f64(opts.duration_s);
         let progress = Progress::new(opts.live);
+        let opts_kind = opts.mission.kind;
         let controller = match opts.controller {
             Some(c) => c.name().to_owned(),
             None => setup::default_controller()?,
@@ -256,6 +261,8 @@ impl Demo {
             final_check: None,
             waypoints: Vec::new(),
             progress,
+            soak: (opts_kind == MissionKind::Soak).then(SoakMonitor::default),
+            daemon_started: None,
         })
     }
 
@@ -399,6 +406,15 @@ impl Demo {
                 self.legs[*k].energy_j += de;
             }
         }
+        let since_daemon_s = self.daemon_started.map(|t| t.elapsed().as_secs_f64());
+        if let (Some(soak), Some(t)) = (&mut self.soak, since_daemon_s) {
+            if let Some(ms) = u.loop_ms {
+                soak.loop_ms.push((t, ms));
+            }
+            if let Some(ms) = u.solve_ms {
+                soak.solve_ms.push((t, ms));
+            }
+        }
         if let Some(ms) = u.loop_ms {
             self.progress.loop_sample(ms);
             if self.active.is_some() {
@@ -472,6 +488,14 @@ impl Demo {
     }
 
     fn on_tick(&mut self) {
+        if let (Some(soak), Some(t0)) = (&mut self.soak, self.daemon_started) {
+            let pid = self.daemon.as_ref().and_then(ChildProc::pid);
+            soak.tick(
+                t0.elapsed().as_secs_f64(),
+                pid,
+                &soak::telemetry_dir(&self.out),
+            );
+        }
         let status = self.status();
         self.progress.tick(&status);
     }
@@ -584,8 +608,36 @@ impl Demo {
         // The daemon learns of the arming from the same heartbeat; give it a moment to read it.
         self.pause(ARM_SETTLE).await?;
         self.progress.note("plant armed");
+        if self.soak.is_some() {
+            return self.fly_soak(&operator).await;
+        }
         for k in 0..self.legs.len() {
             self.fly_leg(k, &operator).await?;
+        }
+        Ok(())
+    }
+
+    /// The soak's legs: a leg that times out is recorded and the survey goes on (the soak judges the
+    /// daemon over time; the square mission judges the tracking), and once `soak_s` of plant time has
+    /// been flown the remaining lanes are skipped and the vehicle surfaces.
+    async fn fly_soak(&mut self, operator: &Link) -> anyhow::Result<()> {
+        let last = self.legs.len().saturating_sub(1);
+        for k in 0..self.legs.len() {
+            let flown_s = self
+                .legs
+                .first()
+                .and_then(|l| l.started_s)
+                .zip(self.obs.plant_t_s)
+                .map_or(0.0, |(a, b)| b - a);
+            if k != last && flown_s >= self.opts.mission.soak_s {
+                continue;
+            }
+            match self.fly_leg(k, operator).await {
+                Err(e) if self.legs[k].status == Some(LegStatus::TimedOut) => {
+                    self.progress.note(&format!("soak: {e:#}; going on"));
+                }
+                other => other?,
+            }
         }
         Ok(())
     }
@@ -679,13 +731,17 @@ impl Demo {
                 .map(|l| l.address().to_owned())
                 .ok_or_else(|| anyhow!("no plant link"))?;
             let state_file = self.tmp.join("state.json");
-            let telemetry_dir = self.out.join("telemetry");
+            let telemetry_dir = soak::telemetry_dir(&self.out);
             self.setup = Some(setup::daemon_config(&DaemonPaths {
                 autopilot: &plant_addr,
                 operator: &format!("udpin:127.0.0.1:{port}"),
                 controller: &self.controller,
                 state_file: &state_file,
                 telemetry_dir: &telemetry_dir,
+                telemetry_limits: self
+                    .soak
+                    .is_some()
+                    .then_some((soak::SOAK_MAX_FILE_MB, soak::SOAK_KEEP_FILES)),
             })?);
         }
         Ok(self
@@ -713,6 +769,7 @@ impl Demo {
         let log = self.out.join("daemon.log");
         let (child, _) = ChildProc::spawn("rovctl run", &self.opts.exe, &args, &log, false)?;
         self.daemon = Some(child);
+        self.daemon_started = Some(Instant::now());
         let address = LinkAddress::parse(&format!("udpout:127.0.0.1:{}", self.operator_port))?;
         let link = Arc::new(Link::open(&address, &ConnectOptions::default()).await?);
         self.operator_sub = Some(link.subscribe());
@@ -934,6 +991,20 @@ impl Demo {
     // ---- the results ----
 
     fn finish(mut self) -> anyhow::Result<Summary> {
+        let soak = self.soak.as_ref().zip(self.daemon_started).map(|(m, t0)| {
+            // The daemon has stopped by now: the run ends at the last sample taken while it ran.
+            let end_s = m
+                .rss
+                .last()
+                .map_or(t0.elapsed().as_secs_f64(), |r| r.0.max(RSS_PERIOD_S));
+            m.report(end_s, soak::SOAK_KEEP_FILES as usize)
+        });
+        if let Some(r) = soak.as_ref().filter(|r| !r.ok) {
+            self.fault(format!(
+                "soak: {}",
+                r.table().trim_end().replace('\n', "; ")
+            ));
+        }
         let legs: Vec<_> = self.legs.iter().map(LegRecord::summary).collect();
         let reached = legs
             .iter()
@@ -949,7 +1020,13 @@ impl Demo {
             .final_check
             .as_ref()
             .is_some_and(|f| f.neutral && f.restored);
-        let ok = self.faults.is_empty() && reached == legs.len() && !legs.is_empty() && final_ok;
+        let all_reached = if self.soak.is_some() {
+            // Skipped lanes and timed-out legs are in the table; the soak's own checks decide.
+            reached > 0 && soak.as_ref().is_some_and(|r| r.ok)
+        } else {
+            reached == legs.len()
+        };
+        let ok = self.faults.is_empty() && all_reached && !legs.is_empty() && final_ok;
         let summary = Summary {
             ok,
             mission: self.opts.mission.kind.name().to_owned(),
@@ -979,6 +1056,7 @@ impl Demo {
             events: self.events.clone(),
             faults: self.faults.clone(),
             final_check: self.final_check.clone(),
+            soak,
             out_dir: self.out.display().to_string(),
         };
         self.write_outputs(&summary)?;

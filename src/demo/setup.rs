@@ -39,6 +39,8 @@ pub struct DaemonPaths<'a> {
     pub controller: &'a str,
     pub state_file: &'a Path,
     pub telemetry_dir: &'a Path,
+    /// Telemetry file size cap (MB) and files kept, instead of the embedded config's.
+    pub telemetry_limits: Option<(f64, i64)>,
 }
 
 fn table<'a>(root: &'a mut toml::Table, name: &str) -> &'a mut toml::Table {
@@ -74,6 +76,11 @@ pub fn daemon_config(p: &DaemonPaths) -> anyhow::Result<DaemonSetup> {
     table(&mut root, "control").insert("controller".into(), p.controller.into());
     table(&mut root, "state").insert("file".into(), path_str(p.state_file)?.into());
     table(&mut root, "telemetry").insert("dir".into(), path_str(p.telemetry_dir)?.into());
+    if let Some((max_file_mb, keep_files)) = p.telemetry_limits {
+        let t = table(&mut root, "telemetry");
+        t.insert("max_file_mb".into(), max_file_mb.into());
+        t.insert("keep_files".into(), keep_files.into());
+    }
     if let Some(toml::Value::Table(status)) = root.get_mut("status") {
         status.insert("rate_hz".into(), STATUS_RATE_HZ.into());
     }
@@ -211,6 +218,7 @@ mod tests {
             controller: "pid",
             state_file: Path::new("/tmp/x/state.json"),
             telemetry_dir: Path::new("/tmp/x/telemetry"),
+            telemetry_limits: None,
         })
         .unwrap();
         let t: toml::Table = setup.toml.parse().unwrap();

@@ -228,6 +228,8 @@ pub struct Summary {
     /// Why the run failed (empty when ok).
     pub faults: Vec<String>,
     pub final_check: Option<FinalCheck>,
+    /// `--mission soak`: memory, timing drift and telemetry rotation.
+    pub soak: Option<super::soak::SoakReport>,
     pub out_dir: String,
 }
 
@@ -374,7 +376,17 @@ impl Summary {
                 );
             }
         }
-        if self.ok {
+        if let Some(k) = &self.soak {
+            s.push_str(&k.table());
+        }
+        if self.ok && self.soak.is_some() {
+            let _ = writeln!(
+                s,
+                "result: OK, soak: the daemon's memory, timing and telemetry stayed bounded, no fault \
+                 ({} of {} legs reached; a soak goes on past a timed-out leg)",
+                self.reached, self.waypoints
+            );
+        } else if self.ok {
             let _ = writeln!(
                 s,
                 "result: OK, every waypoint reached within tolerance, no fault"
