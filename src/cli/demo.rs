@@ -164,7 +164,8 @@ fn resolve(args: Args) -> Result<DemoOptions, String> {
 /// The wall-clock limit: a soak gets room for its survey at `--speed` (its legs take about 1.3 × the
 /// estimate on a loaded host) plus start-up and shutdown.
 fn soak_duration(kind: MissionKind, duration_s: f64, soak_s: f64, speed: f64) -> f64 {
-    if kind != MissionKind::Soak || !(speed > 0.0) {
+    // `speed` was checked against SPEED_RANGE (> 0) before.
+    if kind != MissionKind::Soak {
         return duration_s;
     }
     duration_s.max(1.5 * soak_s / speed + 120.0)

@@ -115,8 +115,8 @@ impl SoakMonitor {
             self.rss.push((t_s, kb));
         }
         let n = count_files(telemetry);
-        for k in 0..2 {
-            self.max_files[k] = self.max_files[k].max(n[k]);
+        for (max, now) in self.max_files.iter_mut().zip(n) {
+            *max = (*max).max(now);
         }
     }
 
