@@ -4,8 +4,10 @@
 //! evenly, is judged over the last half of the run with its mean removed. It limit-cycles when
 //!
 //! 1. its amplitude, √2 × its RMS (a sinusoid's peak), exceeds the signal's noise floor (what sensor
-//!    noise alone makes it move: `[metrics] limit_cycle_min_*` in bench.toml), and
-//! 2. its normalised autocorrelation ρ(τ) = Σ x_t x_{t+τ} / √(Σ x_t² · Σ x_{t+τ}²) (over the
+//!    noise alone makes it move: `[metrics] limit_cycle_floor_*` in bench.toml),
+//! 2. it persists: the amplitude of the window's second half is at least half that of its first half
+//!    (a transient still dying away is not a limit cycle), and
+//! 3. its normalised autocorrelation ρ(τ) = Σ x_t x_{t+τ} / √(Σ x_t² · Σ x_{t+τ}²) (over the
 //!    overlapping samples) has a local maximum above `min_correlation` (0.5) at a lag τ within
 //!    [`min_lag_s`, `max_lag_s`] (0.3 … 10 s) that comes after ρ first fell below zero; the first such
 //!    peak is the oscillation's period (its multiples peak as high).
@@ -14,6 +16,9 @@
 //! ρ > 0 at every short lag, without a peak); white noise has |ρ| ≈ 1/√N at every lag. A chatter faster
 //! than `min_lag_s` (e.g. at the sampling rate) is
 //! not a limit cycle by this definition; it shows up in the PWM variation instead.
+
+/// A limit cycle's amplitude over the second half of the window is at least this × the first half's.
+const PERSISTENCE: f64 = 0.5;
 
 /// The detector's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -76,7 +81,11 @@ fn correlation(x: &[f64], lag: usize) -> f64 {
 /// `x` is the whole window to judge (the caller takes the last half of the run).
 pub fn detect(x: &[f64], dt_s: f64, floor: f64, s: &LimitCycleSettings) -> Option<Oscillation> {
     let amp = amplitude(x);
-    if x.len() < 4 || amp <= floor || dt_s <= 0.0 {
+    if x.len() < 8 || amp <= floor || dt_s <= 0.0 {
+        return None;
+    }
+    let (early, late) = x.split_at(x.len() / 2);
+    if amplitude(late) < PERSISTENCE * amplitude(early) {
         return None;
     }
     let mean = x.iter().sum::<f64>() / x.len() as f64;
@@ -125,6 +134,15 @@ mod tests {
         let n = Normal::new(0.0, 1.0).unwrap();
         let noise: Vec<f64> = (0..600).map(|_| n.sample(&mut rng)).collect();
         assert!(detect(&noise, dt, 0.01, &s).is_none());
+        // A decaying oscillation (halving every 5 s) is a transient, not a limit cycle.
+        let decaying: Vec<f64> = (0..600)
+            .map(|k| {
+                let t = k as f64 * dt;
+                0.1 * (-t * std::f64::consts::LN_2 / 5.0).exp()
+                    * (2.0 * std::f64::consts::PI * 0.5 * t).sin()
+            })
+            .collect();
+        assert!(detect(&decaying, dt, 0.01, &s).is_none());
         // A slow drift: no zero crossing before a peak.
         let ramp: Vec<f64> = (0..600).map(|k| k as f64 * 1e-3).collect();
         assert!(detect(&ramp, dt, 0.01, &s).is_none());
