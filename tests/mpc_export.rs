@@ -1,11 +1,12 @@
 //! The exported QP (`bench::mpc::export_qp`): clarabel's JSON loads back and re-solves to the same
-//! optimum, and the project's solution satisfies the KKT conditions of the exported data, computed
-//! here from the JSON alone.
+//! optimum, and the project's solution, from either backend, satisfies the KKT conditions of the
+//! exported data, computed here from the JSON alone.
 
 use std::fs::File;
 
 use clarabel::solver::{DefaultSolver, IPSolver, SolverJSONReadWrite, SolverStatus};
 use rovctl::bench::mpc::{export_qp, solution_path};
+use rovctl::control::mpc::Backend;
 use serde_json::Value;
 
 fn floats(v: &Value) -> Vec<f64> {
@@ -59,14 +60,25 @@ fn amax(v: &[f64]) -> f64 {
 
 #[test]
 fn exported_qp_reloads_resolves_and_satisfies_kkt() {
-    let dir = std::env::temp_dir().join(format!("rovctl-mpc-export-{}", std::process::id()));
+    for backend in [Backend::Riccati, Backend::Clarabel] {
+        check_export(backend);
+    }
+}
+
+fn check_export(backend: Backend) {
+    let dir = std::env::temp_dir().join(format!(
+        "rovctl-mpc-export-{}-{}",
+        std::process::id(),
+        backend.as_str()
+    ));
     std::fs::create_dir_all(&dir).expect("tmp dir");
     let path = dir.join("qp.json");
-    export_qp(&path).expect("export");
+    export_qp(&path, Some(backend)).expect("export");
     let sol: Value =
         serde_json::from_str(&std::fs::read_to_string(solution_path(&path)).expect("solution"))
             .expect("solution json");
     assert_eq!(sol["status"], "Solved");
+    assert_eq!(sol["backend"], backend.as_str());
     let x = floats(&sol["x"]);
     let z = floats(&sol["z"]);
     let s = floats(&sol["s"]);

@@ -49,7 +49,7 @@ use nalgebra::{Vector3, Vector6};
 
 use crate::actuation::{self, Matrix6x8, ThrustLimits, Vector8};
 use crate::config;
-use crate::control::mpc::{Mpc, MpcSettings, QpReport, QpStatus};
+use crate::control::mpc::{Backend, Mpc, MpcSettings, QpReport, QpStatus};
 use crate::control::RefPoint;
 use crate::model::{self, Environment, Integrator, State, Vehicle};
 
@@ -82,10 +82,11 @@ impl Default for TimingOptions {
     }
 }
 
-/// Cycle time of one horizon.
+/// Cycle time of one horizon and backend.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct TimingResult {
     pub horizon: usize,
+    pub backend: Backend,
     pub median_ms: f64,
     pub p99_ms: f64,
     pub max_ms: f64,
@@ -94,6 +95,11 @@ pub struct TimingResult {
     pub iterations_max: f64,
     /// Cycles without a fresh solution (late or not converged: shifted or fallback).
     pub not_fresh: u64,
+    /// Riccati solves handed to clarabel (0 for the clarabel backend).
+    pub fast_failed: u64,
+    /// Median of this backend's cycle time over the clarabel backend's in the same run (1 for
+    /// clarabel itself).
+    pub median_vs_clarabel: f64,
 }
 
 /// `{"results": [...]}` as printed by `rovctl bench mpc --json`.
@@ -270,8 +276,9 @@ fn setup(
     })
 }
 
-/// Times `opts.cycles` closed-loop cycles for each horizon: the whole `Mpc::step` (observer,
-/// linearisation, QP update, solve).
+/// Times `opts.cycles` closed-loop cycles for each horizon and both backends: the whole
+/// `Mpc::step` (observer, linearisation, QP update, solve). The two backends run the same closed
+/// loop in lockstep, alternating which goes first each cycle, so both see the same machine load.
 pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
     anyhow::ensure!(opts.cycles >= 1, "cycles must be at least 1");
     let s = setup(
@@ -280,26 +287,63 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
         opts.actuation.as_deref(),
         opts.voltage_v,
     )?;
-    let mut results = Vec::with_capacity(opts.horizons.len());
+    let mut results = Vec::with_capacity(2 * opts.horizons.len());
     for &horizon in &opts.horizons {
-        let mut settings = s.settings.clone();
-        settings.horizon = horizon;
-        settings.rate_stages = settings.rate_stages.min(horizon);
-        let mut lp = Loop::new(settings, &s.vehicle, &s.b_thr, s.limits)?;
-        let mut times_ms = Vec::with_capacity(opts.cycles);
-        let mut iterations = Vec::with_capacity(opts.cycles);
-        for _ in 0..opts.cycles {
-            lp.fill_reference();
-            let start = Instant::now();
-            lp.control();
-            times_ms.push(start.elapsed().as_secs_f64() * 1e3);
-            iterations.push(f64::from(lp.last_report.iterations));
-            lp.advance_plant();
+        let mut loops = Vec::with_capacity(2);
+        for backend in [Backend::Riccati, Backend::Clarabel] {
+            let mut settings = s.settings.clone();
+            settings.horizon = horizon;
+            settings.rate_stages = settings.rate_stages.min(horizon);
+            settings.solver.backend = backend;
+            loops.push(Timed::new(Loop::new(settings, &s.vehicle, &s.b_thr, s.limits)?, opts.cycles));
         }
-        let stats = lp.mpc.stats();
+        for c in 0..opts.cycles {
+            let order: [usize; 2] = if c % 2 == 0 { [0, 1] } else { [1, 0] };
+            for i in order {
+                loops[i].cycle();
+            }
+        }
+        let clarabel_median = loops[1].result(horizon, f64::NAN).median_ms;
+        for t in &mut loops {
+            results.push(t.result(horizon, clarabel_median));
+        }
+    }
+    Ok(results)
+}
+
+/// One backend's loop and its timings.
+struct Timed {
+    lp: Loop,
+    times_ms: Vec<f64>,
+    iterations: Vec<f64>,
+}
+
+impl Timed {
+    fn new(lp: Loop, cycles: usize) -> Self {
+        Self {
+            lp,
+            times_ms: Vec::with_capacity(cycles),
+            iterations: Vec::with_capacity(cycles),
+        }
+    }
+
+    fn cycle(&mut self) {
+        self.lp.fill_reference();
+        let start = Instant::now();
+        self.lp.control();
+        self.times_ms.push(start.elapsed().as_secs_f64() * 1e3);
+        self.iterations
+            .push(f64::from(self.lp.last_report.iterations));
+        self.lp.advance_plant();
+    }
+
+    fn result(&mut self, horizon: usize, clarabel_median_ms: f64) -> TimingResult {
+        let stats = *self.lp.mpc.stats();
+        let backend = self.lp.mpc.settings().solver.backend;
         if stats.fresh < stats.cycles {
             tracing::warn!(
                 horizon,
+                backend = backend.as_str(),
                 cycles = stats.cycles,
                 fresh = stats.fresh,
                 shifted = stats.shifted,
@@ -307,23 +351,34 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
                 "not every MPC cycle produced a fresh solution"
             );
         }
-        results.push(TimingResult {
+        let median_ms = percentile(&mut self.times_ms, 50.0);
+        TimingResult {
             horizon,
-            median_ms: percentile(&mut times_ms, 50.0),
-            p99_ms: percentile(&mut times_ms, 99.0),
-            max_ms: times_ms.iter().copied().fold(0.0, f64::max),
-            iterations_median: percentile(&mut iterations, 50.0),
-            iterations_max: iterations.iter().copied().fold(0.0, f64::max),
+            backend,
+            median_ms,
+            p99_ms: percentile(&mut self.times_ms, 99.0),
+            max_ms: self.times_ms.iter().copied().fold(0.0, f64::max),
+            iterations_median: percentile(&mut self.iterations, 50.0),
+            iterations_max: self.iterations.iter().copied().fold(0.0, f64::max),
             not_fresh: stats.cycles - stats.fresh,
-        });
+            fast_failed: stats.fast_failed,
+            median_vs_clarabel: if backend == Backend::Clarabel {
+                1.0
+            } else {
+                median_ms / clarabel_median_ms
+            },
+        }
     }
-    Ok(results)
 }
 
 /// Writes one cycle's QP (clarabel JSON, `SolverJSONReadWrite::save_to_file`) to `path` and
 /// `<path>.solution.json` beside it: `{"x", "obj_val", "status"}` plus the duals `"z"` and slacks
 /// `"s"` for KKT checks.
-pub fn export_qp(path: &Path) -> anyhow::Result<()> {
+///
+/// `backend`: the solver of the exported cycle (`None`: the configured one); the cycles before it
+/// run the configured backend, so the exported QP is the same whichever is asked for.
+/// `solution.json` says which solved it (`"backend"`).
+pub fn export_qp(path: &Path, backend: Option<Backend>) -> anyhow::Result<()> {
     let s = setup(None, None, None, 16.0)?;
     let mut lp = Loop::new(s.settings, &s.vehicle, &s.b_thr, s.limits)?;
     // The export is about the problem, not the clock: the real-time guards (time budget, iteration
@@ -338,6 +393,9 @@ pub fn export_qp(path: &Path) -> anyhow::Result<()> {
     for _ in 0..10 {
         lp.cycle();
     }
+    if let Some(b) = backend {
+        anyhow::ensure!(lp.mpc.set_backend(b), "backend {} cannot take this QP", b.as_str());
+    }
     lp.fill_reference();
     lp.control();
     let report = lp.last_report;
@@ -349,6 +407,7 @@ pub fn export_qp(path: &Path) -> anyhow::Result<()> {
         "x": view.x,
         "obj_val": report.obj_val,
         "status": report.status.as_str(),
+        "backend": lp.mpc.solved_by().as_str(),
         "z": view.z,
         "s": view.s,
     });

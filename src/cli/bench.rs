@@ -98,6 +98,10 @@ struct MpcArgs {
     /// Write one cycle's QP (clarabel JSON) to FILE and its solution to FILE.solution.json, then exit.
     #[arg(long, value_name = "FILE")]
     export_qp: Option<PathBuf>,
+    /// Solver whose solution --export-qp writes: riccati | clarabel (default: mpc.toml's
+    /// `solver.backend`). Timing always runs both.
+    #[arg(long, value_name = "NAME")]
+    backend: Option<String>,
     /// Timed cycles per horizon (1000..1000000).
     #[arg(long, default_value_t = 1000)]
     cycles: usize,
@@ -124,8 +128,19 @@ pub fn run(args: Args) -> ExitCode {
 
 fn run_mpc(args: &MpcArgs) -> ExitCode {
     use rovctl::bench::mpc::{export_qp, solution_path, timing, TimingOptions, TimingReport};
+    use rovctl::control::mpc::Backend;
+    let backend = match args.backend.as_deref().map(|b| (b, Backend::parse(b))) {
+        None => None,
+        Some((_, Some(b))) => Some(b),
+        Some((name, None)) => {
+            return super::bad_input(format!(
+                "--backend: unknown backend {name:?}; allowed: {}",
+                Backend::NAMES.join(", ")
+            ))
+        }
+    };
     if let Some(path) = &args.export_qp {
-        return match export_qp(path) {
+        return match export_qp(path, backend) {
             Ok(()) => {
                 eprintln!(
                     "bench mpc: QP in {}, solution in {}",
@@ -175,13 +190,20 @@ fn run_mpc(args: &MpcArgs) -> ExitCode {
             opts.cycles
         );
         println!(
-            "{:>8} {:>10} {:>10} {:>10} {:>11}",
-            "horizon", "median ms", "p99 ms", "max ms", "iterations"
+            "{:>8} {:>9} {:>10} {:>10} {:>10} {:>14} {:>12}",
+            "horizon", "backend", "median ms", "p99 ms", "max ms", "iter med/max", "vs clarabel"
         );
         for r in &results {
             println!(
-                "{:>8} {:>10.3} {:>10.3} {:>10.3} {:>11.0}",
-                r.horizon, r.median_ms, r.p99_ms, r.max_ms, r.iterations_median
+                "{:>8} {:>9} {:>10.3} {:>10.3} {:>10.3} {:>9.0} / {:<2.0} {:>12.2}",
+                r.horizon,
+                r.backend.as_str(),
+                r.median_ms,
+                r.p99_ms,
+                r.max_ms,
+                r.iterations_median,
+                r.iterations_max,
+                r.median_vs_clarabel
             );
         }
     }

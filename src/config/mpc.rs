@@ -10,7 +10,7 @@ use nalgebra::Vector6;
 use serde::Deserialize;
 
 use super::{ConfigError, Document, Origin};
-use crate::control::mpc::{MpcSettings, ObserverSettings, SolverSettings, Variant};
+use crate::control::mpc::{Backend, MpcSettings, ObserverSettings, SolverSettings, Variant};
 use crate::model::Integrator;
 
 /// Shipped `config/` documents of this area, embedded in the binary.
@@ -90,6 +90,8 @@ struct RawDeadline {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawSolver {
+    backend: String,
+    warm_start: bool,
     tol_gap_abs: f64,
     tol_gap_rel: f64,
     tol_feas: f64,
@@ -109,6 +111,17 @@ pub fn load(path: Option<&Path>) -> Result<MpcSettings, ConfigError> {
 }
 
 fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
+    let backend = Backend::parse(&raw.solver.backend).ok_or_else(|| {
+        ConfigError::new(
+            origin,
+            "solver.backend",
+            format!(
+                "unknown backend {:?}; allowed: {}",
+                raw.solver.backend,
+                Backend::NAMES.join(", ")
+            ),
+        )
+    })?;
     let s = MpcSettings {
         horizon: raw.horizon,
         dt_s: raw.dt_s,
@@ -138,6 +151,8 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         },
         time_budget_s: raw.deadline.time_budget_s,
         solver: SolverSettings {
+            backend,
+            warm_start: raw.solver.warm_start,
             tol_gap_abs: raw.solver.tol_gap_abs,
             tol_gap_rel: raw.solver.tol_gap_rel,
             tol_feas: raw.solver.tol_feas,
@@ -176,6 +191,20 @@ mod tests {
         let err = load(Some(&path)).expect_err("negative dt");
         assert_eq!(err.field, "dt_s");
         assert!(err.message.contains("[0.005, 1]"), "{}", err.message);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn bad_backend_names_field_and_choices() {
+        let text = include_str!("../../config/mpc.toml")
+            .replace("backend = \"riccati\"", "backend = \"osqp\"");
+        let dir = std::env::temp_dir().join(format!("rovctl-mpc-cfg3-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let path = dir.join("mpc.toml");
+        std::fs::write(&path, text).expect("write");
+        let err = load(Some(&path)).expect_err("unknown backend");
+        assert_eq!(err.field, "solver.backend");
+        assert!(err.message.contains("riccati, clarabel"), "{}", err.message);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -46,6 +46,7 @@
 
 mod qp;
 mod riccati;
+pub mod riccati_ipm;
 mod settings;
 mod stage;
 mod structure;
@@ -60,7 +61,10 @@ use crate::model::{self, Environment, Integrator, State, Vehicle};
 
 pub use qp::{QpReport, QpStatus};
 pub use riccati::{DareError, DareSolution};
-pub use settings::{MpcSettings, ObserverSettings, SettingsError, SolverSettings, Variant};
+pub use riccati_ipm::{IpmReport, IpmSettings, RiccatiIpm, StageLayout};
+pub use settings::{
+    Backend, MpcSettings, ObserverSettings, SettingsError, SolverSettings, Variant,
+};
 
 use qp::{LtvQp, QpCost, QpData, QpShape};
 use stage::{Lag, StageKind, StageModel, NX_BODY};
@@ -134,6 +138,8 @@ pub struct MpcStats {
     pub observer_saturated: u64,
     /// Jacobian entries outside the structural pattern (dropped); zero unless the pattern is wrong.
     pub pattern_misses: u64,
+    /// Solves the Riccati backend did not finish (`Solved`), handed to clarabel.
+    pub fast_failed: u64,
 }
 
 /// Errors of [`Mpc::new`].
@@ -145,6 +151,8 @@ pub enum MpcError {
     Dare(#[from] DareError),
     #[error("{0}")]
     Qp(#[from] qp::QpBuildError),
+    #[error("{0}")]
+    Ipm(#[from] riccati_ipm::IpmBuildError),
     #[error("thruster matrix B B^T is singular: the thrusters cannot produce every wrench")]
     RankDeficient,
     #[error("the model gives a non-finite hover linearisation")]
@@ -179,6 +187,12 @@ pub struct Mpc {
     nx: usize,
     stage: StageModel,
     qp: LtvQp,
+    /// The stage-structured solver (backend `riccati`); clarabel (`qp`) is its fallback.
+    ipm: Option<RiccatiIpm>,
+    /// Which solver produced the last solution.
+    solved_by: Backend,
+    /// Primal guess for the Riccati warm start (the shifted plan's inputs), QP order.
+    z_guess: Vec<f64>,
     dare: DareSolution,
     // per-cycle buffers
     x_bar: Vec<State>,
@@ -363,6 +377,19 @@ impl Mpc {
 
         let clarabel = qp::clarabel_settings(&settings.solver);
         let qp = LtvQp::new(data, clarabel, settings.time_budget_s)?;
+        // Built whatever the backend (so it can be switched at run time); a structure it cannot
+        // take is an error only when it is the configured backend.
+        let ipm = match RiccatiIpm::new(
+            &qp.data.stage_layout(),
+            &qp.data.p,
+            &qp.data.a,
+            ipm_settings(&settings),
+        ) {
+            Ok(ipm) => Some(ipm),
+            Err(e) if settings.solver.backend == Backend::Riccati => return Err(e.into()),
+            Err(_) => None,
+        };
+        let n_var = qp.data.a.n;
 
         Ok(Self {
             vehicle: vehicle.clone(),
@@ -373,6 +400,9 @@ impl Mpc {
             nx,
             stage,
             qp,
+            ipm,
+            solved_by: settings.solver.backend,
+            z_guess: vec![0.0; n_var],
             dare,
             x_bar: vec![State::zeros(); n + 1],
             w_bar: vec![Vector6::zeros(); n + 1],
@@ -436,7 +466,7 @@ impl Mpc {
 
         self.load_qp();
 
-        let report = self.qp.solve();
+        let report = self.solve_qp();
         let accepted = report.status == QpStatus::Solved
             || (report.status == QpStatus::AlmostSolved
                 && self.settings.solver.accept_almost_solved);
@@ -450,7 +480,11 @@ impl Mpc {
             self.stats.not_converged += 1;
             return self.recover(FailReason::NotConverged(report.status), report);
         }
-        let z = self.qp.primal();
+        // field by field (not `self.primal()`): the stored solution is written while z is read
+        let z: &[f64] = match (self.solved_by, &self.ipm) {
+            (Backend::Riccati, Some(ipm)) => ipm.primal(),
+            _ => self.qp.primal(),
+        };
         if z.iter().any(|v| !v.is_finite()) {
             self.stats.non_finite += 1;
             return self.recover(FailReason::NonFiniteSolution, report);
@@ -541,10 +575,90 @@ impl Mpc {
             a: &d.a,
             b: &d.b,
             n_eq: d.n_eq(),
-            x: self.qp.primal(),
-            z: self.qp.dual(),
-            s: self.qp.slack(),
+            x: self.primal(),
+            z: self.dual(),
+            s: self.slack(),
         }
+    }
+
+    /// Switches the first solver between cycles. False (nothing changes) for `Riccati` when the
+    /// QP's structure is one it cannot take.
+    pub fn set_backend(&mut self, backend: Backend) -> bool {
+        if backend == Backend::Riccati && self.ipm.is_none() {
+            return false;
+        }
+        self.settings.solver.backend = backend;
+        true
+    }
+
+    /// Which solver produced the last cycle's solution.
+    pub fn solved_by(&self) -> Backend {
+        self.solved_by
+    }
+
+    /// Where the QP's variables and dynamics rows are (for building a [`RiccatiIpm`] on
+    /// [`QpView`] data, e.g. in cross-checks).
+    pub fn stage_layout(&self) -> StageLayout {
+        self.qp.data.stage_layout()
+    }
+
+    fn primal(&self) -> &[f64] {
+        match (self.solved_by, &self.ipm) {
+            (Backend::Riccati, Some(ipm)) => ipm.primal(),
+            _ => self.qp.primal(),
+        }
+    }
+    fn dual(&self) -> &[f64] {
+        match (self.solved_by, &self.ipm) {
+            (Backend::Riccati, Some(ipm)) => ipm.dual(),
+            _ => self.qp.dual(),
+        }
+    }
+    fn slack(&self) -> &[f64] {
+        match (self.solved_by, &self.ipm) {
+            (Backend::Riccati, Some(ipm)) => ipm.slack(),
+            _ => self.qp.slack(),
+        }
+    }
+
+    /// The Riccati backend first (warm-started from the shifted plan's inputs when configured);
+    /// anything but `Solved` hands the QP to clarabel, whose report then carries both solves'
+    /// time (the budget covers the pair).
+    fn solve_qp(&mut self) -> QpReport {
+        let mut spent_s = 0.0;
+        let ipm = self
+            .ipm
+            .as_mut()
+            .filter(|_| self.settings.solver.backend == Backend::Riccati);
+        if let Some(ipm) = ipm {
+            let d = &self.qp.data;
+            let guess = if self.settings.solver.warm_start && self.sol_age.is_some() {
+                for k in 0..self.settings.horizon {
+                    let ui = d.u_index(k);
+                    self.z_guess[ui..ui + self.nu]
+                        .copy_from_slice(&self.u_bar[k * self.nu..(k + 1) * self.nu]);
+                }
+                Some(self.z_guess.as_slice())
+            } else {
+                None
+            };
+            let r = ipm.solve(&d.p, &d.q, &d.a, &d.b, guess);
+            if r.status == QpStatus::Solved {
+                self.solved_by = Backend::Riccati;
+                return QpReport {
+                    status: r.status,
+                    solve_time_s: r.solve_time_s,
+                    iterations: r.iterations,
+                    obj_val: r.obj_val,
+                };
+            }
+            self.stats.fast_failed += 1;
+            spent_s = r.solve_time_s;
+        }
+        self.solved_by = Backend::Clarabel;
+        let mut r = self.qp.solve();
+        r.solve_time_s += spent_s;
+        r
     }
 
     /// Writes the last cycle's QP with clarabel's own JSON writer.
@@ -563,6 +677,10 @@ impl Mpc {
         if ok {
             self.settings.solver.max_iter = max_iter;
             self.settings.time_budget_s = time_budget_s;
+            let s = ipm_settings(&self.settings);
+            if let Some(ipm) = self.ipm.as_mut() {
+                return ipm.set_settings(s).is_ok();
+            }
         }
         ok
     }
@@ -893,6 +1011,20 @@ impl Mpc {
                 .forces_n
                 .map_or(true, |f| f.iter().all(|v| v.is_finite()));
         finite.then_some(out)
+    }
+}
+
+/// The Riccati backend's settings from the MPC's (shared tolerances, the time budget).
+fn ipm_settings(s: &MpcSettings) -> IpmSettings {
+    IpmSettings {
+        tol_feas: s.solver.tol_feas,
+        tol_gap_abs: s.solver.tol_gap_abs,
+        tol_gap_rel: s.solver.tol_gap_rel,
+        max_iter: s.solver.max_iter,
+        max_step_fraction: s.solver.max_step_fraction,
+        warm_start: s.solver.warm_start,
+        time_budget_s: s.time_budget_s,
+        ..IpmSettings::default()
     }
 }
 

@@ -181,10 +181,11 @@ def clarabel_python_qp(P_triu, q, A, b, zero, nonneg):
 NOT_LANDED = ("not landed", "not implemented")
 
 
-def export(rovctl, path):
-    """Runs the export; (ok, message, placeholder) with placeholder true when this build's `bench mpc`
-    says it is not there yet."""
-    code, out, err = fr.run_rovctl(rovctl, ["bench", "mpc", "--export-qp", path], timeout=300)
+def export(rovctl, path, backend=None):
+    """Runs the export (with `--backend NAME` when given); (ok, message, placeholder) with placeholder
+    true when this build's `bench mpc` says it is not there yet."""
+    extra = ["--backend", backend] if backend else []
+    code, out, err = fr.run_rovctl(rovctl, ["bench", "mpc", "--export-qp", path] + extra, timeout=300)
     if code != 0:
         placeholder = any(p in err for p in NOT_LANDED)
         return False, f"`rovctl bench mpc --export-qp {path}` exited {code}: {err.strip()}", placeholder
@@ -305,10 +306,8 @@ def main():
     args = ap.parse_args()
     checks = fr.Checks("mpc_qp_crosscheck")
 
-    if args.qp:
-        qp_path = args.qp
-        tmp = None
-    else:
+    tmp = None
+    if not args.qp:
         if not os.access(args.rovctl, os.X_OK):
             print(f"test_mpc_qp_crosscheck.py: no rovctl binary at {args.rovctl}", file=sys.stderr)
             return 2
@@ -316,30 +315,54 @@ def main():
         if code != 0 or "--export-qp" not in out:
             print("SKIP: rovctl bench mpc --export-qp not available in this build")
             return 0
+        # Both backends when this build has them: the same QP, each backend's solution checked alike.
+        backends = ["riccati", "clarabel"] if "--backend" in out else [None]
         tmp = tempfile.TemporaryDirectory(prefix="mpc_qp_")
-        qp_path = os.path.join(tmp.name, "qp.json")
-        statuses = []
-        for _ in range(max(1, args.attempts)):
-            ok, msg, placeholder = export(args.rovctl, qp_path)
-            if placeholder:
-                print(f"SKIP: rovctl bench mpc --export-qp not available in this build ({msg})")
-                tmp.cleanup()
-                return 0
-            if not checks.check(ok, msg):
-                return checks.close()
+        solutions = {}
+        for backend in backends:
+            qp_path = os.path.join(tmp.name, f"qp-{backend or 'default'}.json")
+            statuses = []
+            for _ in range(max(1, args.attempts)):
+                ok, msg, placeholder = export(args.rovctl, qp_path, backend)
+                if placeholder:
+                    print(f"SKIP: rovctl bench mpc --export-qp not available in this build ({msg})")
+                    tmp.cleanup()
+                    return 0
+                if not checks.check(ok, msg):
+                    return checks.close()
+                with open(qp_path + ".solution.json") as f:
+                    statuses.append(json.load(f).get("status"))
+                if statuses[-1] == "Solved":
+                    break
+            checks.check(statuses[-1] == "Solved",
+                         f"no export in {len(statuses)} attempts reached status Solved ({statuses}): the "
+                         "exported cycle stopped on a real-time guard, so its optimality cannot be checked")
+            print(f"--- backend {backend or '(configured)'}: export statuses {statuses}")
+            with open(qp_path) as f:
+                qp = json.load(f)
             with open(qp_path + ".solution.json") as f:
-                statuses.append(json.load(f).get("status"))
-            if statuses[-1] == "Solved":
-                break
-        checks.check(statuses[-1] == "Solved",
-                     f"no export in {len(statuses)} attempts reached status Solved ({statuses}): the "
-                     "exported cycle stopped on a real-time guard, so its optimality cannot be checked")
-        print(f"export statuses: {statuses}")
-    with open(qp_path) as f:
-        qp = json.load(f)
-    with open(qp_path + ".solution.json") as f:
-        sol = json.load(f)
-    if sol.get("status") == "Solved" or args.qp:
+                sol = json.load(f)
+            if backend:
+                checks.check(sol.get("backend") == backend,
+                             f"--backend {backend}: the solution says it came from {sol.get('backend')!r}")
+            if sol.get("status") == "Solved":
+                check_qp(checks, qp, sol)
+                solutions[backend] = (qp, sol)
+        if len(solutions) == 2:
+            (qp_r, sol_r), (qp_c, sol_c) = solutions["riccati"], solutions["clarabel"]
+            checks.check(qp_r["q"] == qp_c["q"] and qp_r["b"] == qp_c["b"]
+                         and qp_r["A"]["nzval"] == qp_c["A"]["nzval"],
+                         "the two backends' exports are not the same QP")
+            rel = abs(sol_r["obj_val"] - sol_c["obj_val"]) / max(1.0, abs(sol_c["obj_val"]))
+            dx = np.abs(np.asarray(sol_r["x"]) - np.asarray(sol_c["x"])).max()
+            print(f"riccati vs clarabel on the same QP: objective {rel:.2e} relative, max |x diff| {dx:.2e}")
+            checks.check(rel <= OBJ_RTOL, f"the backends' objectives differ by {rel:.2e} relative")
+    else:
+        qp_path = args.qp
+        with open(qp_path) as f:
+            qp = json.load(f)
+        with open(qp_path + ".solution.json") as f:
+            sol = json.load(f)
         check_qp(checks, qp, sol)
     if tmp is not None:
         tmp.cleanup()

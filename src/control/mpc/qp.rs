@@ -227,6 +227,17 @@ impl QpData {
     pub fn n_eq(&self) -> usize {
         self.eq_off[self.shape.horizon]
     }
+    /// Where the variables and dynamics rows are, for the stage-structured solver.
+    pub fn stage_layout(&self) -> super::riccati_ipm::StageLayout {
+        super::riccati_ipm::StageLayout {
+            horizon: self.shape.horizon,
+            nu: self.shape.nu,
+            nx: self.shape.nx.clone(),
+            u_index: self.u_off.clone(),
+            x_index: self.x_off.clone(),
+            eq_index: self.eq_off.clone(),
+        }
+    }
     fn box_base(&self, k: usize) -> usize {
         self.n_eq() + 2 * self.shape.nu * k
     }

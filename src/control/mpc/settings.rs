@@ -19,9 +19,45 @@ pub enum Variant {
     Wrench,
 }
 
-/// Interior-point settings handed to clarabel (names follow `clarabel::solver::DefaultSettings`).
+/// Which QP solver the MPC runs first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// The stage-structured interior-point method (module `riccati_ipm`); clarabel takes over
+    /// whenever it reports anything but `Solved`.
+    Riccati,
+    /// clarabel alone (the general sparse interior-point solver).
+    Clarabel,
+}
+
+impl Backend {
+    /// The spellings `mpc.toml` accepts.
+    pub const NAMES: [&'static str; 2] = ["riccati", "clarabel"];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Riccati => "riccati",
+            Self::Clarabel => "clarabel",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "riccati" => Some(Self::Riccati),
+            "clarabel" => Some(Self::Clarabel),
+            _ => None,
+        }
+    }
+}
+
+/// Interior-point settings (names follow `clarabel::solver::DefaultSettings`). The tolerances,
+/// iteration cap and step fraction apply to both backends; `iterative_refinement`,
+/// `static_regularization_constant` and `equilibrate` are clarabel's alone.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SolverSettings {
+    pub backend: Backend,
+    /// Warm-start the Riccati backend from the shifted previous plan (else its cold start).
+    pub warm_start: bool,
     pub tol_gap_abs: f64,
     pub tol_gap_rel: f64,
     pub tol_feas: f64,
@@ -104,6 +140,8 @@ pub struct MpcSettings {
 impl Default for SolverSettings {
     fn default() -> Self {
         Self {
+            backend: Backend::Riccati,
+            warm_start: false,
             tol_gap_abs: 1e-5,
             tol_gap_rel: 1e-5,
             tol_feas: 1e-5,

@@ -1,0 +1,1325 @@
+//! A primal-dual interior-point QP solver for the MPC's own stage structure, whose Newton step is
+//! one Riccati recursion (Rao, Wright & Rawlings, "Application of interior-point methods to model
+//! predictive control", J. Optim. Theory Appl. 99(3), 1998; Frison & Jørgensen, "HPIPM: a
+//! high-performance quadratic programming framework for model predictive control", IFAC 2020).
+//!
+//! **Problem.** The QP of module `qp`, read from its own (clarabel-form) data: minimise
+//! ½ zᵀPz + qᵀz subject to A_eq z = b_eq (the dynamics x_{k+1} − A_k x_k − B_k u_k = c_k, x₀ data)
+//! and A_in z + s = b_in, s ≥ 0 (input box and rate rows). The stage blocks are gathered from the
+//! CSC matrices by the index maps of [`StageLayout`], so this solver sees exactly the numbers
+//! clarabel sees; a pattern it cannot map (a cost or constraint coupling non-adjacent stages, a
+//! state constraint) is refused at construction.
+//!
+//! **Δu coupling.** The R_Δ cost and the rate rows couple u_k with u_{k−1}, which breaks the form
+//! x_{k+1} = A x + B u. On stages carrying such a coupling the stage state is augmented,
+//! ξ_k = [x_k; u_{k−1}], with the copy equation ξ_k's tail = u_{k−1} (rows of B̂ = I): the cross
+//! cost becomes S_k, a rate row becomes a general stage inequality D_k ξ_k + E_k u_k ≤ d_k
+//! (HPIPM's form). Elsewhere ξ_k = x_k; ξ₀ is empty (x₀ is data, A₀x₀ sits in b).
+//!
+//! **Algorithm.** Mehrotra predictor-corrector on the residuals
+//! r_d = Pz + q + A_eqᵀy + A_inᵀλ, r_e = A_eq z − b_eq, r_i = A_in z + s − b_in, s∘λ = σμ.
+//! Eliminating Δs and Δλ leaves an equality-constrained QP in Δz with Hessian P + A_inᵀ(Λ/S)A_in,
+//! whose barrier terms fall in the stage blocks [Q S ᵀ; S R] (diagonal for box rows). Its KKT
+//! system is factorised by one backward Riccati recursion per iteration, classical (not square-root)
+//! form, dense small blocks with the sparse columns of F_k = [Â_k B̂_k]:
+//!
+//! ```text
+//! W̃_k = W_k + F_kᵀ P_{k+1} F_k = [Q̃ S̃ᵀ; S̃ R̃],  R̃ = LLᵀ,  K = L⁻¹S̃,  P_k = Q̃ − KᵀK
+//! ```
+//!
+//! O(N (n_ξ + n_u)³) per iteration; the predictor and corrector reuse the factorisation (two
+//! vector passes). The equality multipliers are the co-states y_k = −(P_{k+1}ξ_{k+1} + p_{k+1}),
+//! so the solution (z, y, λ, s) is in clarabel's convention and checked by the same KKT tests.
+//! The junction stage's input (module `stage`) has no effect on the prediction; R ≻ 0 keeps R̃
+//! positive definite there, and a small regularisation of R̃'s diagonal (Newton matrix only, not
+//! the problem: the residuals are always those of the exact data) guards the Cholesky.
+//!
+//! **Start and stop.** Cold start as in CVXOPT's `coneqp` (one Riccati solve with unit barrier
+//! weights, slacks and duals shifted into the interior), or warm start from a primal guess (the
+//! shifted previous plan): inputs taken from the guess, states rolled out through the dynamics,
+//! slacks pushed at least `warm_slack_min` into the interior. Converged when the scaled primal and
+//! dual residuals are below `tol_feas` and the gap sᵀλ below `tol_gap_abs` (or `tol_gap_rel`
+//! relative to the objective), as clarabel's test. Infeasibility is decided before the iterations
+//! by an exact interval propagation of the input constraints (states are free: the QP is feasible
+//! iff its input rows are), for rows on one input component of one or two consecutive stages
+//! (box, rate); QPs with other rows rely on the iteration cap. All workspace is allocated at
+//! construction; `solve` does not allocate.
+
+use std::time::Instant;
+
+use clarabel::algebra::CscMatrix;
+
+use super::qp::QpStatus;
+
+/// Where the QP's variables and dynamics rows are (the layout of module `qp`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StageLayout {
+    pub horizon: usize,
+    pub nu: usize,
+    /// Stage state sizes nx_k, k = 0..=N (x₀ is data).
+    pub nx: Vec<usize>,
+    /// Index of u_k in z, k = 0..N−1.
+    pub u_index: Vec<usize>,
+    /// Index of x_k in z, k = 1..=N (`x_index[0]` unused).
+    pub x_index: Vec<usize>,
+    /// First dynamics row of stage k (k = 0..=N; the last is the number of equality rows).
+    pub eq_index: Vec<usize>,
+}
+
+/// Settings of the interior-point iteration (a plain struct, validated like `MpcSettings`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IpmSettings {
+    pub tol_feas: f64,
+    pub tol_gap_abs: f64,
+    pub tol_gap_rel: f64,
+    pub max_iter: u32,
+    /// Fraction of the step to the boundary taken.
+    pub max_step_fraction: f64,
+    /// Added to R̃'s diagonal in the Newton matrix (relative to its largest diagonal entry).
+    pub regularization: f64,
+    /// Start from the caller's primal guess (else the CVXOPT cold start).
+    pub warm_start: bool,
+    /// Smallest slack of a warm start (relative to the largest |b_in|).
+    pub warm_slack_min: f64,
+    /// Wall-clock budget of one solve (s); checked between iterations.
+    pub time_budget_s: f64,
+    /// Iterative-refinement steps per Newton solve at most (each stops early once the Newton
+    /// system's residual is at round-off).
+    pub refine_steps: u32,
+}
+
+impl Default for IpmSettings {
+    fn default() -> Self {
+        Self {
+            tol_feas: 1e-5,
+            tol_gap_abs: 1e-5,
+            tol_gap_rel: 1e-5,
+            max_iter: 50,
+            max_step_fraction: 0.995,
+            regularization: 1e-12,
+            warm_start: false,
+            warm_slack_min: 1e-2,
+            time_budget_s: 1.0,
+            refine_steps: 2,
+        }
+    }
+}
+
+impl IpmSettings {
+    /// Checks every value against its allowed range; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let rules: [(&str, f64, f64, f64); 7] = [
+            ("tol_feas", self.tol_feas, 1e-14, 1e-2),
+            ("tol_gap_abs", self.tol_gap_abs, 1e-14, 1e-2),
+            ("tol_gap_rel", self.tol_gap_rel, 0.0, 1e-2),
+            ("max_step_fraction", self.max_step_fraction, 0.5, 0.9999),
+            ("regularization", self.regularization, 0.0, 1e-4),
+            ("warm_slack_min", self.warm_slack_min, 1e-8, 1.0),
+            ("time_budget_s", self.time_budget_s, 1e-6, 1e3),
+        ];
+        for (name, v, lo, hi) in rules {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                return Err(format!("{name}: {v} is outside [{lo}, {hi}]"));
+            }
+        }
+        if self.max_iter == 0 || self.max_iter > 1000 {
+            return Err(format!("max_iter: {} is outside [1, 1000]", self.max_iter));
+        }
+        Ok(())
+    }
+}
+
+/// What a solve reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IpmReport {
+    pub status: QpStatus,
+    pub iterations: u32,
+    pub obj_val: f64,
+    pub solve_time_s: f64,
+}
+
+/// Why the solver cannot take a QP.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IpmBuildError {
+    #[error("riccati backend: {0}")]
+    Structure(String),
+    #[error("riccati backend settings: {0}")]
+    Settings(String),
+}
+
+/// A QP variable's place in the stage structure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Var {
+    U(usize, usize),
+    X(usize, usize),
+}
+
+/// Sentinel slot: an entry of F that is the augmentation's identity, not a QP number.
+const IDENTITY: usize = usize::MAX;
+
+/// One stage k = 0..N−1: the stage vector w_k = [ξ_k; u_k] and its transition to ξ_{k+1}.
+#[derive(Debug, Clone)]
+struct Stage {
+    /// Size of ξ_k's state part (0 for k = 0), of ξ_k, of w_k, of ξ_{k+1}.
+    nx_in: usize,
+    nxi: usize,
+    nw: usize,
+    nxi_next: usize,
+    /// F_k = [Â_k B̂_k] by sparse columns (nw columns, rows in ξ_{k+1}); values per solve.
+    f_ptr: Vec<usize>,
+    f_row: Vec<usize>,
+    f_slot: Vec<usize>,
+    f_val: Vec<f64>,
+    /// QP index of each entry of w_k (the aug part holds u_{k−1}'s indices).
+    vars: Vec<usize>,
+    /// Cost Hessian (upper triangle, column-major nw×nw) from P; the working Newton block.
+    base: Vec<f64>,
+    w: Vec<f64>,
+    /// Riccati: P_k (nxi², full), p_k, L (nu², lower), K = L⁻¹S̃ (nu×nxi), L⁻¹r̃.
+    p_mat: Vec<f64>,
+    p_vec: Vec<f64>,
+    l: Vec<f64>,
+    kt: Vec<f64>,
+    kv: Vec<f64>,
+    /// Per-pass data: stage gradient (nw), dynamics right-hand side ĉ_k (nxi_next), solution.
+    grad: Vec<f64>,
+    c_hat: Vec<f64>,
+    xi: Vec<f64>,
+    u: Vec<f64>,
+}
+
+/// Inequality row data: stage, positions in w_k, slots in A.nzval.
+#[derive(Debug, Clone, Default)]
+struct Rows {
+    stage: Vec<usize>,
+    ptr: Vec<usize>,
+    pos: Vec<usize>,
+    slot: Vec<usize>,
+    /// Coefficients, read per solve.
+    val: Vec<f64>,
+    /// Row indices ordered by stage, and where each stage's run starts (N + 1 entries).
+    by_stage: Vec<usize>,
+    stage_ptr: Vec<usize>,
+    /// For the feasibility pre-check: per row (component, coefficient on u_k, on u_{k−1}).
+    simple: Option<Vec<(usize, f64, f64)>>,
+}
+
+/// The solver with all its workspace, for one fixed QP pattern.
+#[derive(Debug, Clone)]
+pub struct RiccatiIpm {
+    settings: IpmSettings,
+    layout: StageLayout,
+    n_var: usize,
+    n_eq: usize,
+    n_in: usize,
+    a_nnz: usize,
+    p_nnz: usize,
+    stages: Vec<Stage>,
+    /// Terminal: ξ_N = x_N; cost block (upper triangle), P_N, p_N, gradient, solution.
+    term_n: usize,
+    term_vars: Vec<usize>,
+    term_base: Vec<f64>,
+    term_p: Vec<f64>,
+    term_pv: Vec<f64>,
+    term_xi: Vec<f64>,
+    /// P entries → (stage, i, j) (stage N = terminal), per slot of P.nzval.
+    p_map: Vec<(usize, usize, usize)>,
+    rows: Rows,
+    /// Workspace X = P_{k+1} F_k (largest nxi_next × nw) and a stage-sized vector.
+    x_ws: Vec<f64>,
+    t_ws: Vec<f64>,
+    // iterate and residuals (QP order)
+    z: Vec<f64>,
+    y: Vec<f64>,
+    lam: Vec<f64>,
+    s: Vec<f64>,
+    dz: Vec<f64>,
+    dy: Vec<f64>,
+    dlam: Vec<f64>,
+    ds: Vec<f64>,
+    dlam_aff: Vec<f64>,
+    ds_aff: Vec<f64>,
+    rd: Vec<f64>,
+    re: Vec<f64>,
+    ri: Vec<f64>,
+    rc: Vec<f64>,
+    hz: Vec<f64>,
+    g_ws: Vec<f64>,
+    /// The Newton gradient and the refinement's residuals.
+    g_newton: Vec<f64>,
+    rho_z: Vec<f64>,
+    rho_e: Vec<f64>,
+    rho_i: Vec<f64>,
+    sig: Vec<f64>,
+    /// clarabel-convention duals [y; λ] and slacks [0; s] of the last solve.
+    dual_out: Vec<f64>,
+    slack_out: Vec<f64>,
+    lo_ws: Vec<f64>,
+    hi_ws: Vec<f64>,
+}
+
+fn structure_err(msg: String) -> IpmBuildError {
+    IpmBuildError::Structure(msg)
+}
+
+/// The variable of every QP column.
+fn variables(layout: &StageLayout, n_var: usize) -> Result<Vec<Var>, IpmBuildError> {
+    let mut var = vec![None; n_var];
+    for k in 0..layout.horizon {
+        for i in 0..layout.nu {
+            var[layout.u_index[k] + i] = Some(Var::U(k, i));
+        }
+        for j in 0..layout.nx[k + 1] {
+            var[layout.x_index[k + 1] + j] = Some(Var::X(k + 1, j));
+        }
+    }
+    var.into_iter()
+        .enumerate()
+        .map(|(c, v)| v.ok_or_else(|| structure_err(format!("column {c} is in no stage"))))
+        .collect()
+}
+
+/// The stage of an inequality row: the latest stage among its variables.
+fn row_stage(vars: &[Var]) -> usize {
+    vars.iter()
+        .map(|v| match *v {
+            Var::U(k, _) | Var::X(k, _) => k,
+        })
+        .max()
+        .unwrap_or(0)
+}
+
+impl RiccatiIpm {
+    /// Maps the pattern of P (upper triangle) and A onto the stage structure and allocates all
+    /// workspace. The numbers are read at each `solve`.
+    pub fn new(
+        layout: &StageLayout,
+        p: &CscMatrix<f64>,
+        a: &CscMatrix<f64>,
+        settings: IpmSettings,
+    ) -> Result<Self, IpmBuildError> {
+        settings.validate().map_err(IpmBuildError::Settings)?;
+        let n = layout.horizon;
+        let nu = layout.nu;
+        let n_var = a.n;
+        let n_eq = layout.eq_index[n];
+        if p.n != n_var || p.m != n_var || a.m < n_eq {
+            return Err(structure_err("P and A do not match the layout".into()));
+        }
+        let var = variables(layout, n_var)?;
+
+        // inequality rows by row: (column, slot)
+        let n_in = a.m - n_eq;
+        let mut row_entries: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n_in];
+        for c in 0..a.n {
+            for slot in a.colptr[c]..a.colptr[c + 1] {
+                let r = a.rowval[slot];
+                if r >= n_eq {
+                    row_entries[r - n_eq].push((c, slot));
+                }
+            }
+        }
+        // which stages carry u_{k−1} in ξ_k
+        let mut aug = vec![false; n];
+        for entries in &row_entries {
+            let vars: Vec<Var> = entries.iter().map(|&(c, _)| var[c]).collect();
+            let k = row_stage(&vars);
+            for v in &vars {
+                match *v {
+                    Var::U(j, _) if j + 1 == k => aug[k] = true,
+                    Var::U(j, _) if j == k => {}
+                    Var::X(j, _) if j == k && k < n => {}
+                    _ => {
+                        return Err(structure_err(format!(
+                            "an inequality row of stage {k} involves {v:?}"
+                        )))
+                    }
+                }
+            }
+        }
+        for c in 0..p.n {
+            for slot in p.colptr[c]..p.colptr[c + 1] {
+                if let (Var::U(j, _), Var::U(k, _)) = (var[p.rowval[slot]], var[c]) {
+                    if j.abs_diff(k) == 1 {
+                        aug[j.max(k)] = true;
+                    }
+                }
+            }
+        }
+        let nx_in = |k: usize| if k == 0 { 0 } else { layout.nx[k] };
+        let nxi = |k: usize| {
+            if k == n {
+                layout.nx[n]
+            } else {
+                nx_in(k) + if aug[k] { nu } else { 0 }
+            }
+        };
+        let mut stages = Vec::with_capacity(n);
+        for k in 0..n {
+            stages.push(Self::build_stage(layout, a, &var, k, nx_in(k), nxi(k), nxi(k + 1), aug[k])?);
+        }
+        let term_n = layout.nx[n];
+        let term_vars: Vec<usize> = (0..term_n).map(|j| layout.x_index[n] + j).collect();
+
+        // P entries → stage blocks
+        let pos_in_stage = |v: Var, k: usize| -> Option<usize> {
+            match v {
+                Var::U(j, i) if j == k && k < n => Some(nxi(k) + i),
+                Var::U(j, i) if j + 1 == k && k < n && aug[k] => Some(nx_in(k) + i),
+                Var::X(j, i) if j == k => Some(i),
+                _ => None,
+            }
+        };
+        let mut p_map = Vec::with_capacity(p.nzval.len());
+        for c in 0..p.n {
+            for slot in p.colptr[c]..p.colptr[c + 1] {
+                let (vr, vc) = (var[p.rowval[slot]], var[c]);
+                let k = row_stage(&[vr, vc]);
+                match (pos_in_stage(vr, k), pos_in_stage(vc, k)) {
+                    (Some(i), Some(j)) => p_map.push((k, i.min(j), i.max(j))),
+                    _ => {
+                        return Err(structure_err(format!(
+                            "a cost term couples {vr:?} and {vc:?}"
+                        )))
+                    }
+                }
+            }
+        }
+
+        let rows = Self::build_rows(&row_entries, &var, a, &stages, nu)?;
+        let ws = stages
+            .iter()
+            .map(|s| s.nxi_next * s.nw)
+            .max()
+            .unwrap_or(0);
+        let tws = stages.iter().map(|s| s.nw.max(s.nxi_next)).max().unwrap_or(0);
+        let m = a.m;
+        Ok(Self {
+            settings,
+            layout: layout.clone(),
+            n_var,
+            n_eq,
+            n_in,
+            a_nnz: a.nzval.len(),
+            p_nnz: p.nzval.len(),
+            stages,
+            term_n,
+            term_vars,
+            term_base: vec![0.0; term_n * term_n],
+            term_p: vec![0.0; term_n * term_n],
+            term_pv: vec![0.0; term_n],
+            term_xi: vec![0.0; term_n],
+            p_map,
+            rows,
+            x_ws: vec![0.0; ws],
+            t_ws: vec![0.0; tws],
+            z: vec![0.0; n_var],
+            y: vec![0.0; n_eq],
+            lam: vec![0.0; n_in],
+            s: vec![0.0; n_in],
+            dz: vec![0.0; n_var],
+            dy: vec![0.0; n_eq],
+            dlam: vec![0.0; n_in],
+            ds: vec![0.0; n_in],
+            dlam_aff: vec![0.0; n_in],
+            ds_aff: vec![0.0; n_in],
+            rd: vec![0.0; n_var],
+            re: vec![0.0; n_eq],
+            ri: vec![0.0; n_in],
+            rc: vec![0.0; n_in],
+            hz: vec![0.0; n_var],
+            g_ws: vec![0.0; n_var],
+            g_newton: vec![0.0; n_var],
+            rho_z: vec![0.0; n_var],
+            rho_e: vec![0.0; n_eq],
+            rho_i: vec![0.0; n_in],
+            sig: vec![0.0; n_in],
+            dual_out: vec![0.0; m],
+            slack_out: vec![0.0; m],
+            lo_ws: vec![0.0; nu],
+            hi_ws: vec![0.0; nu],
+        })
+    }
+
+    /// F_k's sparse columns from the dynamics rows of stage k (and the augmentation's copy rows).
+    #[allow(clippy::too_many_arguments)]
+    fn build_stage(
+        layout: &StageLayout,
+        a: &CscMatrix<f64>,
+        var: &[Var],
+        k: usize,
+        nx_in: usize,
+        nxi: usize,
+        nxi_next: usize,
+        aug: bool,
+    ) -> Result<Stage, IpmBuildError> {
+        let nu = layout.nu;
+        let nw = nxi + nu;
+        let rows = layout.eq_index[k]..layout.eq_index[k + 1];
+        let nx_next = layout.nx[k + 1];
+        let mut vars = Vec::with_capacity(nw);
+        vars.extend((0..nx_in).map(|j| layout.x_index[k] + j));
+        if aug {
+            vars.extend((0..nu).map(|i| layout.u_index[k - 1] + i));
+        }
+        vars.extend((0..nu).map(|i| layout.u_index[k] + i));
+        let (mut f_ptr, mut f_row, mut f_slot) = (vec![0], Vec::new(), Vec::new());
+        for (pos, &c) in vars.iter().enumerate() {
+            let is_aug = pos >= nx_in && pos < nxi;
+            if !is_aug {
+                for slot in a.colptr[c]..a.colptr[c + 1] {
+                    let r = a.rowval[slot];
+                    if rows.contains(&r) {
+                        f_row.push(r - rows.start);
+                        f_slot.push(slot);
+                    } else if r < layout.eq_index[layout.horizon] && !Self::own_row(layout, var[c], r) {
+                        return Err(structure_err(format!(
+                            "{:?} enters the dynamics of another stage (row {r})",
+                            var[c]
+                        )));
+                    }
+                }
+            }
+            if pos >= nxi && nxi_next > nx_next {
+                // u_k is copied into ξ_{k+1}'s tail
+                f_row.push(nx_next + (pos - nxi));
+                f_slot.push(IDENTITY);
+            }
+            f_ptr.push(f_row.len());
+        }
+        let nnz = f_row.len();
+        Ok(Stage {
+            nx_in,
+            nxi,
+            nw,
+            nxi_next,
+            f_ptr,
+            f_row,
+            f_slot,
+            f_val: vec![0.0; nnz],
+            vars,
+            base: vec![0.0; nw * nw],
+            w: vec![0.0; nw * nw],
+            p_mat: vec![0.0; nxi * nxi],
+            p_vec: vec![0.0; nxi],
+            l: vec![0.0; nu * nu],
+            kt: vec![0.0; nu * nxi],
+            kv: vec![0.0; nu],
+            grad: vec![0.0; nw],
+            c_hat: vec![0.0; nxi_next],
+            xi: vec![0.0; nxi],
+            u: vec![0.0; nu],
+        })
+    }
+
+    /// Whether dynamics row r is where variable v appears with its identity (x_k in stage k−1).
+    fn own_row(layout: &StageLayout, v: Var, r: usize) -> bool {
+        match v {
+            Var::X(k, _) => (layout.eq_index[k - 1]..layout.eq_index[k]).contains(&r),
+            Var::U(..) => false,
+        }
+    }
+
+    fn build_rows(
+        row_entries: &[Vec<(usize, usize)>],
+        var: &[Var],
+        a: &CscMatrix<f64>,
+        stages: &[Stage],
+        nu: usize,
+    ) -> Result<Rows, IpmBuildError> {
+        let mut rows = Rows {
+            ptr: vec![0],
+            ..Rows::default()
+        };
+        let mut simple = Some(Vec::with_capacity(row_entries.len()));
+        for entries in row_entries {
+            let vars: Vec<Var> = entries.iter().map(|&(c, _)| var[c]).collect();
+            let k = row_stage(&vars);
+            let st = &stages[k.min(stages.len() - 1)];
+            let (mut comp, mut cu, mut cp) = (None, 0.0, 0.0);
+            let mut one_component = true;
+            for (&(c, slot), v) in entries.iter().zip(&vars) {
+                let pos = st.vars.iter().rposition(|&x| x == c).ok_or_else(|| {
+                    structure_err(format!("an inequality row touches {v:?} outside stage {k}"))
+                })?;
+                rows.pos.push(pos);
+                rows.slot.push(slot);
+                match *v {
+                    Var::U(j, i) => {
+                        one_component &= comp.map_or(true, |ci| ci == i);
+                        comp = Some(i);
+                        if j == k {
+                            cu += a.nzval[slot];
+                        } else {
+                            cp += a.nzval[slot];
+                        }
+                    }
+                    Var::X(..) => one_component = false,
+                }
+            }
+            rows.stage.push(k);
+            rows.ptr.push(rows.pos.len());
+            // the pre-check needs single-component rows: a bound, or a difference a(u_k − u_{k−1})
+            let difference = cp == 0.0 || (cu + cp).abs() <= 1e-12 * cu.abs();
+            match (&mut simple, comp) {
+                (Some(list), Some(i)) if one_component && difference && i < nu => {
+                    list.push((i, cu, cp))
+                }
+                _ => simple = None,
+            }
+        }
+        rows.simple = simple;
+        rows.val = vec![0.0; rows.slot.len()];
+        let n = stages.len();
+        rows.stage_ptr.push(0);
+        for k in 0..n {
+            rows.by_stage
+                .extend((0..rows.stage.len()).filter(|&r| rows.stage[r] == k));
+            rows.stage_ptr.push(rows.by_stage.len());
+        }
+        Ok(rows)
+    }
+
+    /// Primal solution z of the last solve.
+    pub fn primal(&self) -> &[f64] {
+        &self.z
+    }
+    /// Duals in clarabel's convention: [y (dynamics rows); λ (inequality rows)].
+    pub fn dual(&self) -> &[f64] {
+        &self.dual_out
+    }
+    /// Slacks in clarabel's convention: [0; s].
+    pub fn slack(&self) -> &[f64] {
+        &self.slack_out
+    }
+    pub fn settings(&self) -> &IpmSettings {
+        &self.settings
+    }
+    /// Replaces the settings (validated; nothing changes on error).
+    pub fn set_settings(&mut self, settings: IpmSettings) -> Result<(), IpmBuildError> {
+        settings.validate().map_err(IpmBuildError::Settings)?;
+        self.settings = settings;
+        Ok(())
+    }
+
+    /// Solves the QP with these numbers (the pattern of P and A must be the one given to `new`).
+    /// `guess`: a primal guess (QP order, only the inputs are used) for the warm start.
+    pub fn solve(
+        &mut self,
+        p: &CscMatrix<f64>,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+        guess: Option<&[f64]>,
+    ) -> IpmReport {
+        let start = Instant::now();
+        let report = |status, iterations, obj_val| IpmReport {
+            status,
+            iterations,
+            obj_val,
+            solve_time_s: start.elapsed().as_secs_f64(),
+        };
+        if p.nzval.len() != self.p_nnz
+            || a.nzval.len() != self.a_nnz
+            || q.len() != self.n_var
+            || b.len() != self.n_eq + self.n_in
+        {
+            return report(QpStatus::NotRun, 0, f64::NAN);
+        }
+        if !self.load(p, a) {
+            return report(QpStatus::NotRun, 0, f64::NAN);
+        }
+        if self.inputs_infeasible(b) {
+            return report(QpStatus::Infeasible, 0, f64::NAN);
+        }
+        let started = match guess.filter(|g| self.settings.warm_start && g.len() == self.n_var) {
+            Some(g) => self.warm_start(g, a, b),
+            None => self.cold_start(q, a, b),
+        };
+        if !started {
+            return report(QpStatus::NumericalError, 0, f64::NAN);
+        }
+        let trace = std::env::var_os("ROVCTL_IPM_TRACE").is_some();
+        for it in 0..self.settings.max_iter {
+            let obj = self.residuals(p, q, a, b);
+            if trace {
+                eprintln!(
+                    "it {it}: re {:.2e} ri {:.2e} rd {:.2e} gap {:.2e} obj {obj:.8e} min s {:.2e} min l {:.2e}",
+                    amax(&self.re),
+                    amax(&self.ri),
+                    amax(&self.rd),
+                    dot(&self.s, &self.lam),
+                    self.s.iter().copied().fold(f64::INFINITY, f64::min),
+                    self.lam.iter().copied().fold(f64::INFINITY, f64::min)
+                );
+            }
+            if self.converged(q, b, obj) {
+                self.write_out();
+                return report(QpStatus::Solved, it, obj);
+            }
+            if start.elapsed().as_secs_f64() > self.settings.time_budget_s {
+                return report(QpStatus::MaxTime, it, obj);
+            }
+            if !self.iterate(p, a) {
+                return report(QpStatus::NumericalError, it, obj);
+            }
+        }
+        let obj = self.residuals(p, q, a, b);
+        if self.converged(q, b, obj) {
+            self.write_out();
+            return report(QpStatus::Solved, self.settings.max_iter, obj);
+        }
+        report(QpStatus::MaxIterations, self.settings.max_iter, obj)
+    }
+
+    /// Copies this solve's numbers into the stage blocks. False if any is non-finite.
+    fn load(&mut self, p: &CscMatrix<f64>, a: &CscMatrix<f64>) -> bool {
+        let mut finite = true;
+        for st in &mut self.stages {
+            for (v, &slot) in st.f_val.iter_mut().zip(&st.f_slot) {
+                *v = if slot == IDENTITY { 1.0 } else { -a.nzval[slot] };
+                finite &= v.is_finite();
+            }
+            st.base.fill(0.0);
+        }
+        for (v, &slot) in self.rows.val.iter_mut().zip(&self.rows.slot) {
+            *v = a.nzval[slot];
+        }
+        self.term_base.fill(0.0);
+        let n = self.layout.horizon;
+        for (&(k, i, j), &v) in self.p_map.iter().zip(&p.nzval) {
+            finite &= v.is_finite();
+            if k == n {
+                self.term_base[i + self.term_n * j] += v;
+            } else {
+                let nw = self.stages[k].nw;
+                self.stages[k].base[i + nw * j] += v;
+            }
+        }
+        finite
+    }
+
+    /// Exact feasibility of the input rows (see the module doc): interval propagation along each
+    /// input component. False when the rows are not of that form (no verdict).
+    fn inputs_infeasible(&mut self, b: &[f64]) -> bool {
+        let Some(simple) = self.rows.simple.as_ref() else {
+            return false;
+        };
+        let nu = self.layout.nu;
+        let n = self.layout.horizon;
+        let scale = 1.0 + b[self.n_eq..].iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        let tol = 1e-9 * scale;
+        // previous stage's interval per component
+        let (prev_lo, prev_hi) = (&mut self.lo_ws, &mut self.hi_ws);
+        prev_lo.fill(f64::NEG_INFINITY);
+        prev_hi.fill(f64::INFINITY);
+        for k in 0..n {
+            // widen by the difference rows of stage k, intersect with its bounds
+            let mut lo = [f64::NEG_INFINITY; 16];
+            let mut hi = [f64::INFINITY; 16];
+            let (mut dlo, mut dhi) = ([f64::NEG_INFINITY; 16], [f64::INFINITY; 16]);
+            if nu > 16 {
+                return false;
+            }
+            let mut has_diff = [false; 16];
+            for &row in &self.rows.by_stage[self.rows.stage_ptr[k]..self.rows.stage_ptr[k + 1]] {
+                let (i, cu, cp) = simple[row];
+                let h = b[self.n_eq + row];
+                if cp == 0.0 {
+                    if cu > 0.0 {
+                        hi[i] = hi[i].min(h / cu);
+                    } else if cu < 0.0 {
+                        lo[i] = lo[i].max(h / cu);
+                    } else if h < -tol {
+                        return true;
+                    }
+                } else {
+                    has_diff[i] = true;
+                    if cu > 0.0 {
+                        dhi[i] = dhi[i].min(h / cu);
+                    } else {
+                        dlo[i] = dlo[i].max(h / cu);
+                    }
+                }
+            }
+            for i in 0..nu {
+                let (mut l, mut h) = (lo[i], hi[i]);
+                if has_diff[i] {
+                    l = l.max(prev_lo[i] + dlo[i]);
+                    h = h.min(prev_hi[i] + dhi[i]);
+                }
+                if l > h + tol {
+                    return true;
+                }
+                prev_lo[i] = l;
+                prev_hi[i] = h;
+            }
+        }
+        false
+    }
+}
+
+
+// ---- sparse products on the QP's own CSC data ----
+
+/// out_eq += α·A_eq x, out_in += α·A_in x.
+fn a_mul(a: &CscMatrix<f64>, x: &[f64], n_eq: usize, alpha: f64, out_eq: &mut [f64], out_in: &mut [f64]) {
+    for (c, &xc) in x.iter().enumerate().take(a.n) {
+        if xc == 0.0 {
+            continue;
+        }
+        for idx in a.colptr[c]..a.colptr[c + 1] {
+            let r = a.rowval[idx];
+            let v = alpha * a.nzval[idx] * xc;
+            if r < n_eq {
+                // an empty `out_eq` skips the equality rows
+                if let Some(o) = out_eq.get_mut(r) {
+                    *o += v;
+                }
+            } else {
+                out_in[r - n_eq] += v;
+            }
+        }
+    }
+}
+
+/// out += α·(A_eqᵀ v_eq + A_inᵀ v_in); `v_eq` may be empty (then the equality rows are skipped).
+fn a_t_mul(a: &CscMatrix<f64>, v_eq: &[f64], v_in: &[f64], n_eq: usize, alpha: f64, out: &mut [f64]) {
+    for (c, o) in out.iter_mut().enumerate().take(a.n) {
+        let mut acc = 0.0;
+        for idx in a.colptr[c]..a.colptr[c + 1] {
+            let r = a.rowval[idx];
+            if r < n_eq {
+                if let Some(v) = v_eq.get(r) {
+                    acc += a.nzval[idx] * v;
+                }
+            } else {
+                acc += a.nzval[idx] * v_in[r - n_eq];
+            }
+        }
+        *o += alpha * acc;
+    }
+}
+
+/// out = P x with P given by its upper triangle.
+fn p_mul(p: &CscMatrix<f64>, x: &[f64], out: &mut [f64]) {
+    out.fill(0.0);
+    for c in 0..p.n {
+        for idx in p.colptr[c]..p.colptr[c + 1] {
+            let r = p.rowval[idx];
+            let v = p.nzval[idx];
+            out[r] += v * x[c];
+            if r != c {
+                out[c] += v * x[r];
+            }
+        }
+    }
+}
+
+fn amax(v: &[f64]) -> f64 {
+    v.iter().fold(0.0_f64, |m, x| m.max(x.abs()))
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Largest α ≤ 1 with v + α dv ≥ 0.
+fn step_to_boundary(v: &[f64], dv: &[f64]) -> f64 {
+    v.iter()
+        .zip(dv)
+        .filter(|(_, d)| **d < 0.0)
+        .map(|(x, d)| -x / d)
+        .fold(1.0, f64::min)
+}
+
+// ---- the Riccati recursion ----
+
+/// X = P' F (P' full nxi_next², F sparse columns), W (upper) += Fᵀ X.
+fn add_ftpf(st: &mut Stage, p_next: &[f64], x: &mut [f64]) {
+    let (m, nw) = (st.nxi_next, st.nw);
+    let x = &mut x[..m * nw];
+    x.fill(0.0);
+    for c in 0..nw {
+        let col = &mut x[m * c..m * (c + 1)];
+        for e in st.f_ptr[c]..st.f_ptr[c + 1] {
+            let (r, v) = (st.f_row[e], st.f_val[e]);
+            for (xi, pi) in col.iter_mut().zip(&p_next[m * r..m * (r + 1)]) {
+                *xi += v * pi;
+            }
+        }
+    }
+    for j in 0..nw {
+        let xj = &x[m * j..m * (j + 1)];
+        for i in 0..=j {
+            let mut acc = 0.0;
+            for e in st.f_ptr[i]..st.f_ptr[i + 1] {
+                acc += st.f_val[e] * xj[st.f_row[e]];
+            }
+            st.w[i + nw * j] += acc;
+        }
+    }
+}
+
+/// Cholesky of R̃ (the bottom-right block of W, upper storage) into L; K = L⁻¹S̃; P = Q̃ − KᵀK.
+fn schur(st: &mut Stage, nu: usize, reg: f64) -> bool {
+    let (nxi, nw) = (st.nxi, st.nw);
+    let w = &st.w;
+    let rt = |i: usize, j: usize| w[(nxi + i) + nw * (nxi + j)];
+    let dmax = (0..nu).map(|i| rt(i, i)).fold(0.0_f64, f64::max);
+    let eps = reg * dmax.max(1e-300);
+    let l = &mut st.l;
+    for j in 0..nu {
+        let mut d = rt(j, j) + eps;
+        for p in 0..j {
+            d -= l[j + nu * p] * l[j + nu * p];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let ljj = d.sqrt();
+        l[j + nu * j] = ljj;
+        for i in j + 1..nu {
+            let mut v = rt(j, i);
+            for p in 0..j {
+                v -= l[i + nu * p] * l[j + nu * p];
+            }
+            l[i + nu * j] = v / ljj;
+        }
+    }
+    for b in 0..nxi {
+        for a in 0..nu {
+            let mut v = w[b + nw * (nxi + a)];
+            for p in 0..a {
+                v -= l[a + nu * p] * st.kt[p + nu * b];
+            }
+            st.kt[a + nu * b] = v / l[a + nu * a];
+        }
+    }
+    for j in 0..nxi {
+        let kj = &st.kt[nu * j..nu * (j + 1)];
+        for i in 0..=j {
+            let v = w[i + nw * j] - dot(&st.kt[nu * i..nu * (i + 1)], kj);
+            st.p_mat[i + nxi * j] = v;
+            st.p_mat[j + nxi * i] = v;
+        }
+    }
+    true
+}
+
+/// y = L⁻¹ y in place (L lower, nu×nu).
+fn forward_sub(l: &[f64], nu: usize, y: &mut [f64]) {
+    for a in 0..nu {
+        let mut v = y[a];
+        for p in 0..a {
+            v -= l[a + nu * p] * y[p];
+        }
+        y[a] = v / l[a + nu * a];
+    }
+}
+
+/// y = L⁻ᵀ y in place.
+fn backward_sub(l: &[f64], nu: usize, y: &mut [f64]) {
+    for a in (0..nu).rev() {
+        let mut v = y[a];
+        for p in a + 1..nu {
+            v -= l[p + nu * a] * y[p];
+        }
+        y[a] = v / l[a + nu * a];
+    }
+}
+
+impl RiccatiIpm {
+    /// Backward matrix recursion with barrier weights `sig` on the inequality rows.
+    fn factor(&mut self) -> bool {
+        let tn = self.term_n;
+        for j in 0..tn {
+            for i in 0..=j {
+                let v = self.term_base[i + tn * j];
+                self.term_p[i + tn * j] = v;
+                self.term_p[j + tn * i] = v;
+            }
+        }
+        let nu = self.layout.nu;
+        let reg = self.settings.regularization;
+        let n = self.stages.len();
+        for k in (0..n).rev() {
+            let (head, tail) = self.stages.split_at_mut(k + 1);
+            let st = &mut head[k];
+            st.w.copy_from_slice(&st.base);
+            let rows = &self.rows;
+            for &r in &rows.by_stage[rows.stage_ptr[k]..rows.stage_ptr[k + 1]] {
+                let sg = self.sig[r];
+                let range = rows.ptr[r]..rows.ptr[r + 1];
+                for ea in range.clone() {
+                    for eb in range.clone().filter(|&e| e >= ea) {
+                        let (pa, pb) = (rows.pos[ea], rows.pos[eb]);
+                        let v = sg * rows.val[ea] * rows.val[eb];
+                        st.w[pa.min(pb) + st.nw * pa.max(pb)] += v;
+                    }
+                }
+            }
+            let p_next: &[f64] = match tail.first() {
+                Some(next) => &next.p_mat,
+                None => &self.term_p,
+            };
+            add_ftpf(st, p_next, &mut self.x_ws);
+            if !schur(st, nu, reg) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Stage gradients from `g_ws` (QP order) and dynamics right-hand sides ĉ_k = α·d_k.
+    fn rhs_into_stages(&mut self, d: &[f64], alpha: f64) {
+        let layout = &self.layout;
+        for (k, st) in self.stages.iter_mut().enumerate() {
+            for (pos, g) in st.grad.iter_mut().enumerate() {
+                let is_aug = pos >= st.nx_in && pos < st.nxi;
+                *g = if is_aug { 0.0 } else { self.g_ws[st.vars[pos]] };
+            }
+            let r0 = layout.eq_index[k];
+            let nx_next = layout.nx[k + 1];
+            for (r, c) in st.c_hat.iter_mut().enumerate() {
+                *c = if r < nx_next { alpha * d[r0 + r] } else { 0.0 };
+            }
+        }
+        for (pv, &c) in self.term_pv.iter_mut().zip(&self.term_vars) {
+            *pv = self.g_ws[c];
+        }
+    }
+
+    /// Backward vector pass and forward rollout: the stage solutions ξ_k, u_k.
+    fn riccati_solve(&mut self) {
+        let nu = self.layout.nu;
+        let n = self.stages.len();
+        for k in (0..n).rev() {
+            let (head, tail) = self.stages.split_at_mut(k + 1);
+            let st = &mut head[k];
+            let (p_next, pv_next): (&[f64], &[f64]) = match tail.first() {
+                Some(next) => (&next.p_mat, &next.p_vec),
+                None => (&self.term_p, &self.term_pv),
+            };
+            let m = st.nxi_next;
+            let t = &mut self.t_ws[..m];
+            t.copy_from_slice(pv_next);
+            for (c, &ch) in st.c_hat.iter().enumerate() {
+                if ch != 0.0 {
+                    for (ti, pi) in t.iter_mut().zip(&p_next[m * c..m * (c + 1)]) {
+                        *ti += ch * pi;
+                    }
+                }
+            }
+            let wt = &mut self.x_ws[..st.nw];
+            for (c, wc) in wt.iter_mut().enumerate() {
+                let mut acc = st.grad[c];
+                for e in st.f_ptr[c]..st.f_ptr[c + 1] {
+                    acc += st.f_val[e] * t[st.f_row[e]];
+                }
+                *wc = acc;
+            }
+            st.kv.copy_from_slice(&wt[st.nxi..]);
+            forward_sub(&st.l, nu, &mut st.kv);
+            for i in 0..st.nxi {
+                st.p_vec[i] = wt[i] - dot(&st.kt[nu * i..nu * (i + 1)], &st.kv);
+            }
+        }
+        for k in 0..n {
+            let (head, tail) = self.stages.split_at_mut(k + 1);
+            let st = &mut head[k];
+            for a in 0..nu {
+                let mut v = st.kv[a];
+                for (b, xb) in st.xi.iter().enumerate() {
+                    v += st.kt[a + nu * b] * xb;
+                }
+                st.u[a] = v;
+            }
+            backward_sub(&st.l, nu, &mut st.u);
+            st.u.iter_mut().for_each(|v| *v = -*v);
+            let next: &mut [f64] = match tail.first_mut() {
+                Some(next) => &mut next.xi,
+                None => &mut self.term_xi,
+            };
+            next.copy_from_slice(&st.c_hat);
+            for c in 0..st.nw {
+                let wc = if c < st.nxi { st.xi[c] } else { st.u[c - st.nxi] };
+                if wc != 0.0 {
+                    for e in st.f_ptr[c]..st.f_ptr[c + 1] {
+                        next[st.f_row[e]] += st.f_val[e] * wc;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The stage solutions into `dz` and the co-states into `dy` (QP order); `add`: added to them
+    /// (an iterative-refinement correction) instead of written.
+    fn collect(&mut self, add: bool) {
+        let put = |dst: &mut [f64], src: &[f64]| {
+            if add {
+                dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
+            } else {
+                dst.copy_from_slice(src);
+            }
+        };
+        let layout = &self.layout;
+        let n = self.stages.len();
+        for k in 0..n {
+            let st = &self.stages[k];
+            let ui = layout.u_index[k];
+            put(&mut self.dz[ui..ui + layout.nu], &st.u);
+            if k >= 1 {
+                let xi = layout.x_index[k];
+                put(&mut self.dz[xi..xi + st.nx_in], &st.xi[..st.nx_in]);
+            }
+            // y_k = −(P_{k+1} ξ_{k+1} + p_{k+1}), state rows only
+            let (pm, pv, xn, m): (&[f64], &[f64], &[f64], usize) = match self.stages.get(k + 1) {
+                Some(nx) => (&nx.p_mat, &nx.p_vec, &nx.xi, nx.nxi),
+                None => (&self.term_p, &self.term_pv, &self.term_xi, self.term_n),
+            };
+            let r0 = layout.eq_index[k];
+            for r in 0..layout.nx[k + 1] {
+                let mut v = pv[r];
+                for (c, xc) in xn.iter().enumerate() {
+                    v += pm[r + m * c] * xc;
+                }
+                if add {
+                    self.dy[r0 + r] -= v;
+                } else {
+                    self.dy[r0 + r] = -v;
+                }
+            }
+        }
+        let xi = layout.x_index[n];
+        put(&mut self.dz[xi..xi + self.term_n], &self.term_xi);
+    }
+}
+
+// ---- the interior-point iteration ----
+
+impl RiccatiIpm {
+    /// CVXOPT's start: the Newton system with unit barrier weights for (z, y), then ŝ = b_in − A_in z
+    /// and λ̂ = −ŝ, each shifted into the interior.
+    fn cold_start(&mut self, q: &[f64], a: &CscMatrix<f64>, b: &[f64]) -> bool {
+        self.sig.fill(1.0);
+        if !self.factor() {
+            return false;
+        }
+        // gradient q − A_inᵀ b_in, equality right-hand side b_eq
+        self.g_ws.copy_from_slice(q);
+        a_t_mul(a, &[], &b[self.n_eq..], self.n_eq, -1.0, &mut self.g_ws);
+        self.rhs_into_stages(&b[..self.n_eq], 1.0);
+        self.riccati_solve();
+        self.collect(false);
+        self.z.copy_from_slice(&self.dz);
+        self.y.copy_from_slice(&self.dy);
+        self.s.copy_from_slice(&b[self.n_eq..]);
+        let mut dummy: [f64; 0] = [];
+        a_mul(a, &self.z, self.n_eq, -1.0, &mut dummy, &mut self.s);
+        for (l, s) in self.lam.iter_mut().zip(&self.s) {
+            *l = -s;
+        }
+        shift_interior(&mut self.s);
+        shift_interior(&mut self.lam);
+        true
+    }
+
+    /// Inputs from the guess, states rolled out through the dynamics, slacks at least
+    /// `warm_slack_min` (relative) inside, duals λ = μ₀/s with μ₀ the mean slack times the dual scale.
+    fn warm_start(&mut self, guess: &[f64], a: &CscMatrix<f64>, b: &[f64]) -> bool {
+        let layout = &self.layout;
+        let nu = layout.nu;
+        self.z.fill(0.0);
+        for k in 0..layout.horizon {
+            let ui = layout.u_index[k];
+            self.z[ui..ui + nu].copy_from_slice(&guess[ui..ui + nu]);
+        }
+        for (k, st) in self.stages.iter().enumerate() {
+            let r0 = layout.eq_index[k];
+            let x_next = if k + 1 <= layout.horizon { layout.x_index[k + 1] } else { 0 };
+            for r in 0..layout.nx[k + 1] {
+                self.z[x_next + r] = b[r0 + r];
+            }
+            for (pos, &c) in st.vars.iter().enumerate() {
+                if pos >= st.nx_in && pos < st.nxi {
+                    continue;
+                }
+                let v = self.z[c];
+                for e in st.f_ptr[pos]..st.f_ptr[pos + 1] {
+                    if st.f_slot[e] != IDENTITY && st.f_row[e] < layout.nx[k + 1] {
+                        self.z[x_next + st.f_row[e]] += st.f_val[e] * v;
+                    }
+                }
+            }
+        }
+        self.y.fill(0.0);
+        let floor = self.settings.warm_slack_min * (1.0 + amax(&b[self.n_eq..]));
+        self.s.copy_from_slice(&b[self.n_eq..]);
+        let mut dummy: [f64; 0] = [];
+        a_mul(a, &self.z, self.n_eq, -1.0, &mut dummy, &mut self.s);
+        self.s.iter_mut().for_each(|s| *s = s.max(floor));
+        let mu0 = floor;
+        for (l, s) in self.lam.iter_mut().zip(&self.s) {
+            *l = mu0 / s;
+        }
+        self.z.iter().all(|v| v.is_finite())
+    }
+
+    /// r_d, r_e, r_i at the current iterate; returns the objective.
+    fn residuals(&mut self, p: &CscMatrix<f64>, q: &[f64], a: &CscMatrix<f64>, b: &[f64]) -> f64 {
+        p_mul(p, &self.z, &mut self.hz);
+        let obj = 0.5 * dot(&self.z, &self.hz) + dot(q, &self.z);
+        for ((r, h), qi) in self.rd.iter_mut().zip(&self.hz).zip(q) {
+            *r = h + qi;
+        }
+        a_t_mul(a, &self.y, &self.lam, self.n_eq, 1.0, &mut self.rd);
+        for (r, bi) in self.re.iter_mut().zip(&b[..self.n_eq]) {
+            *r = -bi;
+        }
+        for ((r, bi), s) in self.ri.iter_mut().zip(&b[self.n_eq..]).zip(&self.s) {
+            *r = s - bi;
+        }
+        a_mul(a, &self.z, self.n_eq, 1.0, &mut self.re, &mut self.ri);
+        obj
+    }
+
+    fn converged(&self, q: &[f64], b: &[f64], obj: f64) -> bool {
+        let t = &self.settings;
+        let prim = amax(&self.re).max(amax(&self.ri)) / (1.0 + amax(b));
+        let dual = amax(&self.rd) / (1.0 + amax(q).max(amax(&self.hz)));
+        let gap = dot(&self.s, &self.lam);
+        prim <= t.tol_feas
+            && dual <= t.tol_feas
+            && (gap <= t.tol_gap_abs || gap <= t.tol_gap_rel * obj.abs())
+            && obj.is_finite()
+    }
+
+    /// One Mehrotra predictor-corrector iteration. False on a numerical failure.
+    fn iterate(&mut self, p: &CscMatrix<f64>, a: &CscMatrix<f64>) -> bool {
+        let m = self.n_in.max(1) as f64;
+        for ((sg, l), s) in self.sig.iter_mut().zip(&self.lam).zip(&self.s) {
+            *sg = l / s;
+        }
+        if !self.factor() {
+            return false;
+        }
+        let mu = dot(&self.s, &self.lam) / m;
+        // predictor: r_c = s∘λ
+        for ((rc, s), l) in self.rc.iter_mut().zip(&self.s).zip(&self.lam) {
+            *rc = s * l;
+        }
+        self.newton(p, a);
+        let alpha_aff = step_to_boundary(&self.s, &self.ds).min(step_to_boundary(&self.lam, &self.dlam));
+        let mu_aff = self
+            .s
+            .iter()
+            .zip(&self.ds)
+            .zip(self.lam.iter().zip(&self.dlam))
+            .map(|((s, ds), (l, dl))| (s + alpha_aff * ds) * (l + alpha_aff * dl))
+            .sum::<f64>()
+            / m;
+        let sigma = if mu > 0.0 { (mu_aff / mu).clamp(0.0, 1.0).powi(3) } else { 0.0 };
+        self.ds_aff.copy_from_slice(&self.ds);
+        self.dlam_aff.copy_from_slice(&self.dlam);
+        // corrector: r_c = s∘λ + Δs_aff∘Δλ_aff − σμ
+        for i in 0..self.n_in {
+            self.rc[i] = self.s[i] * self.lam[i] + self.ds_aff[i] * self.dlam_aff[i] - sigma * mu;
+        }
+        self.newton(p, a);
+        let alpha_max = step_to_boundary(&self.s, &self.ds).min(step_to_boundary(&self.lam, &self.dlam));
+        let alpha = (self.settings.max_step_fraction * alpha_max).min(1.0);
+        let finite = self.dz.iter().chain(&self.dy).chain(&self.dlam).all(|v| v.is_finite());
+        if !finite {
+            return false;
+        }
+        for (v, d) in self.z.iter_mut().zip(&self.dz) {
+            *v += alpha * d;
+        }
+        for (v, d) in self.y.iter_mut().zip(&self.dy) {
+            *v += alpha * d;
+        }
+        for (v, d) in self.lam.iter_mut().zip(&self.dlam) {
+            *v += alpha * d;
+        }
+        for (v, d) in self.s.iter_mut().zip(&self.ds) {
+            *v += alpha * d;
+        }
+        true
+    }
+
+    /// The Newton direction for the complementarity right-hand side `rc` (factorisation done).
+    fn newton(&mut self, p: &CscMatrix<f64>, a: &CscMatrix<f64>) {
+        // g = r_d + A_inᵀ((λ∘r_i − r_c)/s), equality right-hand side −r_e
+        for i in 0..self.n_in {
+            self.ds[i] = (self.lam[i] * self.ri[i] - self.rc[i]) / self.s[i];
+        }
+        self.g_ws.copy_from_slice(&self.rd);
+        a_t_mul(a, &[], &self.ds, self.n_eq, 1.0, &mut self.g_ws);
+        self.g_newton.copy_from_slice(&self.g_ws);
+        let re = std::mem::take(&mut self.re);
+        self.rhs_into_stages(&re, -1.0);
+        self.riccati_solve();
+        self.collect(false);
+        self.refine(p, a, &re);
+        self.re = re;
+        // Δs = −r_i − A_in Δz, Δλ = (−r_c − λ∘Δs)/s
+        for (d, r) in self.ds.iter_mut().zip(&self.ri) {
+            *d = -r;
+        }
+        let mut dummy: [f64; 0] = [];
+        a_mul(a, &self.dz, self.n_eq, -1.0, &mut dummy, &mut self.ds);
+        for i in 0..self.n_in {
+            self.dlam[i] = (-self.rc[i] - self.lam[i] * self.ds[i]) / self.s[i];
+        }
+    }
+
+    /// Iterative refinement of the reduced Newton system H̃Δz + A_eqᵀΔy = −g, A_eqΔz = −r_e
+    /// (H̃ = P + A_inᵀΣA_in): its residual from the exact data, re-solved with the same
+    /// factorisation. Near the solution Σ spans many decades and the classical Riccati recursion
+    /// loses digits; a step or two restores them.
+    fn refine(&mut self, p: &CscMatrix<f64>, a: &CscMatrix<f64>, re: &[f64]) {
+        let scale = 1.0 + amax(&self.g_newton).max(amax(re));
+        for _ in 0..self.settings.refine_steps {
+            // ρ_z = P Δz + A_inᵀ(Σ∘A_inΔz) + A_eqᵀΔy + g, ρ_e = A_eqΔz + r_e
+            p_mul(p, &self.dz, &mut self.rho_z);
+            self.rho_e.copy_from_slice(re);
+            self.rho_i.fill(0.0);
+            a_mul(a, &self.dz, self.n_eq, 1.0, &mut self.rho_e, &mut self.rho_i);
+            for (r, sg) in self.rho_i.iter_mut().zip(&self.sig) {
+                *r *= sg;
+            }
+            a_t_mul(a, &self.dy, &self.rho_i, self.n_eq, 1.0, &mut self.rho_z);
+            for (r, g) in self.rho_z.iter_mut().zip(&self.g_newton) {
+                *r += g;
+            }
+            if amax(&self.rho_z).max(amax(&self.rho_e)) <= 1e-12 * scale {
+                return;
+            }
+            self.g_ws.copy_from_slice(&self.rho_z);
+            let rho_e = std::mem::take(&mut self.rho_e);
+            self.rhs_into_stages(&rho_e, -1.0);
+            self.rho_e = rho_e;
+            self.riccati_solve();
+            self.collect(true);
+        }
+    }
+
+    /// The solution in clarabel's convention.
+    fn write_out(&mut self) {
+        let n_eq = self.n_eq;
+        self.dual_out[..n_eq].copy_from_slice(&self.y);
+        self.dual_out[n_eq..].copy_from_slice(&self.lam);
+        self.slack_out[..n_eq].fill(0.0);
+        self.slack_out[n_eq..].copy_from_slice(&self.s);
+    }
+}
+
+/// v ← v + (1 + max(0, −min v)) when min v ≤ 0 (CVXOPT's shift into the cone's interior).
+fn shift_interior(v: &mut [f64]) {
+    let alpha = -v.iter().copied().fold(f64::INFINITY, f64::min);
+    if alpha >= -1e-8 {
+        let add = 1.0 + alpha.max(0.0);
+        v.iter_mut().for_each(|x| *x += add);
+    }
+}
