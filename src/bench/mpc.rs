@@ -295,7 +295,10 @@ pub fn timing(opts: &TimingOptions) -> anyhow::Result<Vec<TimingResult>> {
             settings.horizon = horizon;
             settings.rate_stages = settings.rate_stages.min(horizon);
             settings.solver.backend = backend;
-            loops.push(Timed::new(Loop::new(settings, &s.vehicle, &s.b_thr, s.limits)?, opts.cycles));
+            loops.push(Timed::new(
+                Loop::new(settings, &s.vehicle, &s.b_thr, s.limits)?,
+                opts.cycles,
+            ));
         }
         for c in 0..opts.cycles {
             let order: [usize; 2] = if c % 2 == 0 { [0, 1] } else { [1, 0] };
@@ -394,7 +397,11 @@ pub fn export_qp(path: &Path, backend: Option<Backend>) -> anyhow::Result<()> {
         lp.cycle();
     }
     if let Some(b) = backend {
-        anyhow::ensure!(lp.mpc.set_backend(b), "backend {} cannot take this QP", b.as_str());
+        anyhow::ensure!(
+            lp.mpc.set_backend(b),
+            "backend {} cannot take this QP",
+            b.as_str()
+        );
     }
     lp.fill_reference();
     lp.control();

@@ -154,6 +154,9 @@ enum Var {
     X(usize, usize),
 }
 
+/// Tolerance factor of `AlmostSolved` (clarabel's reduced-accuracy status is 100× too).
+const ALMOST: f64 = 100.0;
+
 /// Sentinel slot: an entry of F that is the augmentation's identity, not a QP number.
 const IDENTITY: usize = usize::MAX;
 
@@ -356,7 +359,16 @@ impl RiccatiIpm {
         };
         let mut stages = Vec::with_capacity(n);
         for k in 0..n {
-            stages.push(Self::build_stage(layout, a, &var, k, nx_in(k), nxi(k), nxi(k + 1), aug[k])?);
+            stages.push(Self::build_stage(
+                layout,
+                a,
+                &var,
+                k,
+                nx_in(k),
+                nxi(k),
+                nxi(k + 1),
+                aug[k],
+            )?);
         }
         let term_n = layout.nx[n];
         let term_vars: Vec<usize> = (0..term_n).map(|j| layout.x_index[n] + j).collect();
@@ -387,12 +399,12 @@ impl RiccatiIpm {
         }
 
         let rows = Self::build_rows(&row_entries, &var, a, &stages, nu)?;
-        let ws = stages
+        let ws = stages.iter().map(|s| s.nxi_next * s.nw).max().unwrap_or(0);
+        let tws = stages
             .iter()
-            .map(|s| s.nxi_next * s.nw)
+            .map(|s| s.nw.max(s.nxi_next))
             .max()
             .unwrap_or(0);
-        let tws = stages.iter().map(|s| s.nw.max(s.nxi_next)).max().unwrap_or(0);
         let m = a.m;
         Ok(Self {
             settings,
@@ -472,7 +484,9 @@ impl RiccatiIpm {
                     if rows.contains(&r) {
                         f_row.push(r - rows.start);
                         f_slot.push(slot);
-                    } else if r < layout.eq_index[layout.horizon] && !Self::own_row(layout, var[c], r) {
+                    } else if r < layout.eq_index[layout.horizon]
+                        && !Self::own_row(layout, var[c], r)
+                    {
                         return Err(structure_err(format!(
                             "{:?} enters the dynamics of another stage (row {r})",
                             var[c]
@@ -639,37 +653,43 @@ impl RiccatiIpm {
         if !started {
             return report(QpStatus::NumericalError, 0, f64::NAN);
         }
-        let trace = std::env::var_os("ROVCTL_IPM_TRACE").is_some();
-        for it in 0..self.settings.max_iter {
+        // Near the end the barrier weights span many decades and the Newton steps lose digits:
+        // a dual residual above the tolerance and 10× above its best marks the stall; the iterate then counts as
+        // `AlmostSolved` if it meets the tolerances relaxed by `ALMOST`, else the failure stands.
+        let mut best_dual = f64::INFINITY;
+        let mut failure = QpStatus::MaxIterations;
+        let mut it = 0;
+        let obj = loop {
             let obj = self.residuals(p, q, a, b);
-            if trace {
-                eprintln!(
-                    "it {it}: re {:.2e} ri {:.2e} rd {:.2e} gap {:.2e} obj {obj:.8e} min s {:.2e} min l {:.2e}",
-                    amax(&self.re),
-                    amax(&self.ri),
-                    amax(&self.rd),
-                    dot(&self.s, &self.lam),
-                    self.s.iter().copied().fold(f64::INFINITY, f64::min),
-                    self.lam.iter().copied().fold(f64::INFINITY, f64::min)
-                );
-            }
-            if self.converged(q, b, obj) {
+            let (prim, dual, gap) = self.measures(q, b);
+            if self.meets(prim, dual, gap, obj, 1.0) {
                 self.write_out();
                 return report(QpStatus::Solved, it, obj);
+            }
+            best_dual = best_dual.min(dual);
+            if dual > self.settings.tol_feas.max(10.0 * best_dual) && prim <= self.settings.tol_feas
+            {
+                failure = QpStatus::InsufficientProgress;
+                break obj;
+            }
+            if it >= self.settings.max_iter {
+                break obj;
             }
             if start.elapsed().as_secs_f64() > self.settings.time_budget_s {
                 return report(QpStatus::MaxTime, it, obj);
             }
             if !self.iterate(p, a) {
-                return report(QpStatus::NumericalError, it, obj);
+                failure = QpStatus::NumericalError;
+                break obj;
             }
-        }
-        let obj = self.residuals(p, q, a, b);
-        if self.converged(q, b, obj) {
+            it += 1;
+        };
+        let (prim, dual, gap) = self.measures(q, b);
+        if self.meets(prim, dual, gap, obj, ALMOST) {
             self.write_out();
-            return report(QpStatus::Solved, self.settings.max_iter, obj);
+            return report(QpStatus::AlmostSolved, it, obj);
         }
-        report(QpStatus::MaxIterations, self.settings.max_iter, obj)
+        report(failure, it, obj)
     }
 
     /// Copies this solve's numbers into the stage blocks. False if any is non-finite.
@@ -677,7 +697,11 @@ impl RiccatiIpm {
         let mut finite = true;
         for st in &mut self.stages {
             for (v, &slot) in st.f_val.iter_mut().zip(&st.f_slot) {
-                *v = if slot == IDENTITY { 1.0 } else { -a.nzval[slot] };
+                *v = if slot == IDENTITY {
+                    1.0
+                } else {
+                    -a.nzval[slot]
+                };
                 finite &= v.is_finite();
             }
             st.base.fill(0.0);
@@ -759,11 +783,17 @@ impl RiccatiIpm {
     }
 }
 
-
 // ---- sparse products on the QP's own CSC data ----
 
 /// out_eq += α·A_eq x, out_in += α·A_in x.
-fn a_mul(a: &CscMatrix<f64>, x: &[f64], n_eq: usize, alpha: f64, out_eq: &mut [f64], out_in: &mut [f64]) {
+fn a_mul(
+    a: &CscMatrix<f64>,
+    x: &[f64],
+    n_eq: usize,
+    alpha: f64,
+    out_eq: &mut [f64],
+    out_in: &mut [f64],
+) {
     for (c, &xc) in x.iter().enumerate().take(a.n) {
         if xc == 0.0 {
             continue;
@@ -784,7 +814,14 @@ fn a_mul(a: &CscMatrix<f64>, x: &[f64], n_eq: usize, alpha: f64, out_eq: &mut [f
 }
 
 /// out += α·(A_eqᵀ v_eq + A_inᵀ v_in); `v_eq` may be empty (then the equality rows are skipped).
-fn a_t_mul(a: &CscMatrix<f64>, v_eq: &[f64], v_in: &[f64], n_eq: usize, alpha: f64, out: &mut [f64]) {
+fn a_t_mul(
+    a: &CscMatrix<f64>,
+    v_eq: &[f64],
+    v_in: &[f64],
+    n_eq: usize,
+    alpha: f64,
+    out: &mut [f64],
+) {
     for (c, o) in out.iter_mut().enumerate().take(a.n) {
         let mut acc = 0.0;
         for idx in a.colptr[c]..a.colptr[c + 1] {
@@ -1043,7 +1080,11 @@ impl RiccatiIpm {
             };
             next.copy_from_slice(&st.c_hat);
             for c in 0..st.nw {
-                let wc = if c < st.nxi { st.xi[c] } else { st.u[c - st.nxi] };
+                let wc = if c < st.nxi {
+                    st.xi[c]
+                } else {
+                    st.u[c - st.nxi]
+                };
                 if wc != 0.0 {
                     for e in st.f_ptr[c]..st.f_ptr[c + 1] {
                         next[st.f_row[e]] += st.f_val[e] * wc;
@@ -1137,7 +1178,11 @@ impl RiccatiIpm {
         }
         for (k, st) in self.stages.iter().enumerate() {
             let r0 = layout.eq_index[k];
-            let x_next = if k + 1 <= layout.horizon { layout.x_index[k + 1] } else { 0 };
+            let x_next = if k + 1 <= layout.horizon {
+                layout.x_index[k + 1]
+            } else {
+                0
+            };
             for r in 0..layout.nx[k + 1] {
                 self.z[x_next + r] = b[r0 + r];
             }
@@ -1184,14 +1229,19 @@ impl RiccatiIpm {
         obj
     }
 
-    fn converged(&self, q: &[f64], b: &[f64], obj: f64) -> bool {
-        let t = &self.settings;
+    /// Scaled primal and dual residuals (max-norm) and the gap sᵀλ.
+    fn measures(&self, q: &[f64], b: &[f64]) -> (f64, f64, f64) {
         let prim = amax(&self.re).max(amax(&self.ri)) / (1.0 + amax(b));
         let dual = amax(&self.rd) / (1.0 + amax(q).max(amax(&self.hz)));
-        let gap = dot(&self.s, &self.lam);
-        prim <= t.tol_feas
-            && dual <= t.tol_feas
-            && (gap <= t.tol_gap_abs || gap <= t.tol_gap_rel * obj.abs())
+        (prim, dual, dot(&self.s, &self.lam))
+    }
+
+    /// The termination test with the tolerances scaled by `relax`.
+    fn meets(&self, prim: f64, dual: f64, gap: f64, obj: f64, relax: f64) -> bool {
+        let t = &self.settings;
+        prim <= relax * t.tol_feas
+            && dual <= relax * t.tol_feas
+            && (gap <= relax * t.tol_gap_abs || gap <= relax * t.tol_gap_rel * obj.abs())
             && obj.is_finite()
     }
 
@@ -1210,7 +1260,8 @@ impl RiccatiIpm {
             *rc = s * l;
         }
         self.newton(p, a);
-        let alpha_aff = step_to_boundary(&self.s, &self.ds).min(step_to_boundary(&self.lam, &self.dlam));
+        let alpha_aff =
+            step_to_boundary(&self.s, &self.ds).min(step_to_boundary(&self.lam, &self.dlam));
         let mu_aff = self
             .s
             .iter()
@@ -1219,7 +1270,11 @@ impl RiccatiIpm {
             .map(|((s, ds), (l, dl))| (s + alpha_aff * ds) * (l + alpha_aff * dl))
             .sum::<f64>()
             / m;
-        let sigma = if mu > 0.0 { (mu_aff / mu).clamp(0.0, 1.0).powi(3) } else { 0.0 };
+        let sigma = if mu > 0.0 {
+            (mu_aff / mu).clamp(0.0, 1.0).powi(3)
+        } else {
+            0.0
+        };
         self.ds_aff.copy_from_slice(&self.ds);
         self.dlam_aff.copy_from_slice(&self.dlam);
         // corrector: r_c = s∘λ + Δs_aff∘Δλ_aff − σμ
@@ -1227,9 +1282,15 @@ impl RiccatiIpm {
             self.rc[i] = self.s[i] * self.lam[i] + self.ds_aff[i] * self.dlam_aff[i] - sigma * mu;
         }
         self.newton(p, a);
-        let alpha_max = step_to_boundary(&self.s, &self.ds).min(step_to_boundary(&self.lam, &self.dlam));
+        let alpha_max =
+            step_to_boundary(&self.s, &self.ds).min(step_to_boundary(&self.lam, &self.dlam));
         let alpha = (self.settings.max_step_fraction * alpha_max).min(1.0);
-        let finite = self.dz.iter().chain(&self.dy).chain(&self.dlam).all(|v| v.is_finite());
+        let finite = self
+            .dz
+            .iter()
+            .chain(&self.dy)
+            .chain(&self.dlam)
+            .all(|v| v.is_finite());
         if !finite {
             return false;
         }
@@ -1285,7 +1346,14 @@ impl RiccatiIpm {
             p_mul(p, &self.dz, &mut self.rho_z);
             self.rho_e.copy_from_slice(re);
             self.rho_i.fill(0.0);
-            a_mul(a, &self.dz, self.n_eq, 1.0, &mut self.rho_e, &mut self.rho_i);
+            a_mul(
+                a,
+                &self.dz,
+                self.n_eq,
+                1.0,
+                &mut self.rho_e,
+                &mut self.rho_i,
+            );
             for (r, sg) in self.rho_i.iter_mut().zip(&self.sig) {
                 *r *= sg;
             }
