@@ -140,7 +140,7 @@ pub struct MpcSettings {
 impl Default for SolverSettings {
     fn default() -> Self {
         Self {
-            backend: Backend::Riccati,
+            backend: Backend::Clarabel,
             warm_start: false,
             tol_gap_abs: 1e-5,
             tol_gap_rel: 1e-5,
