@@ -44,6 +44,14 @@
 //! iff its input rows are), for rows on one input component of one or two consecutive stages
 //! (box, rate); QPs with other rows rely on the iteration cap. All workspace is allocated at
 //! construction; `solve` does not allocate.
+//!
+//! **Accuracy.** Each Newton solve is followed by up to `refine_steps` steps of iterative
+//! refinement against the exact data. Near the solution the barrier weights of active rate rows
+//! (which enter the augmented block with both signs) make the classical recursion cancel; when
+//! the dual residual then grows above the tolerance and 10× above its best, the solve stops:
+//! `AlmostSolved` if the iterate meets the tolerances relaxed 100×, else `InsufficientProgress`
+//! (the MPC hands anything but `Solved` to clarabel). A square-root (Cholesky-of-P) recursion, as
+//! in HPIPM, would be the cure; not done yet.
 
 use std::time::Instant;
 
