@@ -3,7 +3,9 @@
 //! A thruster at r_i (body frame, from the CO) pushing with force f_i along the unit vector d_i adds the
 //! wrench f_i [d_i; r_i × d_i] to τ, so τ = B f with B's column i equal to [d_i; r_i × d_i]. B is built
 //! from the configured positions and directions, never typed in. Columns are in ArduSub output-channel
-//! order: column k is the thruster wired to output k + 1.
+//! order: column k is the thruster wired to output k + 1. A thruster's `effectiveness` η scales its column:
+//! f_i is then the T200 tables' force at the PWM, and η f_i what the water returns (τ = B diag(η) f), so
+//! the allocation, the MPC and the plant all see the same corrected B.
 
 use super::{ActuationError, Matrix6x8, N_THRUSTERS};
 use nalgebra::{Vector3, Vector6};
@@ -24,14 +26,18 @@ pub struct Thruster {
     pub direction: Vector3<f64>,
     /// ArduSub output channel 1..8.
     pub channel: u8,
+    /// Delivered thrust over the T200 tables' thrust at the same PWM and voltage (1 = as published).
+    /// A fouled or guarded propeller, a different thruster or a plant like ArduSub SITL differ;
+    /// `rovctl identify` fits it per thruster group.
+    pub effectiveness: f64,
 }
 
 impl Thruster {
-    /// This thruster's column of B: the wrench of one newton of positive thrust, [d; r × d].
+    /// This thruster's column of B: the wrench of one newton of *table* thrust, η [d; r × d].
     pub fn unit_wrench(&self) -> Vector6<f64> {
         let d = self.direction;
         let m = self.position_m.cross(&d);
-        Vector6::new(d.x, d.y, d.z, m.x, m.y, m.z)
+        Vector6::new(d.x, d.y, d.z, m.x, m.y, m.z) * self.effectiveness
     }
 }
 
@@ -57,7 +63,7 @@ impl ThrusterGeometry {
                     channel: t.channel,
                 });
             }
-            if !t.position_m.iter().all(|x| x.is_finite()) {
+            if !t.position_m.iter().all(|x| x.is_finite()) || !(t.effectiveness > 0.0) {
                 return Err(ActuationError::NotFinite {
                     name: t.name.clone(),
                 });

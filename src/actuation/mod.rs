@@ -129,7 +129,7 @@ pub enum ActuationError {
         first: String,
         second: String,
     },
-    #[error("thruster {name}: position is not finite")]
+    #[error("thruster {name}: position is not finite or effectiveness is not > 0")]
     NotFinite { name: String },
     #[error("thruster {name}: direction has norm {norm}, must be a unit vector")]
     NotUnitDirection { name: String, norm: f64 },

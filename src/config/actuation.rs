@@ -61,6 +61,9 @@ pub const T200_HEADER: &str = "pwm_us,thrust_n,current_a";
 
 /// Allowed ranges (checked with [`check_range`]).
 const POSITION_LIMIT_M: f64 = 2.0;
+/// Thrust effectiveness: a thruster that gives a fifth of, or five times, its table's thrust is a
+/// misconfiguration (wrong curve, wrong unit), not wear.
+const EFFECTIVENESS_RANGE: (f64, f64) = (0.2, 5.0);
 const WEIGHT_RANGE: (f64, f64) = (1e-12, 1e6);
 const REGULARISATION_RANGE: (f64, f64) = (1e-12, 1e-3);
 const ITERATION_RANGE: (i64, i64) = (1, 1000);
@@ -96,6 +99,8 @@ pub struct RawThruster {
     pub channel: i64,
     pub position_m: Vec<f64>,
     pub direction: Vec<f64>,
+    /// Thrust effectiveness η (default 1): delivered over table thrust.
+    pub effectiveness: Option<f64>,
 }
 
 /// `[t200]`.
@@ -317,11 +322,21 @@ fn resolve_thruster(origin: &Origin, i: usize, raw: &RawThruster) -> Result<Thru
             ),
         ));
     }
+    let (eff_lo, eff_hi) = EFFECTIVENESS_RANGE;
+    let effectiveness = check_range(
+        origin,
+        &field("effectiveness"),
+        raw.effectiveness.unwrap_or(1.0),
+        eff_lo,
+        eff_hi,
+        "",
+    )?;
     Ok(Thruster {
         name: raw.name.clone(),
         position_m,
         direction: direction / norm,
         channel: raw.channel as u8,
+        effectiveness,
     })
 }
 
