@@ -20,6 +20,7 @@ pub mod control;
 pub mod daemon;
 pub mod demo;
 pub mod estimate;
+pub mod identify;
 pub mod link;
 pub mod model;
 #[cfg(feature = "plots")]

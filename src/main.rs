@@ -42,6 +42,8 @@ enum Command {
     Release(cli::operator::ConnectArgs),
     /// Operator: pick the controller (pid or mpc), live.
     Controller(cli::operator::ControllerArgs),
+    /// Fit the vehicle model to recordings (or fly the excitation that makes them).
+    Identify(cli::identify::Args),
     /// The main job on the built-in plant: plant + daemon over loopback MAVLink, a scripted mission.
     Demo(cli::demo::Args),
 }
@@ -61,5 +63,6 @@ fn main() -> ExitCode {
         Command::Release(a) => cli::operator::release(a),
         Command::Controller(a) => cli::operator::controller(a),
         Command::Demo(a) => cli::demo::run(a),
+        Command::Identify(a) => cli::identify::run(a),
     }
 }

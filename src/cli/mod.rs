@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod daemon;
 pub mod demo;
+pub mod identify;
 pub mod model;
 pub mod operator;
 pub mod sim;

@@ -14,6 +14,7 @@ pub mod actuation;
 pub mod bench;
 pub mod control;
 pub mod daemon;
+pub mod identify;
 pub mod mpc;
 pub mod sim;
 pub mod vehicle;
@@ -70,6 +71,7 @@ pub mod builtin {
         super::daemon::BUILTIN,
         super::mpc::BUILTIN,
         super::bench::BUILTIN,
+        super::identify::BUILTIN,
     ];
 
     /// Every embedded document as (path under `config/`, contents).
