@@ -370,12 +370,14 @@ fn chain_hover_wrench_gives_pwm_that_reproduce_it_through_the_curves() {
     assert!((cmd.allocation.achieved_wrench - tau).amax() < 1e-6);
     let delivered = Vector8::from_fn(|k, _| act.curves.force_n(f64::from(cmd.pwm_us[k]), 16.0));
     let wrench = act.allocator.b * delivered;
-    // Rounding to whole µs: ≤ ~0.15 N per thruster at these forces (slope ≤ 0.3 N/µs).
+    // Rounding to whole µs: ≤ ~0.15 N per thruster at these forces (slope ≤ 0.3 N/µs). The PWMs carry
+    // the null-space bias (src/actuation/bias.rs), which changes the forces but not their wrench.
     assert!(
-        (delivered - cmd.allocation.forces_n).amax() < 0.3,
+        (delivered - cmd.applied_n).amax() < 0.3,
         "{delivered} vs {}",
-        cmd.allocation.forces_n
+        cmd.applied_n
     );
+    assert!((act.allocator.b * (cmd.applied_n - cmd.allocation.forces_n)).amax() < 1e-9);
     assert!((wrench - tau).amax() < 0.5);
 }
 

@@ -92,9 +92,9 @@ fn square_wave_pwm_gives_its_exact_variation_and_reversals() {
     let m = smoothness(&t, &square(100));
     assert!((m.pwm_variation_us_s - 200.0).abs() < 1e-9, "{m:?}");
     assert!((m.reversals_per_s - 1.0).abs() < 1e-9, "{m:?}");
-    // ±20 µs stays inside the ±25 µs band: 80 µs/s of variation and no reversal.
+    // ±20 µs stays inside the ±25 µs band: 4 · 20 µs · 0.5 Hz = 40 µs/s of variation and no reversal.
     let m = smoothness(&t, &square(20));
-    assert!((m.pwm_variation_us_s - 80.0).abs() < 1e-9, "{m:?}");
+    assert!((m.pwm_variation_us_s - 40.0).abs() < 1e-9, "{m:?}");
     assert_eq!(m.reversals_per_s, 0.0);
 }
 

@@ -168,6 +168,7 @@ fn unit_p() -> PidSettings {
         integral_limit: Vector6::repeat(1e3),
         restoring_feedforward: false,
         damping_feedforward: false,
+        coriolis_feedforward: false,
         anti_windup: AntiWindup::Conditional,
     }
 }

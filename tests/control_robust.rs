@@ -139,9 +139,10 @@ fn the_old_roll_gains_oscillate_on_a_stiffer_plant_and_the_robust_ones_ring_down
     let new = c.gains;
     for b in [0.5, 1.0, 4.0] {
         for lag in [0.0, 0.25] {
+            // From a 0.1 rad tilt, the last 5 s stay under 5 % of it (the old gains grow past it).
             let (early, late) = simulate_tail_peak(&ROLL, b, lag, new, h);
             assert!(
-                late < 0.5 * early.max(1e-3) || late < 1e-3,
+                late < 5e-3,
                 "b {b}, lag {lag}: late peak {late} vs early {early}"
             );
         }

@@ -29,7 +29,8 @@
 //! horizontals backwards) gets its plain allocation back: holding a capped preload there would park
 //! that thruster next to the band, where noise flips it.
 //!
-//! The null directions are found per group at construction (the null space of B restricted to the
+//! A group whose forces are all exactly zero (nothing asked: the controller is not driving it) gets
+//! no preload, so a zero wrench is exactly neutral. The null directions are found per group at construction (the null space of B restricted to the
 //! group's columns); a geometry whose groups carry none leaves biasing off. No allocation per call.
 
 use super::{Matrix6x8, ThrustLimits, Vector8, N_THRUSTERS};
@@ -40,6 +41,8 @@ const MAX_DIRECTIONS: usize = 2;
 /// A singular value below this (relative to the largest) counts as zero when looking for a group's
 /// null direction.
 const NULL_TOLERANCE: f64 = 1e-9;
+/// Forces of at most this magnitude count as nothing asked (the T200 map's own zero, N).
+const IDLE_FORCE_N: f64 = super::t200::ZERO_FORCE_N;
 /// How fast the preload fades once the needed one exceeds the cap (per unit of excess).
 const FADE_SLOPE: f64 = 2.0;
 /// Entries of a null direction below this magnitude are outside its support.
@@ -113,6 +116,12 @@ impl ThrustBias {
             return f;
         }
         for n in self.directions() {
+            // A group asked for nothing at all (exactly zero forces: not driving) stays neutral.
+            let idle = (0..N_THRUSTERS)
+                .all(|i| n[i].abs() <= SUPPORT_TOLERANCE || f[i].abs() <= IDLE_FORCE_N);
+            if idle {
+                continue;
+            }
             let c = self.preload(&f, n, limits);
             f += n * c;
         }

@@ -859,7 +859,8 @@ mod tests {
     }
 
     /// The shipped file documents the defaults, except the two vehicle figures of `[estimate]`, which
-    /// it sets to what the built-in plant simulates (the estimator's own defaults differ).
+    /// it sets to what the built-in plant simulates, and the noise models measured on ArduSub's
+    /// telemetry (the estimator's own defaults differ).
     #[test]
     fn shipped_file_equals_the_defaults() {
         let shipped = load(None, &Overrides::default()).unwrap();
@@ -873,9 +874,16 @@ mod tests {
             shipped.estimate.dvl_lever_arm_m,
             [0.0, 0.0, sim.dvl.mount_below_co_m]
         );
+        // The noise models the shipped file measured on ArduSub's telemetry (its [estimate] comments)
+        // replace the estimator's generic defaults, which the estimator's own tests are written for.
         let estimate = EstimatorSettings {
             water_density_kg_m3: empty.estimate.water_density_kg_m3,
             dvl_lever_arm_m: empty.estimate.dvl_lever_arm_m,
+            pressure_std_pa: empty.estimate.pressure_std_pa,
+            local_position_std_m: empty.estimate.local_position_std_m,
+            local_velocity_std_m_s: empty.estimate.local_velocity_std_m_s,
+            linear_accel_noise_m_s2: empty.estimate.linear_accel_noise_m_s2,
+            angular_accel_noise_rad_s2: empty.estimate.angular_accel_noise_rad_s2,
             ..shipped.estimate.clone()
         };
         assert_eq!(

@@ -180,13 +180,7 @@ impl Pid {
         let mut tau = g.kp.component_mul(&error) + g.kd.component_mul(&(nu_ref - nu));
         tau += self.integral_body(&r_nb);
         if self.settings.restoring_feedforward {
-            // At the reference's roll and pitch: the trim (W − B, an off-centre CG) is fed forward,
-            // while the righting moment of a tilt stays in the loop as the stiffness the gains were
-            // placed with (cancelling it would leave the attitude loops only their gains).
-            let mut level = eta;
-            level[3] = reference.eta[3];
-            level[4] = reference.eta[4];
-            tau += self.vehicle.g(&level);
+            tau += self.vehicle.g(&eta);
         }
         if self.settings.coriolis_feedforward {
             let c = kinetics::coriolis_wrench(&self.vehicle.m_rb, &nu)
@@ -346,9 +340,11 @@ impl PidConfig {
         let gains = match &preset.tuning {
             Tuning::Fixed(g) => *g,
             Tuning::PolePlacement(spec) => {
-                // The feed-forward is taken at the reference attitude (see `output`), so the righting
-                // stiffness is part of the plant either way.
-                let plants = dof_plants(vehicle, &spec.linearisation_speed, false);
+                let plants = dof_plants(
+                    vehicle,
+                    &spec.linearisation_speed,
+                    preset.restoring_feedforward,
+                );
                 match &preset.robust {
                     Some(r) => robust_gains(&plants, spec, r),
                     None => pole_placement(&plants, spec)?,

@@ -92,8 +92,9 @@ pub struct RobustChoice {
 }
 
 /// PID gains (K_p, K_i, K_d) of one DOF by nominal pole placement (see [`super::gains`]), or `None`
-/// when K_d would be negative. A negative K_p (the righting stiffness alone is stiffer than asked) is
-/// taken as 0: the robustness test below judges the loop that results.
+/// when K_d would be negative. Where the righting stiffness k alone is stiffer than asked, K_p keeps
+/// half the spring it would have without k, so a tilt is always actively righted (not only by the
+/// few centimetres of BG); the robustness test below judges the loop that results.
 pub fn placed_gains(
     plant: &DofPlant,
     omega: f64,
@@ -101,10 +102,11 @@ pub fn placed_gains(
     alpha: f64,
 ) -> Option<(f64, f64, f64)> {
     let p = alpha * omega;
-    let kp = plant.m * (omega * omega + 2.0 * zeta * omega * p) - plant.k;
+    let spring = plant.m * (omega * omega + 2.0 * zeta * omega * p);
+    let kp = (spring - plant.k).max(0.5 * spring);
     let kd = plant.m * (2.0 * zeta * omega + p) - plant.d;
     let ki = plant.m * omega * omega * p;
-    (kd >= 0.0).then_some((kp.max(0.0), ki, kd))
+    (kd >= 0.0).then_some((kp, ki, kd))
 }
 
 /// The fastest well-damped (ω_n, ζ) for `plant` at or below `ceiling_rad_s` (module doc).
