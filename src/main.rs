@@ -21,6 +21,7 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+#[allow(clippy::large_enum_variant)] // parsed once per process
 enum Command {
     /// Vehicle model and actuation chain: parameters, ẋ, allocation, PWM ↔ force.
     Model(cli::model::Args),

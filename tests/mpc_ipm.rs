@@ -5,6 +5,8 @@
 //! them. Both solve each QP from scratch at tight tolerance; the inputs must agree to 1e-6 N, the
 //! objectives to 1e-6 relative, the Riccati solution must satisfy the constraints, and both must call
 //! the same QPs infeasible. Never compared with the Riccati backend's own earlier output.
+// Index loops over parallel arrays.
+#![allow(clippy::needless_range_loop)]
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};

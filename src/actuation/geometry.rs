@@ -63,7 +63,10 @@ impl ThrusterGeometry {
                     channel: t.channel,
                 });
             }
-            if !t.position_m.iter().all(|x| x.is_finite()) || !(t.effectiveness > 0.0) {
+            if !t.position_m.iter().all(|x| x.is_finite())
+                || !t.effectiveness.is_finite()
+                || t.effectiveness <= 0.0
+            {
                 return Err(ActuationError::NotFinite {
                     name: t.name.clone(),
                 });

@@ -204,7 +204,8 @@ fn at_limit(forces: &Vector8, limits: &ThrustLimits, margin_n: f64) -> bool {
         .any(|f| *f >= limits.max_forward_n - margin_n || *f <= limits.max_reverse_n + margin_n)
 }
 
-/// Where the controller's state comes from (`[plant] sensors`).
+/// Where the controller's state comes from (`[plant] sensors`). One per run: its size is no concern.
+#[allow(clippy::large_enum_variant)]
 enum Sensing {
     White(Sensor),
     /// Boxed: the estimator and the sensor models are large next to `White`.

@@ -279,8 +279,8 @@ pub fn worst_table(worst: &[Worst]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<6} {:<16} {:<20} {:>10} {:>10} {:<5} {}",
-        "ctrl", "scenario", "metric", "worst", "target", "", "grid point"
+        "{:<6} {:<16} {:<20} {:>10} {:>10} {:<5} grid point",
+        "ctrl", "scenario", "metric", "worst", "target", ""
     );
     for w in worst {
         let value = if w.metric == "limit_cycle" || w.metric == "diverged" {

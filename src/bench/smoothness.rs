@@ -60,7 +60,7 @@ impl SmoothnessCounter {
                 continue;
             }
             if let Some(last) = self.last_pwm[i] {
-                self.variation_us += f64::from((i32::from(p) - i32::from(last)).abs() as u32);
+                self.variation_us += f64::from((i32::from(p) - i32::from(last)).unsigned_abs());
             }
             self.last_pwm[i] = Some(p);
             if let Some(s) = pwm_sign(p) {

@@ -522,7 +522,7 @@ fn grid(o: &Origin, g: &RawGrid, base: &PlantSettings) -> Result<Grid, ConfigErr
         {
             return Err(ConfigError::new(
                 o,
-                &format!("{at}.name"),
+                format!("{at}.name"),
                 format!(
                     "\"{}\" is empty or not unique (among points and sets)",
                     p.name
@@ -539,7 +539,7 @@ fn grid(o: &Origin, g: &RawGrid, base: &PlantSettings) -> Result<Grid, ConfigErr
         {
             return Err(ConfigError::new(
                 o,
-                &format!("grid.sets.{name}"),
+                format!("grid.sets.{name}"),
                 format!("\"{m}\" is not a grid point"),
             ));
         }
@@ -586,7 +586,7 @@ fn grid_point(
             Some(other) => {
                 return Err(ConfigError::new(
                     o,
-                    &f("thruster_matrix"),
+                    f("thruster_matrix"),
                     format!("\"{other}\" is not one of \"design\", \"sitl\""),
                 ))
             }

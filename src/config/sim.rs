@@ -311,7 +311,7 @@ impl RawThrusterModel {
             Some(other) => {
                 return Err(ConfigError::new(
                     o,
-                    &f("thruster_model"),
+                    f("thruster_model"),
                     format!("\"{other}\" is not one of \"t200\", \"quadratic\""),
                 ))
             }

@@ -150,7 +150,9 @@ pub fn choose(
                 if better {
                     best = Some(candidate);
                 }
-            } else if best.is_none_or(|b| !b.meets_requirement && worst > b.worst_damping_ratio) {
+            } else if best.map_or(true, |b| {
+                !b.meets_requirement && worst > b.worst_damping_ratio
+            }) {
                 best = Some(candidate);
             }
         }

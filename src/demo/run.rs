@@ -1095,6 +1095,17 @@ fn write_plots(
     Ok(())
 }
 
+/// PWM variation and reversals over every leg's samples (the legs' sums over their summed time).
+fn smoothness_over(legs: &[LegRecord]) -> Option<crate::bench::smoothness::Smoothness> {
+    let time_s: f64 = legs.iter().map(LegRecord::sample_time_s).sum();
+    let mut total = crate::bench::smoothness::SmoothnessCounter::default();
+    for l in legs {
+        total.variation_us += l.smooth.variation_us;
+        total.reversals += l.smooth.reversals;
+    }
+    (time_s > 0.0).then(|| total.result(time_s))
+}
+
 #[cfg(not(feature = "plots"))]
 fn write_plots(_: &Path, _: &[Sample], _: &[Pose], _: &Summary) -> anyhow::Result<()> {
     Ok(())
@@ -1138,15 +1149,4 @@ mod tests {
         assert_eq!(parse_listening("listening tcpin:127.0.0.1:5760"), None);
         assert_eq!(parse_listening("something else"), None);
     }
-}
-
-/// PWM variation and reversals over every leg's samples (the legs' sums over their summed time).
-fn smoothness_over(legs: &[LegRecord]) -> Option<crate::bench::smoothness::Smoothness> {
-    let time_s: f64 = legs.iter().map(LegRecord::sample_time_s).sum();
-    let mut total = crate::bench::smoothness::SmoothnessCounter::default();
-    for l in legs {
-        total.variation_us += l.smooth.variation_us;
-        total.reversals += l.smooth.reversals;
-    }
-    (time_s > 0.0).then(|| total.result(time_s))
 }

@@ -138,7 +138,7 @@ pub fn run_in_process(run: &InProcess<'_>) -> anyhow::Result<Recording> {
     cfg.environment.tether_force_ned_n = [0.0; 3];
     let mut plant = Plant::new(&cfg, run.plant.clone(), run.seed);
     let knobs = Knobs::from_config(&cfg);
-    let mut pid = Pid::new(run.controller_vehicle, run.pid.clone());
+    let mut pid = Pid::new(run.controller_vehicle, run.pid);
     let mut rng = StdRng::seed_from_u64(run.seed);
     let unit = Normal::new(0.0, 1.0)?;
     let n = run.noise;

@@ -750,7 +750,7 @@ fn worst(
         } else {
             hw / est.abs().max(1e-300)
         };
-        if rel > max_rel && worst.is_none_or(|(_, r)| rel > r) {
+        if rel > max_rel && worst.map_or(true, |(_, r)| rel > r) {
             worst = Some((j, rel));
         }
     }

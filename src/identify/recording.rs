@@ -1,6 +1,8 @@
 //! Recordings as time series: rovctl's own CSV (one row per control cycle: the estimate, the PWMs, the
 //! battery voltage) or a `.tlog` (rovctl's or a plain ArduSub one: ATTITUDE, LOCAL_POSITION_NED,
 //! SERVO_OUTPUT_RAW, SYS_STATUS), read into the same [`Recording`].
+// Column-indexed loops over parallel arrays.
+#![allow(clippy::needless_range_loop)]
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -235,7 +237,7 @@ pub fn parse_csv(name: &str, text: &str) -> Result<Recording, IdentifyError> {
             && eta.iter().all(|x| x.is_finite())
             && pwm.iter().all(|x| x.is_finite())
             && volt.is_finite();
-        if finite && rec.t_s.last().is_none_or(|&last| t > last) {
+        if finite && rec.t_s.last().map_or(true, |&last| t > last) {
             rec.t_s.push(t);
             rec.nu.push(nu);
             rec.eta.push(eta);

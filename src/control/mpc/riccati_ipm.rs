@@ -52,6 +52,8 @@
 //! `AlmostSolved` if the iterate meets the tolerances relaxed 100×, else `InsufficientProgress`
 //! (the MPC hands anything but `Solved` to clarabel). A square-root (Cholesky-of-P) recursion, as
 //! in HPIPM, would be the cure; not done yet.
+// Stage-indexed loops over several arrays at once read like the recursion they implement.
+#![allow(clippy::needless_range_loop, clippy::manual_memcpy)]
 
 use std::time::Instant;
 
@@ -1186,7 +1188,7 @@ impl RiccatiIpm {
         }
         for (k, st) in self.stages.iter().enumerate() {
             let r0 = layout.eq_index[k];
-            let x_next = if k + 1 <= layout.horizon {
+            let x_next = if k < layout.horizon {
                 layout.x_index[k + 1]
             } else {
                 0
