@@ -159,7 +159,7 @@ impl Default for ObserverSettings {
     fn default() -> Self {
         Self {
             enabled: true,
-            gain: Vector6::from_element(0.05),
+            gain: Vector6::from_element(0.1),
             max_wrench: Vector6::new(60.0, 60.0, 60.0, 10.0, 10.0, 10.0),
         }
     }
@@ -175,10 +175,10 @@ impl Default for MpcSettings {
             variant: Variant::Thrusters,
             thruster_lag_s: 0.15,
             thruster_lag_stages: 8,
-            q_pose: Vector6::new(100.0, 100.0, 100.0, 300.0, 300.0, 300.0),
+            q_pose: Vector6::new(100.0, 100.0, 100.0, 1000.0, 1000.0, 1000.0),
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-2,
-            r_thrust_rate: 5e-1,
+            r_thrust_rate: 1e-1,
             terminal_scale: 1.0,
             reference_leash_m: 1.0,
             reference_leash_yaw_rad: 0.5,
