@@ -287,6 +287,9 @@ fn allocate(args: AllocateArgs) -> ExitCode {
     if let Some(s) = args.strategy {
         cfg.strategy = s;
     }
+    // The allocation and its PWMs as such: the thrust bias (a daemon stage that adds null-space
+    // preload) would make the printed PWMs disagree with the printed forces.
+    cfg.bias = rovctl::actuation::BiasSettings::OFF;
     let actuation: Actuation = match cfg.build() {
         Ok(a) => a,
         Err(e) => return super::bad_input(e),
