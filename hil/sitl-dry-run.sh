@@ -34,7 +34,7 @@ timeout_s=90
 position_timeout_s=180
 depth_yaw_only=0
 wake="auto"
-config=""
+config="$here/rovctl-sitl.toml"
 out="${TMPDIR:-/tmp}/rovctl-sitl-$(date +%Y%m%d-%H%M%S)"
 
 usage() { sed -n '2,27p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }

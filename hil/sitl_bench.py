@@ -709,7 +709,7 @@ def main():
     ap.add_argument("--operator-port", type=int, default=14601, help="rovctl's operator UDP port (14601)")
     ap.add_argument("--position-timeout", type=float, default=180.0,
                     help="wait this long for ArduSub's LOCAL_POSITION_NED (180 s)")
-    ap.add_argument("--config", default=os.path.join(repo, "config", "rovctl.toml"),
+    ap.add_argument("--config", default=os.path.join(repo, "hil", "rovctl-sitl.toml"),
                     help="rovctl config the runs start from (its [control] controller is replaced)")
     ap.add_argument("--rovctl", default=os.environ.get("ROVCTL") or os.path.join(repo, "target", "release",
                                                                                   "rovctl"))

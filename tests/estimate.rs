@@ -18,8 +18,11 @@ const P0_PA: f64 = 101_325.0;
 const RHO_SEA: f64 = 1025.0;
 const G: f64 = 9.80665;
 
+/// The filter is told its sensors' noise (the tests compare with Kalman theory for that noise); the
+/// adaptive depth noise has its own test.
 fn settings() -> EstimatorSettings {
     EstimatorSettings {
+        pressure_noise_adaptive: false,
         surface_pressure_pa: Some(P0_PA),
         water_density_kg_m3: RHO_SEA,
         gravity_m_s2: G,
@@ -604,6 +607,46 @@ fn depth_noise_is_reduced_as_kalman_theory_predicts() {
         "reported {reported} vs Riccati {p11}"
     );
     assert!(var_theory <= p11);
+}
+
+#[test]
+fn adaptive_depth_noise_finds_the_sensor_and_matches_kalman_theory_for_it() {
+    // As above, but the filter is not told: its floor is 20 Pa (a Bar30) and the sensor has 150 Pa.
+    let std_pa = 150.0;
+    let s = EstimatorSettings {
+        pressure_noise_adaptive: true,
+        pressure_std_pa: 20.0,
+        ..settings()
+    };
+    let q = s.linear_accel_noise_m_s2.powi(2);
+    let r = (std_pa / (RHO_SEA * G)).powi(2);
+    let mut run = Run::new(s, 43);
+    run.pressure_std = std_pa;
+    let truth = level_still(2.0);
+    let (mut sum_sq, mut n) = (0.0, 0u32);
+    for k in 0..=12_000u64 {
+        run.step(&truth, k);
+        if k % 2 == 0 && k > 200 {
+            let e = run.est.estimate(k as f64 * 0.05);
+            sum_sq += (e.eta()[2] - 2.0).powi(2);
+            n += 1;
+        }
+    }
+    let measured = run.est.pressure_std_pa();
+    // 64 second differences: σ̂ scatters by about 1/√(2·64/…) ≈ 10-15 %.
+    assert!(
+        (measured / std_pa - 1.0).abs() < 0.25,
+        "measured {measured} Pa for {std_pa} Pa"
+    );
+    let var_est = sum_sq / f64::from(n);
+    let (_, k1, k2) = riccati_steady_state(q, 0.1, r);
+    let var_theory = still_truth_error_variance(k1, k2, 0.1, r);
+    // The measured σ̂ wanders, so the gains do: a looser band than the told-noise test's.
+    let ratio = var_est / var_theory;
+    assert!(
+        (0.8..1.25).contains(&ratio),
+        "empirical/theory = {ratio} ({var_est} vs {var_theory})"
+    );
 }
 
 #[test]

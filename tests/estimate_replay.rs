@@ -223,6 +223,17 @@ fn station_keeping_replay_is_consistent() {
     // The recording has 257 SCALED_PRESSURE3 at 0 hPa: ArduSub SITL has no third barometer.
     assert_eq!(r.scaled_pressure3, 257);
     assert_eq!(r.core.rejected_telemetry(), 0, "refused telemetry");
+    // The shipped config measures the depth sensor's noise from a 50 Pa floor: SITL's SIM_BARO_RND
+    // 0.2 m is uniform ±1961 Pa, σ 1132 Pa (1218 Pa std at rest in the recording, with the motion).
+    let measured = est.pressure_std_pa();
+    println!(
+        "measured pressure noise {measured:.0} Pa; {}",
+        report("depth", &inn.depth)
+    );
+    assert!(
+        (1000.0..1400.0).contains(&measured),
+        "measured pressure noise {measured} Pa"
+    );
 }
 
 /// 1 m of water on the pressure in the configured water (ρ g · 1 m), in hPa.

@@ -92,7 +92,7 @@ impl ArdusubSensors {
         let r = &setup.streams;
         let streams = [
             (Kind::Attitude, r.attitude_hz),
-            (Kind::Pressure2, r.scaled_pressure2_hz),
+            (Kind::Pressure2, r.depth_sensor_hz),
             (Kind::LocalPosition, r.local_position_ned_hz),
         ]
         .into_iter()

@@ -205,11 +205,58 @@ impl Default for RawEnvelope {
     }
 }
 
+/// Which of ArduSub's barometer messages is the depth sensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum DepthSensor {
+    /// Barometer 1: on a Pixhawk or Navigator the board's own (air in the enclosure); ArduSub SITL's
+    /// primary, the one its EKF uses (106 Pa of noise there).
+    #[serde(rename = "SCALED_PRESSURE")]
+    ScaledPressure,
+    /// Barometer 2: the external depth sensor (Bar30/Bar02) on a BlueROV2.
+    #[serde(rename = "SCALED_PRESSURE2")]
+    ScaledPressure2,
+    /// Barometer 3.
+    #[serde(rename = "SCALED_PRESSURE3")]
+    ScaledPressure3,
+}
+
+impl DepthSensor {
+    /// The barometer's number, as telemetry's `Pressure::sensor` and the BAROn_ parameters count.
+    pub fn index(self) -> u8 {
+        match self {
+            DepthSensor::ScaledPressure => 1,
+            DepthSensor::ScaledPressure2 => 2,
+            DepthSensor::ScaledPressure3 => 3,
+        }
+    }
+
+    /// The MAVLink message that carries it.
+    pub fn message(self) -> &'static str {
+        match self {
+            DepthSensor::ScaledPressure => "SCALED_PRESSURE",
+            DepthSensor::ScaledPressure2 => "SCALED_PRESSURE2",
+            DepthSensor::ScaledPressure3 => "SCALED_PRESSURE3",
+        }
+    }
+
+    /// The ArduPilot parameter holding the pressure it read at the autopilot's boot (Pa).
+    pub fn ground_pressure_param(self) -> &'static str {
+        match self {
+            DepthSensor::ScaledPressure => "BARO1_GND_PRESS",
+            DepthSensor::ScaledPressure2 => "BARO2_GND_PRESS",
+            DepthSensor::ScaledPressure3 => "BARO3_GND_PRESS",
+        }
+    }
+}
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RawStreams {
     pub attitude_hz: f64,
-    pub scaled_pressure2_hz: f64,
+    pub depth_sensor: DepthSensor,
+    /// `scaled_pressure2_hz` is the name of the days when the depth sensor was always barometer 2.
+    #[serde(alias = "scaled_pressure2_hz")]
+    pub depth_sensor_hz: f64,
     pub local_position_ned_hz: f64,
     pub vision_position_delta_hz: f64,
     pub sys_status_hz: f64,
@@ -221,7 +268,8 @@ impl Default for RawStreams {
     fn default() -> Self {
         Self {
             attitude_hz: 50.0,
-            scaled_pressure2_hz: 20.0,
+            depth_sensor: DepthSensor::ScaledPressure2,
+            depth_sensor_hz: 20.0,
             local_position_ned_hz: 10.0,
             vision_position_delta_hz: 10.0,
             sys_status_hz: 2.0,
@@ -404,7 +452,9 @@ pub struct OutputConfig {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StreamRates {
     pub attitude_hz: f64,
-    pub scaled_pressure2_hz: f64,
+    /// The barometer whose pressure is the depth, and its rate.
+    pub depth_sensor: DepthSensor,
+    pub depth_sensor_hz: f64,
     pub local_position_ned_hz: f64,
     pub vision_position_delta_hz: f64,
     pub sys_status_hz: f64,
@@ -419,7 +469,7 @@ impl StreamRates {
     pub fn requests(&self) -> [(&'static str, f64, bool); 7] {
         [
             ("ATTITUDE", self.attitude_hz, true),
-            ("SCALED_PRESSURE2", self.scaled_pressure2_hz, true),
+            (self.depth_sensor.message(), self.depth_sensor_hz, true),
             ("LOCAL_POSITION_NED", self.local_position_ned_hz, false),
             (
                 "VISION_POSITION_DELTA",
@@ -701,7 +751,8 @@ pub fn resolve(
         |field: &str, v: f64| check_range(o, &format!("streams.{field}"), v, 0.0, 200.0, "Hz");
     let streams = StreamRates {
         attitude_hz: rate("attitude_hz", st.attitude_hz)?,
-        scaled_pressure2_hz: rate("scaled_pressure2_hz", st.scaled_pressure2_hz)?,
+        depth_sensor: st.depth_sensor,
+        depth_sensor_hz: rate("depth_sensor_hz", st.depth_sensor_hz)?,
         local_position_ned_hz: rate("local_position_ned_hz", st.local_position_ned_hz)?,
         vision_position_delta_hz: rate("vision_position_delta_hz", st.vision_position_delta_hz)?,
         sys_status_hz: rate("sys_status_hz", st.sys_status_hz)?,
@@ -712,7 +763,7 @@ pub fn resolve(
     // needs SERVO_OUTPUT_RAW: these three may not be left at the autopilot's (shared) defaults.
     for (field, hz) in [
         ("attitude_hz", streams.attitude_hz),
-        ("scaled_pressure2_hz", streams.scaled_pressure2_hz),
+        ("depth_sensor_hz", streams.depth_sensor_hz),
         ("servo_output_raw_hz", streams.servo_output_raw_hz),
     ] {
         let min_hz = 4.0 / failsafe.telemetry_max_age_s;
@@ -879,7 +930,6 @@ mod tests {
         let estimate = EstimatorSettings {
             water_density_kg_m3: empty.estimate.water_density_kg_m3,
             dvl_lever_arm_m: empty.estimate.dvl_lever_arm_m,
-            pressure_std_pa: empty.estimate.pressure_std_pa,
             local_position_std_m: empty.estimate.local_position_std_m,
             local_velocity_std_m_s: empty.estimate.local_velocity_std_m_s,
             linear_accel_noise_m_s2: empty.estimate.linear_accel_noise_m_s2,

@@ -554,7 +554,9 @@ impl Core {
                     pqr_rad_s: [a.p_rad_s, a.q_rad_s, a.r_rad_s],
                 });
             }
-            T::Pressure(p) if from_autopilot && p.sensor == 2 => {
+            T::Pressure(p)
+                if from_autopilot && p.sensor == self.cfg.streams.depth_sensor.index() =>
+            {
                 self.on_depth_pressure(p.press_abs_hpa * 100.0, now_s)
             }
             T::LocalPosition(p) if from_autopilot => {

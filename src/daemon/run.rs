@@ -352,7 +352,7 @@ pub async fn run(
 }
 
 /// The surface-pressure sources known before the first sample: the autopilot's ground pressure of the
-/// depth sensor (BARO2_GND_PRESS, internal: read by name) and the p₀ an earlier run saved.
+/// depth sensor (BAROn_GND_PRESS of `streams.depth_sensor`, internal: read by name) and the p₀ an earlier run saved.
 async fn surface_sources(
     session: &ArduSubSession,
     cfg: &DaemonConfig,
@@ -370,22 +370,22 @@ async fn surface_sources(
             Err(e) => tracing::info!("autopilot {name}: {e}"),
         }
     }
-    match session.read_param("BARO2_GND_PRESS").await {
+    let param = cfg.streams.depth_sensor.ground_pressure_param();
+    match session.read_param(param).await {
         Ok(v) => {
-            tracing::info!(
-                "autopilot BARO2_GND_PRESS = {v} Pa (its depth sensor's ground pressure)"
-            );
+            tracing::info!("autopilot {param} = {v} Pa (its depth sensor's ground pressure)");
             out.push(Candidate {
-                source: Source::Autopilot,
+                source: Source::Autopilot { param },
                 p0_pa: f64::from(v),
             });
         }
         Err(e) => {
-            tracing::warn!("autopilot BARO2_GND_PRESS: {e}; no ground pressure from the autopilot")
+            tracing::warn!("autopilot {param}: {e}; no ground pressure from the autopilot")
         }
     }
     let path = surface::saved_path(&cfg.state_file);
-    if let Some(c) = surface::read_saved(&path, cfg.surface.saved_max_age_s) {
+    let sensor = cfg.streams.depth_sensor.message();
+    if let Some(c) = surface::read_saved(&path, cfg.surface.saved_max_age_s, sensor) {
         tracing::info!(
             "saved surface pressure {:.0} Pa in {}",
             c.p0_pa,
@@ -402,17 +402,20 @@ fn save_surface(ctx: &Ctx, core: &mut Core) {
         return;
     };
     let path = super::surface::saved_path(&ctx.cfg.state_file);
-    tokio::task::spawn_blocking(move || match super::surface::write_saved(&path, &c) {
-        Ok(()) => tracing::info!(
-            "surface pressure {:.0} Pa saved to {}",
-            c.p0_pa,
-            path.display()
-        ),
-        Err(e) => tracing::warn!(
-            "cannot save the surface pressure to {}: {e}",
-            path.display()
-        ),
-    });
+    let sensor = ctx.cfg.streams.depth_sensor.message();
+    tokio::task::spawn_blocking(
+        move || match super::surface::write_saved(&path, &c, sensor) {
+            Ok(()) => tracing::info!(
+                "surface pressure {:.0} Pa saved to {}",
+                c.p0_pa,
+                path.display()
+            ),
+            Err(e) => tracing::warn!(
+                "cannot save the surface pressure to {}: {e}",
+                path.display()
+            ),
+        },
+    );
 }
 
 fn panic_text(payload: Box<dyn std::any::Any + Send>) -> String {

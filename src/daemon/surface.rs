@@ -2,12 +2,12 @@
 //!
 //! A daemon restarted under water (systemd after a crash, at 10 m) cannot calibrate p₀ from its first
 //! samples: those are the water's pressure. The autopilot calibrated its barometers at boot, normally at
-//! the surface, and keeps the result in BARO2_GND_PRESS (the external depth sensor, SCALED_PRESSURE2);
+//! the surface, and keeps the result in BAROn_GND_PRESS (BARO2: the external depth sensor, SCALED_PRESSURE2);
 //! the daemon also keeps the last good p₀ in a small file beside the state file. Sources, in order of
 //! preference:
 //!
 //! 1. `estimate.surface_pressure_pa` configured: an explicit override, used as is (not cross-checked).
-//! 2. The autopilot's BARO2_GND_PRESS, read by name at start-up.
+//! 2. The autopilot's BAROn_GND_PRESS of the depth sensor (`streams.depth_sensor`), read by name at start-up.
 //! 3. The saved p₀ of an earlier run (younger than `surface.saved_max_age_h`).
 //! 4. The mean of the first samples, only if it is an atmospheric pressure (the vehicle at the surface).
 //!
@@ -23,8 +23,10 @@
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Source {
     Config,
-    /// BARO2_GND_PRESS.
-    Autopilot,
+    /// The depth sensor's BAROn_GND_PRESS (the parameter's name).
+    Autopilot {
+        param: &'static str,
+    },
     /// The file of an earlier run; its age (s).
     Saved {
         age_s: f64,
@@ -37,7 +39,7 @@ impl std::fmt::Display for Source {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Source::Config => write!(f, "estimate.surface_pressure_pa (configured)"),
-            Source::Autopilot => write!(f, "the autopilot's BARO2_GND_PRESS"),
+            Source::Autopilot { param } => write!(f, "the autopilot's {param}"),
             Source::Saved { age_s } => {
                 write!(f, "the saved p0 of an earlier run ({age_s:.0} s old)")
             }
@@ -140,7 +142,7 @@ impl SurfaceRef {
     pub fn add(&mut self, c: Candidate) {
         let slot = match c.source {
             Source::Config => 0,
-            Source::Autopilot => 1,
+            Source::Autopilot { .. } => 1,
             Source::Saved { .. } => 2,
             Source::Calibrated => return,
         };
@@ -249,7 +251,7 @@ pub fn decide(
         },
         None => {
             return Err(format!(
-                "no surface pressure: the autopilot reported no BARO2_GND_PRESS in {lo:.0}..{hi:.0} Pa, \
+                "no surface pressure: the autopilot reported no ground pressure (BAROn_GND_PRESS) in {lo:.0}..{hi:.0} Pa, \
                  no saved p0, and the depth sensor reads {mean_pa:.0} Pa (under water?)"
             ))
         }
@@ -300,6 +302,10 @@ pub struct SavedSurface {
     /// What it came from (for the log).
     pub source: String,
     pub saved_unix_s: f64,
+    /// The barometer message it is the surface pressure of (each barometer has its own offset: ArduSub
+    /// SITL's two differ by 863 Pa, 9 cm); absent in files of version 1 (then SCALED_PRESSURE2).
+    #[serde(default)]
+    pub depth_sensor: Option<String>,
 }
 
 /// The file that keeps p₀ for a state file at `state_file`: `surface.json` in the same directory.
@@ -315,7 +321,7 @@ fn unix_now_s() -> f64 {
 
 /// Reads the saved p₀ as a candidate if it is younger than `max_age_s`; a missing, unreadable or
 /// stale file is no candidate (logged).
-pub fn read_saved(path: &std::path::Path, max_age_s: f64) -> Option<Candidate> {
+pub fn read_saved(path: &std::path::Path, max_age_s: f64, depth_sensor: &str) -> Option<Candidate> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return None,
@@ -331,6 +337,14 @@ pub fn read_saved(path: &std::path::Path, max_age_s: f64) -> Option<Candidate> {
             return None;
         }
     };
+    let saved_sensor = saved.depth_sensor.as_deref().unwrap_or("SCALED_PRESSURE2");
+    if saved_sensor != depth_sensor {
+        tracing::info!(
+            "saved surface pressure {} is {saved_sensor}'s, the depth sensor is now {depth_sensor}: not used",
+            path.display()
+        );
+        return None;
+    }
     let age_s = unix_now_s() - saved.saved_unix_s;
     if !(saved.surface_pressure_pa.is_finite() && (0.0..=max_age_s).contains(&age_s)) {
         tracing::info!(
@@ -347,13 +361,18 @@ pub fn read_saved(path: &std::path::Path, max_age_s: f64) -> Option<Candidate> {
 }
 
 /// Writes the saved p₀ atomically (temporary file, fsync, rename).
-pub fn write_saved(path: &std::path::Path, c: &Candidate) -> std::io::Result<()> {
+pub fn write_saved(
+    path: &std::path::Path,
+    c: &Candidate,
+    depth_sensor: &str,
+) -> std::io::Result<()> {
     use std::io::Write;
     let saved = SavedSurface {
-        version: 1,
+        version: 2,
         surface_pressure_pa: c.p0_pa,
         source: c.source.to_string(),
         saved_unix_s: unix_now_s(),
+        depth_sensor: Some(depth_sensor.to_owned()),
     };
     let text = serde_json::to_string_pretty(&saved).map_err(std::io::Error::other)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -402,9 +421,23 @@ mod tests {
     #[test]
     fn the_autopilot_ground_pressure_gives_depth_at_ten_metres() {
         let p_pa = 101_325.0 + RHO_G * 10.0;
-        let c = [None, at(Source::Autopilot, 101_325.0), None];
+        let c = [
+            None,
+            at(
+                Source::Autopilot {
+                    param: "BARO2_GND_PRESS",
+                },
+                101_325.0,
+            ),
+            None,
+        ];
         let (chosen, _) = decide(&c, p_pa, ap(10.0), &physics(), &agreement()).unwrap();
-        assert_eq!(chosen.source, Source::Autopilot);
+        assert_eq!(
+            chosen.source,
+            Source::Autopilot {
+                param: "BARO2_GND_PRESS"
+            }
+        );
         assert!(((p_pa - chosen.p0_pa) / RHO_G - 10.0).abs() < 1e-9);
     }
 
@@ -442,13 +475,27 @@ mod tests {
     fn fresh_water_spec_grav_is_within_the_default_bound_but_a_rebooted_autopilot_is_not() {
         // ArduSub with BARO_SPEC_GRAV 1.0 in sea water: its depth is 2.5 % deeper than ours.
         let p_pa = 101_325.0 + RHO_G * 40.0;
-        let c = [None, at(Source::Autopilot, 101_325.0), None];
+        let c = [
+            None,
+            at(
+                Source::Autopilot {
+                    param: "BARO2_GND_PRESS",
+                },
+                101_325.0,
+            ),
+            None,
+        ];
         assert!(decide(&c, p_pa, ap(40.0 * 1.025), &physics(), &agreement()).is_ok());
         // An autopilot that rebooted at 10 m calibrated there; the saved p0 knows better. Refused.
         let p_pa = 101_325.0 + RHO_G * 10.0;
         let c = [
             None,
-            at(Source::Autopilot, p_pa),
+            at(
+                Source::Autopilot {
+                    param: "BARO2_GND_PRESS",
+                },
+                p_pa,
+            ),
             at(Source::Saved { age_s: 60.0 }, 101_325.0),
         ];
         let err = decide(&c, p_pa, ap(0.0), &physics(), &agreement()).unwrap_err();
@@ -461,7 +508,12 @@ mod tests {
         let p_pa = 101_325.0 + RHO_G * 10.0;
         let c = [
             None,
-            at(Source::Autopilot, 0.0),
+            at(
+                Source::Autopilot {
+                    param: "BARO2_GND_PRESS",
+                },
+                0.0,
+            ),
             at(Source::Saved { age_s: 5.0 }, 101_300.0),
         ];
         let (chosen, _) = decide(&c, p_pa, None, &physics(), &agreement()).unwrap();
@@ -472,7 +524,9 @@ mod tests {
     fn the_window_waits_for_the_autopilot_depth_then_decides_without_it() {
         let mut s = SurfaceRef::new(physics(), agreement(), None);
         s.add(Candidate {
-            source: Source::Autopilot,
+            source: Source::Autopilot {
+                param: "BARO2_GND_PRESS",
+            },
             p0_pa: 101_325.0,
         });
         for k in 0..10 {
@@ -487,7 +541,9 @@ mod tests {
         // Without any autopilot depth: after the wait.
         let mut s = SurfaceRef::new(physics(), agreement(), None);
         s.add(Candidate {
-            source: Source::Autopilot,
+            source: Source::Autopilot {
+                param: "BARO2_GND_PRESS",
+            },
             p0_pa: 101_325.0,
         });
         let mut t = 0.0;
@@ -504,16 +560,23 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("rovctl-surface-{}", std::process::id()));
         let path = saved_path(&dir.join("state.json"));
         assert_eq!(path, dir.join("surface.json"));
-        assert_eq!(read_saved(&path, 3600.0), None);
+        assert_eq!(read_saved(&path, 3600.0, "SCALED_PRESSURE2"), None);
         let c = Candidate {
-            source: Source::Autopilot,
+            source: Source::Autopilot {
+                param: "BARO2_GND_PRESS",
+            },
             p0_pa: 101_000.0,
         };
-        write_saved(&path, &c).unwrap();
-        let back = read_saved(&path, 3600.0).unwrap();
+        write_saved(&path, &c, "SCALED_PRESSURE2").unwrap();
+        assert_eq!(
+            read_saved(&path, 3600.0, "SCALED_PRESSURE"),
+            None,
+            "another barometer's p0"
+        );
+        let back = read_saved(&path, 3600.0, "SCALED_PRESSURE2").unwrap();
         assert_eq!(back.p0_pa, 101_000.0);
         assert!(matches!(back.source, Source::Saved { .. }));
-        assert_eq!(read_saved(&path, -1.0), None);
+        assert_eq!(read_saved(&path, -1.0, "SCALED_PRESSURE2"), None);
         std::fs::remove_dir_all(dir).ok();
     }
 }

@@ -76,6 +76,7 @@ pub mod consistency;
 pub mod depth;
 pub mod ekf;
 pub mod measurement;
+pub mod noise;
 pub mod settings;
 
 use nalgebra::{SMatrix, SVector, Vector3, Vector6};
@@ -234,6 +235,8 @@ pub struct Estimator {
     last_pressure_pa: Option<f64>,
     /// Pressure samples that were the previous one repeated (not fused again).
     pressure_repeats: u64,
+    /// The depth sensor's noise, measured from its distinct readings.
+    pressure_noise: noise::NoiseEstimate,
 }
 
 /// A run of consecutive outliers from one source, and the direction the first one pointed.
@@ -300,6 +303,7 @@ impl Estimator {
             innovations: Innovations::default(),
             last_pressure_pa: None,
             pressure_repeats: 0,
+            pressure_noise: noise::NoiseEstimate::default(),
         }
     }
 
@@ -385,7 +389,7 @@ impl Estimator {
             Measurement::Attitude {
                 rpy_rad, pqr_rad_s, ..
             } => self.fuse_attitude(&rpy_rad, &pqr_rad_s),
-            Measurement::Depth { pressure_pa, .. } => self.fuse_pressure(pressure_pa),
+            Measurement::Depth { pressure_pa, .. } => self.fuse_pressure(pressure_pa, t_s),
             Measurement::LocalPosition {
                 pos_ned_m,
                 vel_ned_m_s,
@@ -673,14 +677,30 @@ impl Estimator {
         )
     }
 
+    /// The depth sensor's pressure noise in use (Pa): the configured figure, or with
+    /// `pressure_noise_adaptive` the measured one within [`pressure_std_pa`, `pressure_std_max_pa`]
+    /// (the upper bound until it is measured).
+    pub fn pressure_std_pa(&self) -> f64 {
+        let s = &self.settings;
+        if !s.pressure_noise_adaptive {
+            return s.pressure_std_pa;
+        }
+        self.pressure_noise
+            .sigma()
+            .map_or(s.pressure_std_max_pa, |measured| {
+                measured.clamp(s.pressure_std_pa, s.pressure_std_max_pa)
+            })
+    }
+
     /// Depth noise variance (σ_p / (ρ g))² (m²).
     fn depth_variance_m2(&self) -> f64 {
         let rho_g = self.settings.water_density_kg_m3 * self.settings.gravity_m_s2;
-        (self.settings.pressure_std_pa / rho_g).powi(2)
+        (self.pressure_std_pa() / rho_g).powi(2)
     }
 
     /// Depth: z = (p − p₀)/(ρ g); while p₀ is being calibrated the sample only feeds the calibration.
-    fn fuse_pressure(&mut self, pressure_pa: f64) -> Result<(), Rejected> {
+    fn fuse_pressure(&mut self, pressure_pa: f64, t_s: f64) -> Result<(), Rejected> {
+        self.pressure_noise.push(pressure_pa, t_s);
         self.surface.calibrate(pressure_pa, &self.settings)?;
         let Some(p0_pa) = self.surface.known_pa() else {
             return Ok(());

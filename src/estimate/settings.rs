@@ -34,10 +34,17 @@ pub struct EstimatorSettings {
     pub attitude_std_rad: f64,
     /// ATTITUDE body-rate noise, each of p, q, r (rad/s).
     pub rate_std_rad_s: f64,
-    /// Absolute-pressure noise of the depth sensor (Pa); depth noise is this over ρ g. ArduSub SITL's
-    /// SCALED_PRESSURE2 scatters by 1185 Pa (uniform ±2000 Pa); a Bar30 by about 20 Pa. The shipped
-    /// config/rovctl.toml sets 1150 Pa (consistent on the SITL replay, conservative on a Bar30).
+    /// Absolute-pressure noise of the depth sensor (Pa); depth noise is this over ρ g. With
+    /// `pressure_noise_adaptive` it is the floor under the noise measured from the readings (a Bar30
+    /// scatters by about 20 Pa; motion shows in the measured figure below ~60 Pa), else the figure used.
     pub pressure_std_pa: f64,
+    /// Measure the depth sensor's noise from its own readings ([`super::noise`]) and use
+    /// max(`pressure_std_pa`, measured) ≤ `pressure_std_max_pa`: ArduSub SITL's SCALED_PRESSURE2 reads
+    /// 1185 Pa, its SCALED_PRESSURE 106 Pa, a Bar30 20 Pa; one fixed figure is wrong for all but one.
+    pub pressure_noise_adaptive: bool,
+    /// The largest pressure noise the adaptive figure may reach (Pa), and the figure used until enough
+    /// readings are in to measure it (1.6 s of 10 Hz readings): a sensor noisier than this is broken.
+    pub pressure_std_max_pa: f64,
     /// LOCAL_POSITION_NED horizontal position noise, each of x, y (m).
     pub local_position_std_m: f64,
     /// LOCAL_POSITION_NED velocity noise, each NED component (m/s).
@@ -98,6 +105,8 @@ impl Default for EstimatorSettings {
             attitude_std_rad: 0.01,
             rate_std_rad_s: 0.02,
             pressure_std_pa: 50.0,
+            pressure_noise_adaptive: true,
+            pressure_std_max_pa: 3000.0,
             local_position_std_m: 0.2,
             local_velocity_std_m_s: 0.05,
             dvl_velocity_std_m_s: 0.02,
@@ -180,6 +189,13 @@ impl EstimatorSettings {
         check("attitude_std_rad", self.attitude_std_rad, 0.0, 1.0, false)?;
         check("rate_std_rad_s", self.rate_std_rad_s, 0.0, 10.0, false)?;
         check("pressure_std_pa", self.pressure_std_pa, 0.0, 1.0e5, false)?;
+        check(
+            "pressure_std_max_pa",
+            self.pressure_std_max_pa,
+            self.pressure_std_pa,
+            1.0e5,
+            true,
+        )?;
         check(
             "local_position_std_m",
             self.local_position_std_m,
