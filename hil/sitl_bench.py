@@ -22,7 +22,8 @@ surface pressure at the surface.
 Everything is judged from ArduSub's own telemetry on --monitor (LOCAL_POSITION_NED, ATTITUDE,
 SERVO_OUTPUT_RAW requested at 10 Hz on that link), stamped with the autopilot's boot clock:
   station keeping, the last --window s of the hold: depth RMS / max |error| (LOCAL_POSITION_NED z against
-  the commanded depth), horizontal RMS (distance from the commanded N, E), yaw RMS (ATTITUDE);
+  the commanded depth; for rovctl's runs z is moved into rovctl's depth frame, whose zero is its p0, by
+  the mean difference of ArduSub's barometer depth and z: frame_offset()), horizontal RMS (distance from the commanded N, E), yaw RMS (ATTITUDE);
   PWM variation per thruster = sum over outputs 1..8 of sum |dPWM| / window / 8 (us/s);
   thrust-sign reversals per thruster = changes of sign(PWM - 1500) with a +-25 us dead band (from > +25 to
   < -25 or back), summed over outputs 1..8, / window / 8 (1/s);
@@ -87,12 +88,14 @@ class Recorder:
     lpos (t, x, y, z), att (t, roll, pitch, yaw), servo (t, [pwm1..8]), t in s of the autopilot's boot clock."""
 
     STREAMS = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
-               mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+               mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+               mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE, mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2)
 
     def __init__(self, conn, rate_hz=10.0):
         self.conn = conn
         self.interval_us = int(1e6 / rate_hz)
         self.lpos, self.att, self.servo = [], [], []
+        self.press = {"SCALED_PRESSURE": [], "SCALED_PRESSURE2": []}  # message -> [(t, Pa)]
         self.depth_m = None        # latest ArduSub depth (GLOBAL_POSITION_INT, else LOCAL_POSITION_NED z)
         self.t_ap = None           # latest autopilot boot time (s)
         self.mode = None           # latest autopilot custom_mode
@@ -139,6 +142,9 @@ class Recorder:
         elif typ == "ATTITUDE":
             self.t_ap = m.time_boot_ms / 1000.0
             self.att.append((self.t_ap, m.roll, m.pitch, m.yaw))
+        elif typ in self.press:
+            if self.t_ap is not None:
+                self.press[typ].append((m.time_boot_ms / 1000.0, m.press_abs * 100.0))
         elif typ == "GLOBAL_POSITION_INT":
             self.t_ap = m.time_boot_ms / 1000.0
             self.depth_m = -m.relative_alt / 1000.0
@@ -232,17 +238,37 @@ def step_figures(samples, t_step, target, step):
     return settle, overshoot
 
 
-def figures(rec, marks, target_hold, target_step, window_s):
+def frame_offset(rec, frame, w0, w1):
+    """rovctl's depth is (p - p0)/(rho g) from its depth sensor; ArduSub's LOCAL_POSITION_NED z counts from
+    its EKF origin, which is not the surface (SITL sets it ~19 s after boot, the vehicle settling). The two
+    frames differ by a constant: the mean over the window of ArduSub's own barometer reading, turned into
+    depth with rovctl's p0 and density, minus the mean z. Adding it to z judges rovctl in its own frame with
+    ArduSub's smooth z (the barometer's noise stays out of the figures)."""
+    if frame is None:
+        return 0.0
+    sensor, p0_pa, rho_g = frame
+    pz = [(pa - p0_pa) / rho_g for _, pa in in_window(rec.press.get(sensor, []), w0, w1)]
+    lz = [z for _, _, _, z in in_window(rec.lpos, w0, w1)]
+    if len(pz) < 10 or not lz:
+        return 0.0
+    return sum(pz) / len(pz) - sum(lz) / len(lz)
+
+
+def figures(rec, marks, target_hold, target_step, window_s, frame=None):
     """All figures of one run. marks (autopilot clock): t_hold (hold goto accepted), t_hold_end (just
-    before the step goto), t_step (step goto accepted), t_end."""
+    before the step goto), t_step (step goto accepted), t_end. frame: (depth-sensor message, p0 Pa, rho g)
+    of a rovctl run, to judge its depth in its own frame (frame_offset); None: ArduSub's z as it is."""
     x0, y0, z0, yaw0 = target_hold
     _, _, z1, yaw1 = target_step
     w0, w1 = marks["t_hold_end"] - window_s, marks["t_hold_end"]
     lp = in_window(rec.lpos, w0, w1)
     at = in_window(rec.att, w0, w1)
     sv = in_window(rec.servo, w0, w1)
+    dz_frame = frame_offset(rec, frame, w0, w1)
+    lp = [(t, x, y, z + dz_frame) for t, x, y, z in lp]
     dz = [z - z0 for _, _, _, z in lp]
     f = {
+        "depth_frame_offset_m": dz_frame,
         "samples_station": {"local_position_ned": len(lp), "attitude": len(at), "servo_output_raw": len(sv)},
         "depth_rms_m": rms(dz),
         "depth_mean_m": (sum(dz) / len(dz)) if dz else None,
@@ -252,7 +278,7 @@ def figures(rec, marks, target_hold, target_step, window_s):
     }
     f["pwm_var_us_s"], f["reversals_s"] = pwm_figures(sv)
     s0, s1 = marks["t_step"], marks["t_end"]
-    lp = in_window(rec.lpos, s0, s1)
+    lp = [(t, x, y, z + dz_frame) for t, x, y, z in in_window(rec.lpos, s0, s1)]
     at = in_window(rec.att, s0, s1)
     sv = in_window(rec.servo, s0, s1)
     dstep = z1 - z0
@@ -460,7 +486,7 @@ class Bench:
                 raise BenchError(f"rovctl did not accept the {what}")
 
             marks, hold, step = self.fly(goto)
-            result.update(figures(self.rec, marks, hold, step, self.a.window))
+            result.update(figures(self.rec, marks, hold, step, self.a.window, self.rovctl_frame()))
             answers.clear()
             op.mav.command_long_send(hm.VEHICLE_SYSID, hm.ROVCTL_COMPID, mavlink.MAV_CMD_NAV_GUIDED_ENABLE,
                                      0, 0, 0, 0, 0, 0, 0, 0)
@@ -486,6 +512,20 @@ class Bench:
         print(f"   rovctl exited with status {status}; parameters "
               + ("restored" if not bad else "NOT RESTORED: " + "; ".join(bad)))
         return result
+
+    def rovctl_frame(self):
+        """(depth-sensor message, p0 Pa, rho g) of the running rovctl: the sensor and density from its
+        config, p0 from its log line "surface pressure p0 N Pa from ..."; None if the log has no p0."""
+        with open(self.proc.bench["config"], encoding="utf-8") as f:
+            cfg = f.read()
+        sensor = re.search(r'^\s*depth_sensor\s*=\s*"(\w+)"', cfg, re.M)
+        rho = re.search(r'^\s*water_density_kg_m3\s*=\s*([0-9.]+)', cfg, re.M)
+        with open(self.proc.bench["log"], encoding="utf-8", errors="replace") as f:
+            p0 = re.search(r"surface pressure p0 ([0-9.]+) Pa from", f.read())
+        if p0 is None:
+            return None
+        return (sensor.group(1) if sensor else "SCALED_PRESSURE2", float(p0.group(1)),
+                (float(rho.group(1)) if rho else 1000.0) * 9.80665)
 
     def run_guided(self):
         gcs, tickers = self.open_gcs()
@@ -579,6 +619,7 @@ def tail(path, n=20):
 
 ROWS = [
     ("station keeping (last {w:.0f} s of the hold)", None, None),
+    ("depth frame offset m (rovctl's - z)", "depth_frame_offset_m", "{:+.3f}"),
     ("depth RMS m", "depth_rms_m", "{:.3f}"),
     ("depth mean error m", "depth_mean_m", "{:+.3f}"),
     ("depth max |error| m", "depth_max_m", "{:.3f}"),

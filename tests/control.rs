@@ -170,6 +170,7 @@ fn unit_p() -> PidSettings {
         damping_feedforward: false,
         coriolis_feedforward: false,
         anti_windup: AntiWindup::Conditional,
+        integral_while_moving: 1.0,
     }
 }
 
@@ -381,4 +382,45 @@ fn reference_velocity_is_seen_from_the_vehicle_body() {
         (v - Vector6::new(0.0, -0.5, 0.0, 0.0, 0.0, 0.2)).norm() < 1e-12,
         "{v:?}"
     );
+}
+
+/// `integral_while_moving`: a DOF whose reference moves integrates that fraction of its error; at rest
+/// all of it. With K_i = 1 and τ delivered exactly, one 0.1 s cycle at a 0.5 m surge error adds
+/// K_i · e · Δt = 0.05 N to the surge integral at rest, and nothing while the surge reference moves
+/// (a heave error, its reference at rest, keeps integrating meanwhile).
+#[test]
+fn the_integrators_learn_at_rest_not_while_the_reference_moves() {
+    use rovctl::actuation::Allocation;
+    let settings = PidSettings {
+        gains: PidGains {
+            kp: Vector6::zeros(),
+            ki: Vector6::repeat(1.0),
+            kd: Vector6::zeros(),
+        },
+        integral_while_moving: 0.0,
+        ..unit_p()
+    };
+    let mut pid = Pid::new(&set_a(), settings);
+    let x = model::State::zeros();
+    let delivered = |tau: Vector6<f64>| Allocation {
+        forces_n: nalgebra::SVector::<f64, 8>::zeros(),
+        achieved_wrench: tau,
+        saturated: false,
+    };
+    // Surge moving at 0.2 m/s, 0.5 m ahead; heave 0.3 m below, at rest.
+    let moving = RefPoint {
+        eta: Vector6::new(0.5, 0.0, 0.3, 0.0, 0.0, 0.0),
+        nu: Vector6::new(0.2, 0.0, 0.0, 0.0, 0.0, 0.0),
+    };
+    let out = pid.output(&x, &moving);
+    pid.advance(&delivered(out.tau), 0.1);
+    let i = pid.integral_wrench();
+    assert!(i[0].abs() < 1e-12, "surge integrated while moving: {i}");
+    assert!((i[2] - 0.03).abs() < 1e-12, "heave at rest: {i}");
+    // The same surge error with the reference at rest.
+    let out = pid.output(&x, &hold_at(0.5, 0.0, 0.3, 0.0));
+    pid.advance(&delivered(out.tau), 0.1);
+    let i = pid.integral_wrench();
+    assert!((i[0] - 0.05).abs() < 1e-12, "surge at rest: {i}");
+    assert!((i[2] - 0.06).abs() < 1e-12, "heave: {i}");
 }

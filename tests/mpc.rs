@@ -754,13 +754,20 @@ fn chatter(forces: &[Vector8], tail: usize) -> f64 {
 fn modelling_the_thrust_lag_removes_the_sampling_rate_chatter() {
     // Plant thrusters lag their command by T = 0.15 s (three periods). An MPC that believes thrust
     // is instantaneous keeps over-correcting and its commands alternate period to period; with the
-    // lag in its model the commands settle.
+    // lag in its model the commands settle. The thrust-rate weight R_Δ is what tolerates a lag the
+    // model does not have: with the earlier weights (attitude 1000, R_Δ 0.1) the unmodelled lag
+    // chatters, with the shipped ones (300, 0.3) it chatters far less and still reaches the setpoint.
     let rig = rig();
     let limits = rig.curves.limits(16.0);
-    let mut results = Vec::new();
-    for mpc_lag in [0.0, 0.15] {
+    let run = |mpc_lag: f64, earlier_weights: bool| {
         let mut s = settings();
         s.thruster_lag_s = mpc_lag;
+        if earlier_weights {
+            for i in 3..6 {
+                s.q_pose[i] = 1000.0;
+            }
+            s.r_thrust_rate = 0.1;
+        }
         let n = s.horizon;
         let dt = s.dt_s;
         let mut mpc = Mpc::new(&rig.vehicle, &rig.b, s).expect("mpc");
@@ -776,12 +783,18 @@ fn modelling_the_thrust_lag_removes_the_sampling_rate_chatter() {
             forces.push(u);
             plant.step(&u, &Environment::default(), dt);
         }
-        results.push((chatter(&forces, 100), pos_err(&plant.x, &r[0])));
-    }
-    let (unmodelled, modelled) = (results[0], results[1]);
+        (chatter(&forces, 100), pos_err(&plant.x, &r[0]))
+    };
+    let earlier = run(0.0, true);
+    let unmodelled = run(0.0, false);
+    let modelled = run(0.15, false);
     assert!(
-        unmodelled.0 > 10.0,
-        "expected chatter without the lag model: {unmodelled:?}"
+        earlier.0 > 10.0,
+        "expected chatter without the lag model (earlier weights): {earlier:?}"
+    );
+    assert!(
+        unmodelled.0 < 0.5 * earlier.0 && unmodelled.1 < 0.005,
+        "R_Δ should tolerate the unmodelled lag: {unmodelled:?} against {earlier:?}"
     );
     assert!(
         modelled.0 < 0.1,

@@ -53,8 +53,15 @@ struct RawPid {
     anti_windup: AntiWindup,
     output_limit: [f64; 6],
     integral_limit: [f64; 6],
+    /// Absent in older files: 1.0, integrate always (the behaviour before the setting existed).
+    #[serde(default = "always")]
+    integral_while_moving: f64,
     design_note: RawFixed,
     pole_placement: RawPlaced,
+}
+
+fn always() -> f64 {
+    1.0
 }
 
 #[derive(Debug, Deserialize)]
@@ -237,6 +244,14 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             "N or N m",
         )?,
         anti_windup: p.anti_windup,
+        integral_while_moving: check_range(
+            origin,
+            "pid.integral_while_moving",
+            p.integral_while_moving,
+            0.0,
+            1.0,
+            "(fraction)",
+        )?,
     })
 }
 

@@ -18,6 +18,12 @@
 //!   saturation, or the per-DOF output limit active) stops integrating in the direction that would deepen
 //!   the deficit; it keeps integrating the other way, so it unwinds as soon as the error changes sign.
 //!   A per-DOF clamp on the integral term is a second, independent bound.
+//! - The integrators learn what the model does not know at rest (buoyancy, a current, a tether), not the
+//!   tracking lag of a move: while a DOF's reference moves they integrate only `integral_while_moving`
+//!   of their error (0 by default). On a plant that answers harder than the model the lag of a 0.3 m/s
+//!   ramp otherwise winds the integrator up and the step overshoots (26 % in depth on ArduSub SITL). The
+//!   translational integral is kept in NED, so a current's force learnt before a leg still pushes against
+//!   it along the leg.
 //! - Optional feed-forward of the restoring wrench g(η) (buoyancy and righting moments) and of the damping
 //!   at the reference velocity D(ν_ref')ν_ref' (so a moving reference needs no position lag to push water).
 //!
@@ -60,7 +66,12 @@ pub struct PidSettings {
     /// Munk moment (Z_ẇ − X_u̇) u w that pitches a moving Heavy, so low attitude gains suffice.
     pub coriolis_feedforward: bool,
     pub anti_windup: AntiWindup,
+    /// Fraction of the error integrated in a DOF whose reference is moving, in [0, 1] (1: always).
+    pub integral_while_moving: f64,
 }
+
+/// A reference speed below this (m/s, rad/s) is at rest for the integrators.
+const REFERENCE_AT_REST: f64 = 1e-6;
 
 /// What [`Pid::output`] computed, kept for [`Pid::advance`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -71,6 +82,8 @@ struct Pending {
     tau_raw: Vector6<f64>,
     /// R(η) body → NED at the estimate.
     r_nb: Matrix3<f64>,
+    /// Per DOF, the fraction of the error to integrate (1 at rest, `integral_while_moving` moving).
+    integrate: Vector6<f64>,
 }
 
 /// Six PID loops on the body-frame pose error.
@@ -195,10 +208,19 @@ impl Pid {
         let limit = &self.settings.output_limit;
         let tau_out = tau.zip_map(limit, |t, l| t.clamp(-l, l));
         self.last_r_nb = r_nb;
+        let moving_scale = self.settings.integral_while_moving;
+        let integrate = nu_ref.map(|v| {
+            if v.abs() > REFERENCE_AT_REST {
+                moving_scale
+            } else {
+                1.0
+            }
+        });
         self.pending = Some(Pending {
             error,
             tau_raw: tau,
             r_nb,
+            integrate,
         });
         ControlOutput {
             tau: tau_out,
@@ -218,7 +240,13 @@ impl Pid {
         let limit = &self.settings.output_limit;
         // What was asked and not delivered, per DOF: the output limit plus the thrusters' saturation.
         let deficit = p.tau_raw - allocation.achieved_wrench;
-        let mut increment = self.settings.gains.ki.component_mul(&p.error) * dt_s;
+        let mut increment = self
+            .settings
+            .gains
+            .ki
+            .component_mul(&p.error)
+            .component_mul(&p.integrate)
+            * dt_s;
         if self.settings.anti_windup == AntiWindup::Conditional {
             for i in 0..6 {
                 let clamped = p.tau_raw[i].abs() > limit[i];
@@ -328,6 +356,8 @@ pub struct PidConfig {
     pub output_limit: Vector6<f64>,
     pub integral_limit: Vector6<f64>,
     pub anti_windup: AntiWindup,
+    /// See [`PidSettings::integral_while_moving`].
+    pub integral_while_moving: f64,
 }
 
 impl PidConfig {
@@ -359,6 +389,7 @@ impl PidConfig {
             damping_feedforward: preset.damping_feedforward,
             coriolis_feedforward: preset.coriolis_feedforward,
             anti_windup: self.anti_windup,
+            integral_while_moving: self.integral_while_moving,
         })
     }
 
