@@ -46,12 +46,20 @@
 //! construction; `solve` does not allocate.
 //!
 //! **Accuracy.** Each Newton solve is followed by up to `refine_steps` steps of iterative
-//! refinement against the exact data. Near the solution the barrier weights of active rate rows
-//! (which enter the augmented block with both signs) make the classical recursion cancel; when
-//! the dual residual then grows above the tolerance and 10× above its best, the solve stops:
-//! `AlmostSolved` if the iterate meets the tolerances relaxed 100×, else `InsufficientProgress`
-//! (the MPC hands anything but `Solved` to clarabel). A square-root (Cholesky-of-P) recursion, as
-//! in HPIPM, would be the cure; not done yet.
+//! refinement on the *unreduced* Newton system (P Δz + A_eqᵀΔy + A_inᵀΔλ = −r_d, A_eqΔz = −r_e,
+//! A_inΔz + Δs = −r_i, SΔλ + ΛΔs = −r_c): its residual is formed from the exact data block by block
+//! and the correction solved with the same factorisation; a refinement step costs one residual and,
+//! only when that is above round-off, one vector pass. The recursion itself is not regularised in
+//! proportion to the barrier terms: the optional shift of R̃'s diagonal (`regularization`, off by
+//! default since R ≻ 0) is relative to the cost's input block. An earlier version shifted R̃ by
+//! 1e-12 of its largest diagonal entry, which near the solution is a barrier weight (10⁹..10¹⁶):
+//! the shift then outgrew R itself, the Newton steps lost their accuracy (refinement could not
+//! recover it) and the iteration stalled with a growing dual residual. Without it the classical
+//! recursion stays accurate to the last iterations (on a QP that used to stall, the dual residual
+//! stayed at 1e-16 with barrier weights up to 10¹⁶); if the dual residual still grows above the
+//! tolerance and 10× above its best,
+//! the solve stops: `AlmostSolved` if the iterate meets the tolerances relaxed 100×, else
+//! `InsufficientProgress` (the MPC hands anything but `Solved` to clarabel).
 // Stage-indexed loops over several arrays at once read like the recursion they implement.
 #![allow(clippy::needless_range_loop, clippy::manual_memcpy)]
 
@@ -85,13 +93,16 @@ pub struct IpmSettings {
     pub max_iter: u32,
     /// Fraction of the step to the boundary taken.
     pub max_step_fraction: f64,
-    /// Added to R̃'s diagonal in the Newton matrix (relative to its largest diagonal entry).
+    /// Added to R̃'s diagonal in the Newton matrix, relative to the largest diagonal entry of the
+    /// cost's input block (not of R̃, whose barrier terms grow without bound). 0: none (R ≻ 0
+    /// already keeps R̃ positive definite).
     pub regularization: f64,
     /// Start from the caller's primal guess (else the CVXOPT cold start).
     pub warm_start: bool,
     /// Smallest slack of a warm start (relative to the largest |b_in|).
     pub warm_slack_min: f64,
-    /// Wall-clock budget of one solve (s); checked between iterations.
+    /// Wall-clock budget of one solve (s), any positive value (the MPC's guard may be set as low
+    /// as it likes, `Mpc::set_guards`); checked between iterations.
     pub time_budget_s: f64,
     /// Iterative-refinement steps per Newton solve at most (each stops early once the Newton
     /// system's residual is at round-off).
@@ -106,7 +117,7 @@ impl Default for IpmSettings {
             tol_gap_rel: 1e-5,
             max_iter: 50,
             max_step_fraction: 0.995,
-            regularization: 1e-12,
+            regularization: 0.0,
             warm_start: false,
             warm_slack_min: 1e-2,
             time_budget_s: 1.0,
@@ -125,7 +136,7 @@ impl IpmSettings {
             ("max_step_fraction", self.max_step_fraction, 0.5, 0.9999),
             ("regularization", self.regularization, 0.0, 1e-4),
             ("warm_slack_min", self.warm_slack_min, 1e-8, 1.0),
-            ("time_budget_s", self.time_budget_s, 1e-6, 1e3),
+            ("time_budget_s", self.time_budget_s, f64::MIN_POSITIVE, 1e3),
         ];
         for (name, v, lo, hi) in rules {
             if !(v.is_finite() && v >= lo && v <= hi) {
@@ -166,6 +177,10 @@ enum Var {
 
 /// Tolerance factor of `AlmostSolved` (clarabel's reduced-accuracy status is 100× too).
 const ALMOST: f64 = 100.0;
+
+/// Iterative refinement stops once every block of the Newton system's residual is below this,
+/// relative to its right-hand side.
+const REFINE_TOL: f64 = 1e-13;
 
 /// Sentinel slot: an entry of F that is the augmentation's identity, not a QP number.
 const IDENTITY: usize = usize::MAX;
@@ -258,11 +273,17 @@ pub struct RiccatiIpm {
     rc: Vec<f64>,
     hz: Vec<f64>,
     g_ws: Vec<f64>,
-    /// The Newton gradient and the refinement's residuals.
-    g_newton: Vec<f64>,
+    /// The refinement's residuals (e₁, e₂, e₃, e₄ of `newton`).
     rho_z: Vec<f64>,
     rho_e: Vec<f64>,
     rho_i: Vec<f64>,
+    rho_c: Vec<f64>,
+    /// One Riccati solve's (Δz, Δy, Δs, Δλ) and S⁻¹e₄ − Σe₃.
+    cz: Vec<f64>,
+    cy: Vec<f64>,
+    cs: Vec<f64>,
+    cl: Vec<f64>,
+    w_in: Vec<f64>,
     sig: Vec<f64>,
     /// clarabel-convention duals [y; λ] and slacks [0; s] of the last solve.
     dual_out: Vec<f64>,
@@ -451,10 +472,15 @@ impl RiccatiIpm {
             rc: vec![0.0; n_in],
             hz: vec![0.0; n_var],
             g_ws: vec![0.0; n_var],
-            g_newton: vec![0.0; n_var],
             rho_z: vec![0.0; n_var],
             rho_e: vec![0.0; n_eq],
             rho_i: vec![0.0; n_in],
+            rho_c: vec![0.0; n_in],
+            cz: vec![0.0; n_var],
+            cy: vec![0.0; n_eq],
+            cs: vec![0.0; n_in],
+            cl: vec![0.0; n_in],
+            w_in: vec![0.0; n_in],
             sig: vec![0.0; n_in],
             dual_out: vec![0.0; m],
             slack_out: vec![0.0; m],
@@ -913,8 +939,12 @@ fn schur(st: &mut Stage, nu: usize, reg: f64) -> bool {
     let (nxi, nw) = (st.nxi, st.nw);
     let w = &st.w;
     let rt = |i: usize, j: usize| w[(nxi + i) + nw * (nxi + j)];
-    let dmax = (0..nu).map(|i| rt(i, i)).fold(0.0_f64, f64::max);
-    let eps = reg * dmax.max(1e-300);
+    // relative to the cost's own input block, never to the barrier terms: those grow without
+    // bound near the solution, and a shift in proportion to them spoils the Newton step
+    let dmax = (0..nu)
+        .map(|i| st.base[(nxi + i) + nw * (nxi + i)])
+        .fold(0.0_f64, f64::max);
+    let eps = reg * dmax;
     let l = &mut st.l;
     for j in 0..nu {
         let mut d = rt(j, j) + eps;
@@ -1104,25 +1134,17 @@ impl RiccatiIpm {
         }
     }
 
-    /// The stage solutions into `dz` and the co-states into `dy` (QP order); `add`: added to them
-    /// (an iterative-refinement correction) instead of written.
-    fn collect(&mut self, add: bool) {
-        let put = |dst: &mut [f64], src: &[f64]| {
-            if add {
-                dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
-            } else {
-                dst.copy_from_slice(src);
-            }
-        };
+    /// The stage solutions into `cz` and the co-states into `cy` (QP order).
+    fn collect(&mut self) {
         let layout = &self.layout;
         let n = self.stages.len();
         for k in 0..n {
             let st = &self.stages[k];
             let ui = layout.u_index[k];
-            put(&mut self.dz[ui..ui + layout.nu], &st.u);
+            self.cz[ui..ui + layout.nu].copy_from_slice(&st.u);
             if k >= 1 {
                 let xi = layout.x_index[k];
-                put(&mut self.dz[xi..xi + st.nx_in], &st.xi[..st.nx_in]);
+                self.cz[xi..xi + st.nx_in].copy_from_slice(&st.xi[..st.nx_in]);
             }
             // y_k = −(P_{k+1} ξ_{k+1} + p_{k+1}), state rows only
             let (pm, pv, xn, m): (&[f64], &[f64], &[f64], usize) = match self.stages.get(k + 1) {
@@ -1135,15 +1157,11 @@ impl RiccatiIpm {
                 for (c, xc) in xn.iter().enumerate() {
                     v += pm[r + m * c] * xc;
                 }
-                if add {
-                    self.dy[r0 + r] -= v;
-                } else {
-                    self.dy[r0 + r] = -v;
-                }
+                self.cy[r0 + r] = -v;
             }
         }
         let xi = layout.x_index[n];
-        put(&mut self.dz[xi..xi + self.term_n], &self.term_xi);
+        self.cz[xi..xi + self.term_n].copy_from_slice(&self.term_xi);
     }
 }
 
@@ -1162,9 +1180,9 @@ impl RiccatiIpm {
         a_t_mul(a, &[], &b[self.n_eq..], self.n_eq, -1.0, &mut self.g_ws);
         self.rhs_into_stages(&b[..self.n_eq], 1.0);
         self.riccati_solve();
-        self.collect(false);
-        self.z.copy_from_slice(&self.dz);
-        self.y.copy_from_slice(&self.dy);
+        self.collect();
+        self.z.copy_from_slice(&self.cz);
+        self.y.copy_from_slice(&self.cy);
         self.s.copy_from_slice(&b[self.n_eq..]);
         let mut dummy: [f64; 0] = [];
         a_mul(a, &self.z, self.n_eq, -1.0, &mut dummy, &mut self.s);
@@ -1319,68 +1337,111 @@ impl RiccatiIpm {
         true
     }
 
-    /// The Newton direction for the complementarity right-hand side `rc` (factorisation done).
+    /// The Newton direction for the complementarity right-hand side `rc` (factorisation done):
+    /// the full system
+    ///
+    /// ```text
+    /// P Δz + A_eqᵀΔy + A_inᵀΔλ = −r_d,  A_eqΔz = −r_e,  A_inΔz + Δs = −r_i,  S Δλ + Λ Δs = −r_c
+    /// ```
+    ///
+    /// solved through the reduced (Riccati) system, then refined on this unreduced system: its
+    /// residual is computed from the exact data, each block in its own scale, and the correction
+    /// is solved with the same factorisation. Refining the reduced system instead would measure
+    /// the residual through Σ = Λ/S, whose entries grow without bound on the active rows, and
+    /// would leave the dual residual of the step at ε·max Σ.
     fn newton(&mut self, p: &CscMatrix<f64>, a: &CscMatrix<f64>) {
-        // g = r_d + A_inᵀ((λ∘r_i − r_c)/s), equality right-hand side −r_e
-        for i in 0..self.n_in {
-            self.ds[i] = (self.lam[i] * self.ri[i] - self.rc[i]) / self.s[i];
+        for (r, v) in self.rho_z.iter_mut().zip(&self.rd) {
+            *r = -v;
         }
-        self.g_ws.copy_from_slice(&self.rd);
-        a_t_mul(a, &[], &self.ds, self.n_eq, 1.0, &mut self.g_ws);
-        self.g_newton.copy_from_slice(&self.g_ws);
-        let re = std::mem::take(&mut self.re);
-        self.rhs_into_stages(&re, -1.0);
-        self.riccati_solve();
-        self.collect(false);
-        self.refine(p, a, &re);
-        self.re = re;
-        // Δs = −r_i − A_in Δz, Δλ = (−r_c − λ∘Δs)/s
-        for (d, r) in self.ds.iter_mut().zip(&self.ri) {
-            *d = -r;
+        for (r, v) in self.rho_e.iter_mut().zip(&self.re) {
+            *r = -v;
         }
-        let mut dummy: [f64; 0] = [];
-        a_mul(a, &self.dz, self.n_eq, -1.0, &mut dummy, &mut self.ds);
-        for i in 0..self.n_in {
-            self.dlam[i] = (-self.rc[i] - self.lam[i] * self.ds[i]) / self.s[i];
+        for (r, v) in self.rho_i.iter_mut().zip(&self.ri) {
+            *r = -v;
         }
-    }
-
-    /// Iterative refinement of the reduced Newton system H̃Δz + A_eqᵀΔy = −g, A_eqΔz = −r_e
-    /// (H̃ = P + A_inᵀΣA_in): its residual from the exact data, re-solved with the same
-    /// factorisation. Near the solution Σ spans many decades and the classical Riccati recursion
-    /// loses digits; a step or two restores them.
-    fn refine(&mut self, p: &CscMatrix<f64>, a: &CscMatrix<f64>, re: &[f64]) {
-        let scale = 1.0 + amax(&self.g_newton).max(amax(re));
+        for (r, v) in self.rho_c.iter_mut().zip(&self.rc) {
+            *r = -v;
+        }
+        self.kkt_solve(a, false);
+        let tol = REFINE_TOL;
+        let scale_d = 1.0 + amax(&self.rd);
+        let scale_e = 1.0 + amax(&self.re);
+        let scale_i = 1.0 + amax(&self.ri);
+        let scale_c = 1.0 + amax(&self.rc);
         for _ in 0..self.settings.refine_steps {
-            // ρ_z = P Δz + A_inᵀ(Σ∘A_inΔz) + A_eqᵀΔy + g, ρ_e = A_eqΔz + r_e
+            // e₁ = −r_d − (PΔz + A_eqᵀΔy + A_inᵀΔλ)
             p_mul(p, &self.dz, &mut self.rho_z);
-            self.rho_e.copy_from_slice(re);
-            self.rho_i.fill(0.0);
+            a_t_mul(a, &self.dy, &self.dlam, self.n_eq, 1.0, &mut self.rho_z);
+            for (r, v) in self.rho_z.iter_mut().zip(&self.rd) {
+                *r = -v - *r;
+            }
+            // e₂ = −r_e − A_eqΔz, e₃ = −r_i − A_inΔz − Δs
+            for (r, v) in self.rho_e.iter_mut().zip(&self.re) {
+                *r = -v;
+            }
+            for ((r, v), d) in self.rho_i.iter_mut().zip(&self.ri).zip(&self.ds) {
+                *r = -v - d;
+            }
             a_mul(
                 a,
                 &self.dz,
                 self.n_eq,
-                1.0,
+                -1.0,
                 &mut self.rho_e,
                 &mut self.rho_i,
             );
-            for (r, sg) in self.rho_i.iter_mut().zip(&self.sig) {
-                *r *= sg;
+            // e₄ = −r_c − SΔλ − ΛΔs
+            for i in 0..self.n_in {
+                self.rho_c[i] = -self.rc[i] - self.s[i] * self.dlam[i] - self.lam[i] * self.ds[i];
             }
-            a_t_mul(a, &self.dy, &self.rho_i, self.n_eq, 1.0, &mut self.rho_z);
-            for (r, g) in self.rho_z.iter_mut().zip(&self.g_newton) {
-                *r += g;
+            if amax(&self.rho_z) <= tol * scale_d
+                && amax(&self.rho_e) <= tol * scale_e
+                && amax(&self.rho_i) <= tol * scale_i
+                && amax(&self.rho_c) <= tol * scale_c
+            {
+                break;
             }
-            if amax(&self.rho_z).max(amax(&self.rho_e)) <= 1e-12 * scale {
-                return;
-            }
-            self.g_ws.copy_from_slice(&self.rho_z);
-            let rho_e = std::mem::take(&mut self.rho_e);
-            self.rhs_into_stages(&rho_e, -1.0);
-            self.rho_e = rho_e;
-            self.riccati_solve();
-            self.collect(true);
+            self.kkt_solve(a, true);
         }
+    }
+
+    /// One solve of the Newton system for the right-hand side (e₁, e₂, e₃, e₄) in
+    /// (`rho_z`, `rho_e`, `rho_i`, `rho_c`) with the present factorisation: Δλ = S⁻¹e₄ − ΣΔs,
+    /// Δs = e₃ − A_inΔz leave (P + A_inᵀΣA_in)Δz + A_eqᵀΔy = e₁ − A_inᵀ(S⁻¹e₄ − Σe₃),
+    /// A_eqΔz = e₂, one Riccati pass. Writes the solution into (Δz, Δy, Δs, Δλ), or adds it.
+    fn kkt_solve(&mut self, a: &CscMatrix<f64>, add: bool) {
+        // w = S⁻¹e₄ − Σe₃ (kept in `w_in`)
+        for i in 0..self.n_in {
+            self.w_in[i] = (self.rho_c[i] - self.lam[i] * self.rho_i[i]) / self.s[i];
+        }
+        // the Riccati pass solves H̃Δz + A_eqᵀΔy = −g: g = A_inᵀw − e₁
+        for (g, e) in self.g_ws.iter_mut().zip(&self.rho_z) {
+            *g = -e;
+        }
+        a_t_mul(a, &[], &self.w_in, self.n_eq, 1.0, &mut self.g_ws);
+        let rho_e = std::mem::take(&mut self.rho_e);
+        self.rhs_into_stages(&rho_e, 1.0);
+        self.rho_e = rho_e;
+        self.riccati_solve();
+        self.collect();
+        // Δs = e₃ − A_inΔz, Δλ = w + Σ A_inΔz = (e₄ − ΛΔs)/S
+        self.cs.copy_from_slice(&self.rho_i);
+        let mut dummy: [f64; 0] = [];
+        a_mul(a, &self.cz, self.n_eq, -1.0, &mut dummy, &mut self.cs);
+        for i in 0..self.n_in {
+            self.cl[i] = (self.rho_c[i] - self.lam[i] * self.cs[i]) / self.s[i];
+        }
+        let put = |dst: &mut [f64], src: &[f64]| {
+            if add {
+                dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
+            } else {
+                dst.copy_from_slice(src);
+            }
+        };
+        put(&mut self.dz, &self.cz);
+        put(&mut self.dy, &self.cy);
+        put(&mut self.ds, &self.cs);
+        put(&mut self.dlam, &self.cl);
     }
 
     /// The solution in clarabel's convention.
