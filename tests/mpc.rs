@@ -473,7 +473,6 @@ fn offset_free_under_a_constant_disturbance_only_with_the_observer() {
 }
 
 #[test]
-#[ignore = "fails since the Riccati-backend merge (issue 13, work in progress); see the stop-9 note"]
 fn failed_solves_use_the_shifted_solution_then_fall_back_never_non_finite() {
     let rig = rig();
     let s = settings();

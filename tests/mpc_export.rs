@@ -59,7 +59,6 @@ fn amax(v: &[f64]) -> f64 {
 }
 
 #[test]
-#[ignore = "fails since the Riccati-backend merge (issue 13, work in progress); see the stop-9 note"]
 fn exported_qp_reloads_resolves_and_satisfies_kkt() {
     for backend in [Backend::Riccati, Backend::Clarabel] {
         check_export(backend);

@@ -661,28 +661,36 @@ impl Mpc {
         r
     }
 
-    /// Writes the last cycle's QP with clarabel's own JSON writer.
-    pub fn save_qp_json(&self, path: &Path) -> std::io::Result<()> {
+    /// Writes the last cycle's QP with clarabel's own JSON writer. The numbers are handed to
+    /// clarabel first: a cycle the Riccati backend solved never reached clarabel, whose copy would
+    /// otherwise still hold the cycle before.
+    pub fn save_qp_json(&mut self, path: &Path) -> std::io::Result<()> {
+        self.qp.sync();
         self.qp.save_json(path)
     }
 
-    /// Changes the real-time guards at run time: clarabel's iteration cap and the time budget.
+    /// Changes the real-time guards at run time: both backends' iteration cap and the time budget.
     /// Allocates (clarabel copies its settings): call between cycles, not inside one. Returns
-    /// false (and changes nothing) for values the settings would reject.
+    /// false (and changes nothing) for values the settings would reject. Every check is made
+    /// before anything changes, so a rejected call leaves clarabel, the Riccati backend and the
+    /// settings as they were.
     pub fn set_guards(&mut self, max_iter: u32, time_budget_s: f64) -> bool {
         if max_iter == 0 || !(time_budget_s > 0.0 && time_budget_s.is_finite()) {
             return false;
         }
-        let ok = self.qp.set_guards(max_iter, time_budget_s);
-        if ok {
-            self.settings.solver.max_iter = max_iter;
-            self.settings.time_budget_s = time_budget_s;
-            let s = ipm_settings(&self.settings);
-            if let Some(ipm) = self.ipm.as_mut() {
-                return ipm.set_settings(s).is_ok();
-            }
+        let mut settings = self.settings.clone();
+        settings.solver.max_iter = max_iter;
+        settings.time_budget_s = time_budget_s;
+        let ipm_s = ipm_settings(&settings);
+        if ipm_s.validate().is_err() || !self.qp.set_guards(max_iter, time_budget_s) {
+            return false;
         }
-        ok
+        if let Some(ipm) = self.ipm.as_mut() {
+            // validated above: cannot fail
+            let _ = ipm.set_settings(ipm_s);
+        }
+        self.settings = settings;
+        true
     }
 
     // ---- the cycle, piece by piece ----

@@ -316,9 +316,7 @@ def main():
             print("SKIP: rovctl bench mpc --export-qp not available in this build")
             return 0
         # Both backends when this build has them: the same QP, each backend's solution checked alike.
-        # The Riccati backend is work in progress (issue 13: it stalls at tight tolerance and its
-        # export differs); until it passes, only the shipped backend (clarabel) is cross-checked here.
-        backends = ["clarabel"] if "--backend" in out else [None]
+        backends = ["riccati", "clarabel"] if "--backend" in out else [None]
         tmp = tempfile.TemporaryDirectory(prefix="mpc_qp_")
         solutions = {}
         for backend in backends:

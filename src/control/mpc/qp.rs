@@ -633,8 +633,8 @@ impl LtvQp {
         self.dirty_p = true;
     }
 
-    /// Hands the current numbers to clarabel and solves once.
-    pub fn solve(&mut self) -> QpReport {
+    /// Hands the current numbers to clarabel (without solving). False if clarabel refused them.
+    pub fn sync(&mut self) -> bool {
         let mut ok = true;
         if self.dirty_p {
             ok &= self.solver.update_P(&self.data.p.nzval).is_ok();
@@ -643,7 +643,12 @@ impl LtvQp {
         ok &= self.solver.update_A(&self.data.a.nzval).is_ok();
         ok &= self.solver.update_q(&self.data.q).is_ok();
         ok &= self.solver.update_b(&self.data.b).is_ok();
-        if !ok {
+        ok
+    }
+
+    /// Hands the current numbers to clarabel and solves once.
+    pub fn solve(&mut self) -> QpReport {
+        if !self.sync() {
             return QpReport {
                 status: QpStatus::UpdateRejected,
                 solve_time_s: 0.0,
