@@ -5,12 +5,22 @@
 //! them. Both solve each QP from scratch at tight tolerance; the inputs must agree to 1e-6 N, the
 //! objectives to 1e-6 relative, the Riccati solution must satisfy the constraints, and both must call
 //! the same QPs infeasible. Never compared with the Riccati backend's own earlier output.
+//!
+//! The thrusts of the far stages are ill-conditioned (a change of 1e-4 N there moves the objective
+//! by ~1e-9 relative), so a reference solve at tolerance 1e-12 is itself only accurate to ~1e-6 N
+//! and on a few QPs clarabel stops at its reduced accuracy (`AlmostSolved`) or needs ~100
+//! iterations and lands 1e-5..1e-3 N away from the optimum. Where clarabel's thrusts and the
+//! Riccati backend's differ by more than the tolerance, or clarabel reports reduced accuracy, the
+//! reference is clarabel's solution *polished*: the equality-constrained QP on clarabel's active set
+//! (rows with z > s) solved by a dense LU of its KKT matrix, accepted only if it is primal feasible
+//! and its multipliers are non-negative, i.e. it is the KKT point of the QP to round-off. The
+//! Riccati backend never enters the reference.
 // Index loops over parallel arrays.
 #![allow(clippy::needless_range_loop)]
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
-use nalgebra::{Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, Vector3, Vector6};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rovctl::actuation::{thruster_matrix, Matrix6x8, Vector8};
@@ -59,7 +69,10 @@ fn tight_ipm() -> IpmSettings {
     }
 }
 
-fn clarabel_solve(qp: &Qp) -> (SolverStatus, Vec<f64>, f64) {
+/// Clarabel's status, primal x, objective, duals z and slacks s.
+type ClarabelSolution = (SolverStatus, Vec<f64>, f64, Vec<f64>, Vec<f64>);
+
+fn clarabel_solve(qp: &Qp) -> ClarabelSolution {
     let settings = DefaultSettings::<f64> {
         verbose: false,
         presolve_enable: false,
@@ -77,7 +90,103 @@ fn clarabel_solve(qp: &Qp) -> (SolverStatus, Vec<f64>, f64) {
         .expect("clarabel takes the QP");
     solver.solve();
     let sol = &solver.solution;
-    (sol.status, sol.x.clone(), sol.obj_val)
+    (
+        sol.status,
+        sol.x.clone(),
+        sol.obj_val,
+        sol.z.clone(),
+        sol.s.clone(),
+    )
+}
+
+/// The symmetric P from its upper triangle, dense.
+fn dense_p(qp: &Qp) -> DMatrix<f64> {
+    let n = qp.p.n;
+    let mut p = DMatrix::zeros(n, n);
+    for c in 0..n {
+        for idx in qp.p.colptr[c]..qp.p.colptr[c + 1] {
+            let r = qp.p.rowval[idx];
+            p[(r, c)] += qp.p.nzval[idx];
+            if r != c {
+                p[(c, r)] += qp.p.nzval[idx];
+            }
+        }
+    }
+    p
+}
+
+/// Clarabel's solution polished on its active set (see the module doc): the minimiser of the QP
+/// with the equality rows and the rows where clarabel's dual exceeds its slack held as equalities,
+/// by a dense LU of [P Aᵀ_E; A_E 0]. Where that point violates a row, the row joins the set; where
+/// an active row's multiplier is negative, it leaves (a primal-dual active-set correction from
+/// clarabel's guess, at most 20 rounds). `None` unless a set is found whose point is primal
+/// feasible (1e-9) with non-negative multipliers (1e-9 of their largest): then it is the QP's KKT
+/// point, to round-off. Returns (x, objective).
+fn polished(qp: &Qp, z: &[f64], s: &[f64]) -> Option<(Vec<f64>, f64)> {
+    let n = qp.a.n;
+    let m = qp.b.len();
+    let mut active: Vec<bool> = (0..m).map(|r| r < qp.n_eq || z[r] > s[r]).collect();
+    let mut a = DMatrix::zeros(m, n);
+    for c in 0..n {
+        for idx in qp.a.colptr[c]..qp.a.colptr[c + 1] {
+            a[(qp.a.rowval[idx], c)] += qp.a.nzval[idx];
+        }
+    }
+    let p = dense_p(qp);
+    let scale_b = 1.0 + qp.b.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    for _ in 0..20 {
+        let rows: Vec<usize> = (0..m).filter(|&r| active[r]).collect();
+        let ne = rows.len();
+        let mut k = DMatrix::zeros(n + ne, n + ne);
+        k.view_mut((0, 0), (n, n)).copy_from(&p);
+        let mut rhs = DVector::zeros(n + ne);
+        for i in 0..n {
+            rhs[i] = -qp.q[i];
+        }
+        for (j, &r) in rows.iter().enumerate() {
+            for c in 0..n {
+                k[(n + j, c)] = a[(r, c)];
+                k[(c, n + j)] = a[(r, c)];
+            }
+            rhs[n + j] = qp.b[r];
+        }
+        let sol = k.lu().solve(&rhs)?;
+        let xv = DVector::from_iterator(n, sol.rows(0, n).iter().copied());
+        let ax = &a * &xv;
+        let nu_max = sol.rows(n, ne).iter().fold(1.0_f64, |m, v| m.max(v.abs()));
+        let mut changed = false;
+        for r in qp.n_eq..m {
+            if !active[r] && ax[r] > qp.b[r] + 1e-9 * scale_b {
+                active[r] = true;
+                changed = true;
+            }
+        }
+        for (j, &r) in rows.iter().enumerate() {
+            if r >= qp.n_eq && sol[n + j] < -1e-9 * nu_max {
+                active[r] = false;
+                changed = true;
+            }
+        }
+        if !changed {
+            let obj = 0.5 * xv.dot(&(&p * &xv))
+                + qp.q.iter().zip(xv.iter()).map(|(a, b)| a * b).sum::<f64>();
+            return Some((xv.iter().copied().collect(), obj));
+        }
+    }
+    None
+}
+
+/// Largest thrust difference relative to 1 + |u| (as the test bounds it).
+fn worst_u(qp: &Qp, z: &[f64], x_ref: &[f64]) -> f64 {
+    let mut worst: f64 = 0.0;
+    for k in 0..qp.layout.horizon {
+        let ui = qp.layout.u_index[k];
+        for i in 0..qp.layout.nu {
+            let d = (z[ui + i] - x_ref[ui + i]).abs() / (1.0 + x_ref[ui + i].abs());
+            worst = worst.max(d);
+        }
+    }
+    worst
 }
 
 /// Worst differences found over a set of QPs.
@@ -89,6 +198,8 @@ struct Tally {
     worst_obj_rel: f64,
     worst_violation: f64,
     max_iter: u32,
+    /// QPs on which the reference is clarabel's polished solution.
+    polished: usize,
 }
 
 /// The largest violation of A_in z ≤ b_in and the largest dynamics residual.
@@ -110,7 +221,7 @@ fn violation(qp: &Qp, z: &[f64]) -> f64 {
 fn compare(qp: &Qp, tally: &mut Tally, what: &str) {
     let mut ipm = RiccatiIpm::new(&qp.layout, &qp.p, &qp.a, tight_ipm()).expect("structure");
     let rep = ipm.solve(&qp.p, &qp.q, &qp.a, &qp.b, None);
-    let (status, x_ref, obj_ref) = clarabel_solve(qp);
+    let (status, x_cl, obj_cl, z_cl, s_cl) = clarabel_solve(qp);
     tally.qps += 1;
     let clarabel_infeasible = matches!(
         status,
@@ -136,6 +247,17 @@ fn compare(qp: &Qp, tally: &mut Tally, what: &str) {
     );
     tally.max_iter = tally.max_iter.max(rep.iterations);
     let z = ipm.primal();
+    let (x_ref, obj_ref) = if status != SolverStatus::Solved || worst_u(qp, z, &x_cl) > U_TOL_N {
+        match polished(qp, &z_cl, &s_cl) {
+            Some(p) => {
+                tally.polished += 1;
+                p
+            }
+            None => (x_cl, obj_cl),
+        }
+    } else {
+        (x_cl, obj_cl)
+    };
     for k in 0..qp.layout.horizon {
         let ui = qp.layout.u_index[k];
         for i in 0..qp.layout.nu {
@@ -295,6 +417,8 @@ fn check_run(s: MpcSettings, run_of: impl Fn(&Rig) -> (Motion, f64, Vector3<f64>
     });
     eprintln!("{tally:?}");
     assert!(tally.qps >= cycles / 2, "{tally:?}");
+    // the polished reference is for the few QPs clarabel solves less accurately, not the rule
+    assert!(tally.polished * 20 <= tally.qps, "{tally:?}");
 }
 
 #[test]
@@ -368,7 +492,6 @@ fn closed_loop_short_and_long_horizons_match_clarabel() {
 }
 
 #[test]
-#[ignore = "fails since the Riccati-backend merge (issue 13, work in progress); see the stop-9 note"]
 fn wrench_variant_and_clarabel_backend_qps_match() {
     let mut s = settings(20);
     s.variant = Variant::Wrench;
@@ -457,7 +580,6 @@ fn perturb(base: &Qp, rng: &mut SmallRng, infeasible: bool) -> Qp {
 }
 
 #[test]
-#[ignore = "fails since the Riccati-backend merge (issue 13, work in progress); see the stop-9 note"]
 fn random_feasible_and_infeasible_qps_agree_with_clarabel() {
     let bases = base_qps(40);
     let mut rng = SmallRng::seed_from_u64(0x1bad_5eed);
@@ -471,5 +593,6 @@ fn random_feasible_and_infeasible_qps_agree_with_clarabel() {
     }
     eprintln!("{tally:?}");
     assert!(tally.infeasible >= 40, "{tally:?}");
+    assert!(tally.polished * 20 <= tally.qps, "{tally:?}");
     assert!(tally.qps - tally.infeasible >= 120, "{tally:?}");
 }
