@@ -198,6 +198,8 @@ struct Tally {
     worst_obj_rel: f64,
     worst_violation: f64,
     max_iter: u32,
+    /// The most iterations of the warm-started solve.
+    max_iter_warm: u32,
     /// QPs on which the reference is clarabel's polished solution.
     polished: usize,
 }
@@ -222,6 +224,7 @@ fn compare(qp: &Qp, tally: &mut Tally, what: &str) {
     let mut ipm = RiccatiIpm::new(&qp.layout, &qp.p, &qp.a, tight_ipm()).expect("structure");
     let rep = ipm.solve(&qp.p, &qp.q, &qp.a, &qp.b, None);
     let (status, x_cl, obj_cl, z_cl, s_cl) = clarabel_solve(qp);
+    let x_shift = x_cl.clone();
     tally.qps += 1;
     let clarabel_infeasible = matches!(
         status,
@@ -281,6 +284,36 @@ fn compare(qp: &Qp, tally: &mut Tally, what: &str) {
     let v = violation(qp, z);
     tally.worst_violation = tally.worst_violation.max(v);
     assert!(v <= 1e-7, "{what}: constraint violation {v}");
+
+    // The warm start the MPC uses: inputs from a plan shifted by one stage (here clarabel's, the
+    // last stage repeated), same tolerance, same reference.
+    let (nu, n) = (qp.layout.nu, qp.layout.horizon);
+    let mut guess = vec![0.0; qp.q.len()];
+    for k in 0..n {
+        let (dst, src) = (qp.layout.u_index[k], qp.layout.u_index[(k + 1).min(n - 1)]);
+        guess[dst..dst + nu].copy_from_slice(&x_shift[src..src + nu]);
+    }
+    let warm_settings = IpmSettings {
+        warm_start: true,
+        ..tight_ipm()
+    };
+    let mut warm = RiccatiIpm::new(&qp.layout, &qp.p, &qp.a, warm_settings).expect("structure");
+    let rep_w = warm.solve(&qp.p, &qp.q, &qp.a, &qp.b, Some(&guess));
+    assert!(
+        matches!(rep_w.status, QpStatus::Solved | QpStatus::AlmostSolved),
+        "{what}: warm-started riccati {rep_w:?}"
+    );
+    tally.max_iter_warm = tally.max_iter_warm.max(rep_w.iterations);
+    let d = worst_u(qp, warm.primal(), &x_ref);
+    assert!(
+        d <= U_TOL_N,
+        "{what}: warm-started thrusts {d:e} (relative) from the reference"
+    );
+    let rel = (rep_w.obj_val - obj_ref).abs() / (1.0 + obj_ref.abs());
+    assert!(
+        rel <= OBJ_RTOL,
+        "{what}: warm-started objective {rel:e} (relative)"
+    );
 }
 
 // ---- closed-loop QPs ----

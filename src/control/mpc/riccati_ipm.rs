@@ -37,7 +37,11 @@
 //! **Start and stop.** Cold start as in CVXOPT's `coneqp` (one Riccati solve with unit barrier
 //! weights, slacks and duals shifted into the interior), or warm start from a primal guess (the
 //! shifted previous plan): inputs taken from the guess, states rolled out through the dynamics,
-//! slacks pushed at least `warm_slack_min` into the interior. Converged when the scaled primal and
+//! slacks pushed at least `warm_slack_min` into the interior, duals centred on them (λ = μ₀/s); a
+//! warm start whose gap has not fallen 10 % in `WARM_PATIENCE` iterations is replaced by the cold
+//! start within the same solve (a badly centred start otherwise stalls: seen once on a
+//! wrench-variant QP). In the MPC's closed loop the warm start takes 2 iterations (median) where
+//! the cold start takes 4. Converged when the scaled primal and
 //! dual residuals are below `tol_feas` and the gap sᵀλ below `tol_gap_abs` (or `tol_gap_rel`
 //! relative to the objective), as clarabel's test. Infeasibility is decided before the iterations
 //! by an exact interval propagation of the input constraints (states are free: the QP is feasible
@@ -119,7 +123,7 @@ impl Default for IpmSettings {
             max_step_fraction: 0.995,
             regularization: 0.0,
             warm_start: false,
-            warm_slack_min: 1e-2,
+            warm_slack_min: 1e-3,
             time_budget_s: 1.0,
             refine_steps: 2,
         }
@@ -182,6 +186,16 @@ const ALMOST: f64 = 100.0;
 /// relative to its right-hand side.
 const REFINE_TOL: f64 = 1e-13;
 
+/// Iterative refinement runs only once some barrier weight exceeds this (below it the first
+/// solve is at round-off: on a QP traced while curing the stall its residual was ~1e-14 of the
+/// right-hand side up to weights of 1e9), which spares the real-time solves at tolerance 1e-5
+/// (weights up to ~1e4) the refinement's residual products.
+const REFINE_SIGMA: f64 = 1e6;
+
+/// Iterations a warm start may go without reducing the gap by 10 % before it is replaced by the
+/// cold start.
+const WARM_PATIENCE: u32 = 4;
+
 /// Sentinel slot: an entry of F that is the augmentation's identity, not a QP number.
 const IDENTITY: usize = usize::MAX;
 
@@ -223,6 +237,8 @@ struct Rows {
     ptr: Vec<usize>,
     pos: Vec<usize>,
     slot: Vec<usize>,
+    /// QP column of each entry (for the products with A_in alone).
+    col: Vec<usize>,
     /// Coefficients, read per solve.
     val: Vec<f64>,
     /// Row indices ordered by stage, and where each stage's run starts (N + 1 entries).
@@ -285,6 +301,8 @@ pub struct RiccatiIpm {
     cl: Vec<f64>,
     w_in: Vec<f64>,
     sig: Vec<f64>,
+    /// Whether this iteration's Newton solves are refined (see `REFINE_SIGMA`).
+    refine_now: bool,
     /// clarabel-convention duals [y; λ] and slacks [0; s] of the last solve.
     dual_out: Vec<f64>,
     slack_out: Vec<f64>,
@@ -482,6 +500,7 @@ impl RiccatiIpm {
             cl: vec![0.0; n_in],
             w_in: vec![0.0; n_in],
             sig: vec![0.0; n_in],
+            refine_now: false,
             dual_out: vec![0.0; m],
             slack_out: vec![0.0; m],
             lo_ws: vec![0.0; nu],
@@ -594,6 +613,7 @@ impl RiccatiIpm {
                 })?;
                 rows.pos.push(pos);
                 rows.slot.push(slot);
+                rows.col.push(c);
                 match *v {
                     Var::U(j, i) => {
                         one_component &= comp.map_or(true, |ci| ci == i);
@@ -682,8 +702,12 @@ impl RiccatiIpm {
         if self.inputs_infeasible(b) {
             return report(QpStatus::Infeasible, 0, f64::NAN);
         }
+        let mut warm = false;
         let started = match guess.filter(|g| self.settings.warm_start && g.len() == self.n_var) {
-            Some(g) => self.warm_start(g, a, b),
+            Some(g) => {
+                warm = true;
+                self.warm_start(g, a, b)
+            }
             None => self.cold_start(q, a, b),
         };
         if !started {
@@ -695,9 +719,29 @@ impl RiccatiIpm {
         let mut best_dual = f64::INFINITY;
         let mut failure = QpStatus::MaxIterations;
         let mut it = 0;
+        // A warm start can be badly centred: the affine steps then stall and the gap stops
+        // falling (seen on a wrench-variant QP: gap fixed at 60 over 190 iterations while
+        // feasible). Gap not below 0.9× its best for `WARM_PATIENCE` iterations: restart cold.
+        let (mut best_gap, mut stuck) = (f64::INFINITY, 0);
         let obj = loop {
             let obj = self.residuals(p, q, a, b);
             let (prim, dual, gap) = self.measures(q, b);
+            if warm {
+                if gap < 0.9 * best_gap {
+                    best_gap = gap;
+                    stuck = 0;
+                } else {
+                    stuck += 1;
+                }
+                if stuck >= WARM_PATIENCE {
+                    warm = false;
+                    if !self.cold_start(q, a, b) {
+                        return report(QpStatus::NumericalError, it, f64::NAN);
+                    }
+                    best_dual = f64::INFINITY;
+                    continue;
+                }
+            }
             if self.meets(prim, dual, gap, obj, 1.0) {
                 self.write_out();
                 return report(QpStatus::Solved, it, obj);
@@ -820,6 +864,29 @@ impl RiccatiIpm {
 }
 
 // ---- sparse products on the QP's own CSC data ----
+
+impl Rows {
+    /// out += α·A_in x (row-wise, over the inequality entries alone).
+    fn mul(&self, x: &[f64], alpha: f64, out: &mut [f64]) {
+        for (r, o) in out.iter_mut().enumerate() {
+            let mut acc = 0.0;
+            for e in self.ptr[r]..self.ptr[r + 1] {
+                acc += self.val[e] * x[self.col[e]];
+            }
+            *o += alpha * acc;
+        }
+    }
+
+    /// out += α·A_inᵀ v.
+    fn mul_t(&self, v: &[f64], alpha: f64, out: &mut [f64]) {
+        for (r, &vr) in v.iter().enumerate() {
+            let w = alpha * vr;
+            for e in self.ptr[r]..self.ptr[r + 1] {
+                out[self.col[e]] += self.val[e] * w;
+            }
+        }
+    }
+}
 
 /// out_eq += α·A_eq x, out_in += α·A_in x.
 fn a_mul(
@@ -1276,9 +1343,12 @@ impl RiccatiIpm {
     /// One Mehrotra predictor-corrector iteration. False on a numerical failure.
     fn iterate(&mut self, p: &CscMatrix<f64>, a: &CscMatrix<f64>) -> bool {
         let m = self.n_in.max(1) as f64;
+        let mut sig_max: f64 = 0.0;
         for ((sg, l), s) in self.sig.iter_mut().zip(&self.lam).zip(&self.s) {
             *sg = l / s;
+            sig_max = sig_max.max(*sg);
         }
+        self.refine_now = sig_max > REFINE_SIGMA;
         if !self.factor() {
             return false;
         }
@@ -1362,13 +1432,18 @@ impl RiccatiIpm {
         for (r, v) in self.rho_c.iter_mut().zip(&self.rc) {
             *r = -v;
         }
-        self.kkt_solve(a, false);
+        self.kkt_solve(false);
         let tol = REFINE_TOL;
         let scale_d = 1.0 + amax(&self.rd);
         let scale_e = 1.0 + amax(&self.re);
         let scale_i = 1.0 + amax(&self.ri);
         let scale_c = 1.0 + amax(&self.rc);
-        for _ in 0..self.settings.refine_steps {
+        let steps = if self.refine_now {
+            self.settings.refine_steps
+        } else {
+            0
+        };
+        for _ in 0..steps {
             // e₁ = −r_d − (PΔz + A_eqᵀΔy + A_inᵀΔλ)
             p_mul(p, &self.dz, &mut self.rho_z);
             a_t_mul(a, &self.dy, &self.dlam, self.n_eq, 1.0, &mut self.rho_z);
@@ -1401,7 +1476,7 @@ impl RiccatiIpm {
             {
                 break;
             }
-            self.kkt_solve(a, true);
+            self.kkt_solve(true);
         }
     }
 
@@ -1409,7 +1484,7 @@ impl RiccatiIpm {
     /// (`rho_z`, `rho_e`, `rho_i`, `rho_c`) with the present factorisation: Δλ = S⁻¹e₄ − ΣΔs,
     /// Δs = e₃ − A_inΔz leave (P + A_inᵀΣA_in)Δz + A_eqᵀΔy = e₁ − A_inᵀ(S⁻¹e₄ − Σe₃),
     /// A_eqΔz = e₂, one Riccati pass. Writes the solution into (Δz, Δy, Δs, Δλ), or adds it.
-    fn kkt_solve(&mut self, a: &CscMatrix<f64>, add: bool) {
+    fn kkt_solve(&mut self, add: bool) {
         // w = S⁻¹e₄ − Σe₃ (kept in `w_in`)
         for i in 0..self.n_in {
             self.w_in[i] = (self.rho_c[i] - self.lam[i] * self.rho_i[i]) / self.s[i];
@@ -1418,7 +1493,7 @@ impl RiccatiIpm {
         for (g, e) in self.g_ws.iter_mut().zip(&self.rho_z) {
             *g = -e;
         }
-        a_t_mul(a, &[], &self.w_in, self.n_eq, 1.0, &mut self.g_ws);
+        self.rows.mul_t(&self.w_in, 1.0, &mut self.g_ws);
         let rho_e = std::mem::take(&mut self.rho_e);
         self.rhs_into_stages(&rho_e, 1.0);
         self.rho_e = rho_e;
@@ -1426,8 +1501,7 @@ impl RiccatiIpm {
         self.collect();
         // Δs = e₃ − A_inΔz, Δλ = w + Σ A_inΔz = (e₄ − ΛΔs)/S
         self.cs.copy_from_slice(&self.rho_i);
-        let mut dummy: [f64; 0] = [];
-        a_mul(a, &self.cz, self.n_eq, -1.0, &mut dummy, &mut self.cs);
+        self.rows.mul(&self.cz, -1.0, &mut self.cs);
         for i in 0..self.n_in {
             self.cl[i] = (self.rho_c[i] - self.lam[i] * self.cs[i]) / self.s[i];
         }
