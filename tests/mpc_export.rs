@@ -141,7 +141,9 @@ fn check_export(backend: Backend) {
         assert!(s[i] >= 0.0 && z[i] >= 0.0, "cone");
         assert!(
             (s[i] * z[i]).abs() / scale_d < 1e-5,
-            "complementarity at {i}"
+            "complementarity at {i}: s {} z {} scale_d {scale_d}",
+            s[i],
+            z[i]
         );
     }
     // objective from the data

@@ -197,7 +197,8 @@ mod tests {
     #[test]
     fn bad_backend_names_field_and_choices() {
         let text = include_str!("../../config/mpc.toml")
-            .replace("backend = \"clarabel\"", "backend = \"osqp\"");
+            .replace("backend = \"clarabel\"", "backend = \"osqp\"")
+            .replace("backend = \"riccati\"", "backend = \"osqp\"");
         let dir = std::env::temp_dir().join(format!("rovctl-mpc-cfg3-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("tmp");
         let path = dir.join("mpc.toml");

@@ -140,8 +140,8 @@ pub struct MpcSettings {
 impl Default for SolverSettings {
     fn default() -> Self {
         Self {
-            backend: Backend::Clarabel,
-            warm_start: false,
+            backend: Backend::Riccati,
+            warm_start: true,
             tol_gap_abs: 1e-5,
             tol_gap_rel: 1e-5,
             tol_feas: 1e-5,
