@@ -6,8 +6,9 @@
 //! objectives to 1e-6 relative, the Riccati solution must satisfy the constraints, and both must call
 //! the same QPs infeasible. Never compared with the Riccati backend's own earlier output.
 //!
-//! The thrusts of the far stages are ill-conditioned (a change of 1e-4 N there moves the objective
-//! by ~1e-9 relative), so a reference solve at tolerance 1e-12 is itself only accurate to ~1e-6 N
+//! The thrusts of the far stages are ill-conditioned (clarabel's solutions at tolerances 1e-10 to
+//! 1e-12 differ there by up to 1e-3 N while the objectives agree to ~1e-14 relative), so a
+//! reference solve at tolerance 1e-12 is itself only accurate to ~1e-6 N
 //! and on a few QPs clarabel stops at its reduced accuracy (`AlmostSolved`) or needs ~100
 //! iterations and lands 1e-5..1e-3 N away from the optimum. Where clarabel's thrusts and the
 //! Riccati backend's differ by more than the tolerance, or clarabel reports reduced accuracy, the

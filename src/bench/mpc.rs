@@ -37,6 +37,10 @@
 //! the best ordering found (stage-wise orderings give 2-3× the fill), the `faer` direct solver
 //! and LTO gain < 5 %, looser tolerances save no time.
 //!
+//! Issue 13's structure-exploiting solver (`control::mpc::riccati_ipm`, the default backend,
+//! warm-started) reaches it: N = 20 median 0.47 ms, p99 0.90 ms, 3.3× faster than clarabel in the
+//! same lockstep run; 5.6 M instead of 13.9 M instructions per cycle (README "MPC cycle time").
+//!
 //! Time the cycle with the budget in mind: under `valgrind` every solve is over the 10 ms budget
 //! and is stopped after its first iteration, so compare instruction counts with a settings file
 //! whose `deadline.time_budget_s` is lifted (e.g. 1.0).
