@@ -59,7 +59,6 @@ fn amax(v: &[f64]) -> f64 {
 }
 
 #[test]
-#[ignore = "fails since the Riccati-backend merge (issue 13, work in progress); see the stop-9 note"]
 fn exported_qp_reloads_resolves_and_satisfies_kkt() {
     for backend in [Backend::Riccati, Backend::Clarabel] {
         check_export(backend);
@@ -142,7 +141,9 @@ fn check_export(backend: Backend) {
         assert!(s[i] >= 0.0 && z[i] >= 0.0, "cone");
         assert!(
             (s[i] * z[i]).abs() / scale_d < 1e-5,
-            "complementarity at {i}"
+            "complementarity at {i}: s {} z {} scale_d {scale_d}",
+            s[i],
+            z[i]
         );
     }
     // objective from the data
