@@ -755,7 +755,7 @@ fn modelling_the_thrust_lag_removes_the_sampling_rate_chatter() {
     // is instantaneous keeps over-correcting and its commands alternate period to period; with the
     // lag in its model the commands settle. The thrust-rate weight R_Δ is what tolerates a lag the
     // model does not have: with the earlier weights (attitude 1000, R_Δ 0.1) the unmodelled lag
-    // chatters, with the shipped ones (300, 0.3) it chatters far less and still reaches the setpoint.
+    // chatters, with the shipped ones (300, 0.2) it chatters far less and still reaches the setpoint.
     let rig = rig();
     let limits = rig.curves.limits(16.0);
     let run = |mpc_lag: f64, earlier_weights: bool| {

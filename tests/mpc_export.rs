@@ -137,15 +137,17 @@ fn check_export(backend: Backend) {
         "primal {:e}",
         amax(&prim) / scale_p
     );
+    // Complementarity as the solvers promise it: both stop when the gap sᵀz is below tol_gap_abs or
+    // tol_gap_rel × |objective| (1e-5 each, config/mpc.toml), not each product on its own.
+    let mut gap = 0.0;
     for i in n_eq..m {
         assert!(s[i] >= 0.0 && z[i] >= 0.0, "cone");
-        assert!(
-            (s[i] * z[i]).abs() / scale_d < 1e-5,
-            "complementarity at {i}: s {} z {} scale_d {scale_d}",
-            s[i],
-            z[i]
-        );
+        gap += s[i] * z[i];
     }
+    assert!(
+        gap <= 1e-5 * (1.0 + obj.abs()),
+        "gap sᵀz {gap:e} for objective {obj} (scale_d {scale_d})"
+    );
     // objective from the data
     let quad: f64 = 0.5 * x.iter().zip(&px).map(|(a, b)| a * b).sum::<f64>();
     let lin: f64 = q.iter().zip(&x).map(|(a, b)| a * b).sum();

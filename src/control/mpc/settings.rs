@@ -178,7 +178,7 @@ impl Default for MpcSettings {
             q_pose: Vector6::new(100.0, 100.0, 100.0, 300.0, 300.0, 300.0),
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-2,
-            r_thrust_rate: 0.3,
+            r_thrust_rate: 0.2,
             terminal_scale: 1.0,
             reference_leash_m: 1.0,
             reference_leash_yaw_rad: 0.5,
