@@ -817,12 +817,16 @@ pub struct Operator {
 }
 
 impl Operator {
+    /// Bound to a port the OS picks (port 0), so no other process can take it between choosing and
+    /// binding (a free_udp_port() chosen, dropped and bound again raced with the plant's own binding).
     pub fn new() -> Self {
-        let port = free_udp_port();
-        Operator {
-            peer: Peer::new(GCS, None, port),
-            port,
-        }
+        let peer = Peer::new(GCS, None, 0);
+        let port = peer
+            .socket
+            .local_addr()
+            .expect("operator socket address")
+            .port();
+        Operator { peer, port }
     }
 
     /// Waits for rovctl's first heartbeat (which also tells the peer where rovctl is).
