@@ -565,6 +565,24 @@ fn still_truth_error_variance(k1: f64, k2: f64, t: f64, r: f64) -> f64 {
     sigma[0][0]
 }
 
+/// 600 s still and level at 2 m with `std_pa` of pressure noise at 10 Hz: the run, and the variance of
+/// the depth estimate right after each depth fix (every second tick) past the first 10 s.
+fn still_at_two_metres(s: EstimatorSettings, std_pa: f64, seed: u64) -> (Run, f64) {
+    let mut run = Run::new(s, seed);
+    run.pressure_std = std_pa;
+    let truth = level_still(2.0);
+    let (mut sum_sq, mut n) = (0.0, 0u32);
+    for k in 0..=12_000u64 {
+        run.step(&truth, k);
+        if k % 2 == 0 && k > 200 {
+            let e = run.est.estimate(k as f64 * 0.05);
+            sum_sq += (e.eta()[2] - 2.0).powi(2);
+            n += 1;
+        }
+    }
+    (run, sum_sq / f64::from(n))
+}
+
 #[test]
 fn depth_noise_is_reduced_as_kalman_theory_predicts() {
     // Still at 2 m, pressure noise 150 Pa (≈ 1.5 cm of depth) at 10 Hz for 600 s, level.
@@ -575,20 +593,7 @@ fn depth_noise_is_reduced_as_kalman_theory_predicts() {
     };
     let q = s.linear_accel_noise_m_s2.powi(2);
     let r = (std_pa / (RHO_SEA * G)).powi(2);
-    let mut run = Run::new(s, 42);
-    run.pressure_std = std_pa;
-    let truth = level_still(2.0);
-    let (mut sum_sq, mut n) = (0.0, 0u32);
-    for k in 0..=12_000u64 {
-        run.step(&truth, k);
-        // Right after each depth fix (every second tick), past the first 10 s.
-        if k % 2 == 0 && k > 200 {
-            let e = run.est.estimate(k as f64 * 0.05);
-            sum_sq += (e.eta()[2] - 2.0).powi(2);
-            n += 1;
-        }
-    }
-    let var_est = sum_sq / f64::from(n);
+    let (run, var_est) = still_at_two_metres(s, std_pa, 42);
     let (p11, k1, k2) = riccati_steady_state(q, 0.1, r);
     let var_theory = still_truth_error_variance(k1, k2, 0.1, r);
     // The estimate is less noisy than a single fix, by the amount theory predicts.
@@ -620,25 +625,13 @@ fn adaptive_depth_noise_finds_the_sensor_and_matches_kalman_theory_for_it() {
     };
     let q = s.linear_accel_noise_m_s2.powi(2);
     let r = (std_pa / (RHO_SEA * G)).powi(2);
-    let mut run = Run::new(s, 43);
-    run.pressure_std = std_pa;
-    let truth = level_still(2.0);
-    let (mut sum_sq, mut n) = (0.0, 0u32);
-    for k in 0..=12_000u64 {
-        run.step(&truth, k);
-        if k % 2 == 0 && k > 200 {
-            let e = run.est.estimate(k as f64 * 0.05);
-            sum_sq += (e.eta()[2] - 2.0).powi(2);
-            n += 1;
-        }
-    }
+    let (run, var_est) = still_at_two_metres(s, std_pa, 43);
     let measured = run.est.pressure_std_pa();
     // 64 second differences: σ̂ scatters by about 1/√(2·64/…) ≈ 10-15 %.
     assert!(
         (measured / std_pa - 1.0).abs() < 0.25,
         "measured {measured} Pa for {std_pa} Pa"
     );
-    let var_est = sum_sq / f64::from(n);
     let (_, k1, k2) = riccati_steady_state(q, 0.1, r);
     let var_theory = still_truth_error_variance(k1, k2, 0.1, r);
     // The measured σ̂ wanders, so the gains do: a looser band than the told-noise test's.

@@ -389,6 +389,11 @@ pub fn write_saved(
 mod tests {
     use super::*;
 
+    /// The depth sensor SCALED_PRESSURE2's ground pressure from the autopilot.
+    const AUTOPILOT: Source = Source::Autopilot {
+        param: "BARO2_GND_PRESS",
+    };
+
     const RHO_G: f64 = 1025.0 * 9.80665;
 
     fn physics() -> Physics {
@@ -421,23 +426,9 @@ mod tests {
     #[test]
     fn the_autopilot_ground_pressure_gives_depth_at_ten_metres() {
         let p_pa = 101_325.0 + RHO_G * 10.0;
-        let c = [
-            None,
-            at(
-                Source::Autopilot {
-                    param: "BARO2_GND_PRESS",
-                },
-                101_325.0,
-            ),
-            None,
-        ];
+        let c = [None, at(AUTOPILOT, 101_325.0), None];
         let (chosen, _) = decide(&c, p_pa, ap(10.0), &physics(), &agreement()).unwrap();
-        assert_eq!(
-            chosen.source,
-            Source::Autopilot {
-                param: "BARO2_GND_PRESS"
-            }
-        );
+        assert_eq!(chosen.source, AUTOPILOT);
         assert!(((p_pa - chosen.p0_pa) / RHO_G - 10.0).abs() < 1e-9);
     }
 
@@ -475,27 +466,13 @@ mod tests {
     fn fresh_water_spec_grav_is_within_the_default_bound_but_a_rebooted_autopilot_is_not() {
         // ArduSub with BARO_SPEC_GRAV 1.0 in sea water: its depth is 2.5 % deeper than ours.
         let p_pa = 101_325.0 + RHO_G * 40.0;
-        let c = [
-            None,
-            at(
-                Source::Autopilot {
-                    param: "BARO2_GND_PRESS",
-                },
-                101_325.0,
-            ),
-            None,
-        ];
+        let c = [None, at(AUTOPILOT, 101_325.0), None];
         assert!(decide(&c, p_pa, ap(40.0 * 1.025), &physics(), &agreement()).is_ok());
         // An autopilot that rebooted at 10 m calibrated there; the saved p0 knows better. Refused.
         let p_pa = 101_325.0 + RHO_G * 10.0;
         let c = [
             None,
-            at(
-                Source::Autopilot {
-                    param: "BARO2_GND_PRESS",
-                },
-                p_pa,
-            ),
+            at(AUTOPILOT, p_pa),
             at(Source::Saved { age_s: 60.0 }, 101_325.0),
         ];
         let err = decide(&c, p_pa, ap(0.0), &physics(), &agreement()).unwrap_err();
@@ -508,12 +485,7 @@ mod tests {
         let p_pa = 101_325.0 + RHO_G * 10.0;
         let c = [
             None,
-            at(
-                Source::Autopilot {
-                    param: "BARO2_GND_PRESS",
-                },
-                0.0,
-            ),
+            at(AUTOPILOT, 0.0),
             at(Source::Saved { age_s: 5.0 }, 101_300.0),
         ];
         let (chosen, _) = decide(&c, p_pa, None, &physics(), &agreement()).unwrap();
@@ -524,9 +496,7 @@ mod tests {
     fn the_window_waits_for_the_autopilot_depth_then_decides_without_it() {
         let mut s = SurfaceRef::new(physics(), agreement(), None);
         s.add(Candidate {
-            source: Source::Autopilot {
-                param: "BARO2_GND_PRESS",
-            },
+            source: AUTOPILOT,
             p0_pa: 101_325.0,
         });
         for k in 0..10 {
@@ -541,9 +511,7 @@ mod tests {
         // Without any autopilot depth: after the wait.
         let mut s = SurfaceRef::new(physics(), agreement(), None);
         s.add(Candidate {
-            source: Source::Autopilot {
-                param: "BARO2_GND_PRESS",
-            },
+            source: AUTOPILOT,
             p0_pa: 101_325.0,
         });
         let mut t = 0.0;
@@ -562,9 +530,7 @@ mod tests {
         assert_eq!(path, dir.join("surface.json"));
         assert_eq!(read_saved(&path, 3600.0, "SCALED_PRESSURE2"), None);
         let c = Candidate {
-            source: Source::Autopilot {
-                param: "BARO2_GND_PRESS",
-            },
+            source: AUTOPILOT,
             p0_pa: 101_000.0,
         };
         write_saved(&path, &c, "SCALED_PRESSURE2").unwrap();

@@ -85,11 +85,6 @@ impl NoiseEstimate {
         self.sigma
     }
 
-    /// Forgets everything (a sensor that returns after a gap may be another one).
-    pub fn clear(&mut self) {
-        *self = Self::default();
-    }
-
     fn trimmed_sigma(&self) -> f64 {
         let mut sorted = self.abs_d;
         let window = &mut sorted[..self.len];
