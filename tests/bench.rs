@@ -1,5 +1,6 @@
 //! The closed-loop benchmark: it runs, reports every metric, and its numbers agree with physics.
 
+use nalgebra::Vector6;
 use rovctl::bench::scenario::ScenarioName;
 use rovctl::bench::{self, BenchInputs, BenchOptions, ControllerName, Run};
 use rovctl::config;
@@ -207,4 +208,28 @@ fn lag_flags_out_of_range_are_bad_input() {
             "{flag}: {stderr}"
         );
     }
+}
+
+/// The MPC's design model assumes half the vehicle file's damping (mpc.toml `[model]`). Set A's
+/// full damping (8× set B's in surge) against the Wu 2018 plant, surveying at 0.5 m/s in a 0.3 m/s
+/// current, plans on a vehicle that stops itself: the loop falls into a surge-yaw limit cycle (about
+/// 2 s). With the shipped scale the same plant is flown without one and several times closer.
+#[test]
+fn the_mpc_that_assumes_less_damping_flies_a_lightly_damped_plant_without_a_limit_cycle() {
+    let survey = |damping_scale: Vector6<f64>| {
+        let mut inputs = inputs(Some("bluerov2-heavy-wu2018"));
+        inputs.mpc.damping_scale = damping_scale;
+        let mut opts = options(&[ScenarioName::Survey], &[ControllerName::Mpc], None);
+        opts.current_m_s = Some(0.3);
+        bench::run(&inputs, &opts).unwrap().remove(0).metrics
+    };
+    let full = survey(Vector6::repeat(1.0));
+    assert!(full.limit_cycle && full.rms_pos_m > 0.06, "{full:?}");
+    let shipped = survey(config::mpc::load(None).unwrap().damping_scale);
+    assert!(!shipped.limit_cycle, "{shipped:?}");
+    assert!(shipped.rms_pos_m < 0.4 * full.rms_pos_m, "{shipped:?}");
+    assert!(
+        shipped.pwm_variation_us_s < full.pwm_variation_us_s,
+        "{shipped:?}"
+    );
 }

@@ -893,7 +893,12 @@ fn lag_truncated_prediction_matches_the_lagging_plant_over_the_lag_stages() {
     // three models).
     let rig = rig();
     let limits = rig.curves.limits(16.0);
-    let base = settings();
+    // The plant integrates the rig's vehicle: the MPC models the same one (the shipped design
+    // model's halved translational damping is a deliberate mismatch, not what is checked here).
+    let base = MpcSettings {
+        damping_scale: Vector6::repeat(1.0),
+        ..settings()
+    };
     let n = base.horizon;
     let l = base.thruster_lag_stages;
     assert!(

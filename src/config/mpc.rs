@@ -25,6 +25,7 @@ struct RawMpc {
     integrator_stages: usize,
     variant: Variant,
     actuator: RawActuator,
+    model: RawModel,
     weights: RawWeights,
     reference: RawReference,
     limits: RawLimits,
@@ -49,6 +50,12 @@ struct RawWeights {
 struct RawActuator {
     thruster_lag_s: f64,
     lag_stages: usize,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawModel {
+    damping_scale: [f64; 6],
 }
 
 #[derive(Debug, Deserialize)]
@@ -130,6 +137,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         variant: raw.variant,
         thruster_lag_s: raw.actuator.thruster_lag_s,
         thruster_lag_stages: raw.actuator.lag_stages,
+        damping_scale: Vector6::from(raw.model.damping_scale),
         q_pose: Vector6::from(raw.weights.pose),
         q_velocity: Vector6::from(raw.weights.velocity),
         r_thrust: raw.weights.thrust,
@@ -191,6 +199,22 @@ mod tests {
         let err = load(Some(&path)).expect_err("negative dt");
         assert_eq!(err.field, "dt_s");
         assert!(err.message.contains("[0.005, 1]"), "{}", err.message);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_zero_damping_scale_names_its_field_and_range() {
+        let text = include_str!("../../config/mpc.toml").replace(
+            "damping_scale = [0.5, 0.5, 0.5,",
+            "damping_scale = [0.5, 0.0, 0.5,",
+        );
+        let dir = std::env::temp_dir().join(format!("rovctl-mpc-damp-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let path = dir.join("mpc.toml");
+        std::fs::write(&path, text).expect("write");
+        let err = load(Some(&path)).expect_err("no damping at all in sway");
+        assert_eq!(err.field, "model.damping_scale");
+        assert!(err.message.contains("[0.05, 2]"), "{}", err.message);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

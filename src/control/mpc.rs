@@ -41,6 +41,10 @@
 //!    clipped to the present limits; after that the caller must use its fallback controller (PID).
 //!    Every event is counted in [`MpcStats`]; nothing non-finite is ever returned.
 //!
+//! Design model: the vehicle file with its translational damping halved (`[model] damping_scale` in
+//! mpc.toml). A model that overestimates the water's braking limit-cycles on a lightly damped plant;
+//! one that underestimates it brakes a little harder and the disturbance observer takes the rest.
+//!
 //! Terminal weight: P from the DARE of the hover linearisation (module `riccati`), rotated each cycle to
 //! the terminal reference yaw (the hover model is yaw-invariant in heading-frame coordinates).
 
@@ -233,6 +237,11 @@ impl Mpc {
         settings: MpcSettings,
     ) -> Result<Self, MpcError> {
         settings.validate()?;
+        // The prediction model: the vehicle with the damping the MPC is designed to assume.
+        let design = vehicle
+            .with_damping_scaled(&settings.damping_scale)
+            .map_err(|_| MpcError::NonFiniteModel)?;
+        let vehicle = &design;
         let n = settings.horizon;
         let nu = match settings.variant {
             settings::Variant::Thrusters => 8,

@@ -56,6 +56,15 @@ impl Vehicle {
         })
     }
 
+    /// The same vehicle with each DOF's linear and quadratic damping multiplied by `scale` (> 0): a
+    /// controller's design model that deliberately assumes less damping than the published set.
+    pub fn with_damping_scaled(&self, scale: &Vector6<f64>) -> Result<Self, ModelError> {
+        let mut params = self.params.clone();
+        params.d_lin.component_mul_assign(scale);
+        params.d_quad.component_mul_assign(scale);
+        Self::new(params)
+    }
+
     /// The generalised force M ν̇ must balance: τ + τ_ext − C_RB(ν)ν − C_A(ν_r)ν_r − D(ν_r)ν_r − g(η)
     /// + M_A ν̇_c.
     fn net_wrench(

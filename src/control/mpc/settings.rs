@@ -107,6 +107,11 @@ pub struct MpcSettings {
     /// lag, stage L acts with the delivered wrench w_L, stages beyond with the commanded one
     /// (instantaneous thrust). See `control::mpc::stage`.
     pub thruster_lag_stages: usize,
+    /// Factor per DOF (surge … yaw) on the vehicle file's linear and quadratic damping in the
+    /// prediction model (each 0.05..=2). Below 1 the MPC expects less help from the water than the
+    /// file promises: a plant with more damping than predicted is merely slower, one with less is
+    /// what limit-cycles (see mpc.toml).
+    pub damping_scale: Vector6<f64>,
     /// Q on the pose error [x y z φ θ ψ] (1/m², 1/rad²).
     pub q_pose: Vector6<f64>,
     /// Q on the velocity error [u v w p q r] (s²/m², s²/rad²).
@@ -175,6 +180,7 @@ impl Default for MpcSettings {
             variant: Variant::Thrusters,
             thruster_lag_s: 0.15,
             thruster_lag_stages: 8,
+            damping_scale: Vector6::new(0.5, 0.5, 0.5, 1.0, 1.0, 1.0),
             q_pose: Vector6::new(100.0, 100.0, 100.0, 300.0, 300.0, 300.0),
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-2,
@@ -263,6 +269,7 @@ impl MpcSettings {
             200.0,
             "stages",
         )?;
+        check6("model.damping_scale", &self.damping_scale, 0.05, 2.0, "")?;
         check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
         check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;
         // Positions and yaw are pure integrators: without weight on them the DARE has no
