@@ -325,7 +325,7 @@ fn ctrl_c_stops_both_children_and_leaves_the_plant_neutral() {
 
 /// The CI soak (issue 11 item 5): a short `--mission soak` at `--speed 4`. The daemon's RSS (read by the
 /// demo from /proc/PID/status) grows by at most 1 MB after the baseline, the step and MPC p99 of the last
-/// fifth stay within 1.5 × the first + 1 ms, and the telemetry files rotate and never exceed
+/// fifth stay within 2 × the first + 3 ms, and the telemetry files rotate and never exceed
 /// keep_files + 1 per recording. Checked here from summary.json and, independently, from the files left
 /// in the telemetry folder. The README records a full hour.
 #[test]
