@@ -380,3 +380,41 @@ fn a_short_grid_reports_each_point_and_the_worst_cases() {
     assert_eq!(json["runs"][1]["grid_point"], "sitl-like");
     assert!(json["worst"].as_array().unwrap().len() >= 5);
 }
+
+/// The MPC's thrust-effectiveness estimate on a plant with half the thrust per newton: the coupled
+/// step (2 m in x, y, z and 90° at once) overshoots 13 % with the design model's gain and stays
+/// within issue 10's 10 % once the estimate scales the forces (it learns from the step's own
+/// reference, nothing else).
+#[test]
+fn the_effectiveness_estimate_holds_the_half_thrust_step_within_the_overshoot_target() {
+    let run = |enabled: bool| {
+        let mut inp = inputs();
+        inp.mpc.effectiveness.enabled = enabled;
+        let cases = grid::cases(&inp, &["effectiveness-0.5".to_owned()]).unwrap();
+        let opts = BenchOptions {
+            scenarios: vec![ScenarioName::CoupledStep],
+            controllers: vec![ControllerName::Mpc],
+            current_m_s: None,
+            duration_s: None,
+            seed: 1,
+            jobs: 1,
+            progress: false,
+            extra: Vec::new(),
+        };
+        bench::run_cases(&inp, &cases, &opts)
+            .unwrap()
+            .remove(0)
+            .metrics
+    };
+    let (fixed, adapted) = (run(false), run(true));
+    let target = inputs().bench.targets.step_overshoot_pct;
+    assert!(
+        fixed.overshoot_max_pct.is_some_and(|o| o > target),
+        "{fixed:?}"
+    );
+    assert!(
+        adapted.overshoot_max_pct.is_some_and(|o| o <= target),
+        "{adapted:?}"
+    );
+    assert!(adapted.iae < fixed.iae, "{adapted:?} vs {fixed:?}");
+}

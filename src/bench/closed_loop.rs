@@ -28,6 +28,7 @@ use super::metrics::Trace;
 use super::scenario::Scenario;
 use crate::actuation::{Actuation, Matrix6x8, ThrustLimits, Vector8, N_THRUSTERS};
 use crate::config::bench::{NoiseSettings, PlantSettings, SensorMode};
+use crate::control::effectiveness::Effectiveness;
 use crate::control::mpc::Mpc;
 use crate::control::pid::Pid;
 use crate::control::RefPoint;
@@ -84,6 +85,8 @@ pub struct RunInputs<'a> {
     pub ardusub: Option<&'a ArdusubSetup>,
     pub saturation_margin_n: f64,
     pub seed: u64,
+    /// The controllers' design model (for the MPC's effectiveness estimate).
+    pub model: &'a Vehicle,
     /// Incremented once per control cycle (progress display).
     pub progress: &'a AtomicUsize,
 }
@@ -106,7 +109,20 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
     } else {
         1.0
     };
-    let limits = inp.actuation.curves.limits(v_batt);
+    let table_limits = inp.actuation.curves.limits(v_batt);
+    // The MPC's forces go through its effectiveness estimate, as in the daemon (not the PID's).
+    let mut effectiveness = match controller {
+        Controller::Mpc { mpc, .. } if mpc.settings().effectiveness.enabled => {
+            Some(Effectiveness::new(
+                mpc.settings().effectiveness,
+                inp.model,
+                &inp.actuation.allocator.b,
+                mpc.settings().thruster_lag_s,
+                dt_c,
+            ))
+        }
+        _ => None,
+    };
     let b = *inp.plant_b;
     let reference = sc
         .reference_generator()
@@ -123,8 +139,15 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
         let t = k as f64 * dt_c;
         let x_hat = sensor.state(&x, t);
         let r = reference.sample(t);
-        let forces = match controller {
-            Controller::Pid(pid) => pid_forces(pid, &x_hat, &r, inp.actuation, &limits, dt_c),
+        let limits = effectiveness
+            .as_ref()
+            .map_or(table_limits, |e| e.model_limits(&table_limits));
+        // `planned`: the MPC's own forces (the only ones its effectiveness estimate scales).
+        let (forces, planned) = match controller {
+            Controller::Pid(pid) => (
+                pid_forces(pid, &x_hat, &r, inp.actuation, &table_limits, dt_c),
+                false,
+            ),
             Controller::Mpc {
                 mpc,
                 fallback,
@@ -136,20 +159,40 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
                 trace.solve_ms.push(started.elapsed().as_secs_f64() * 1e3);
                 match outcome.output() {
                     Some(out) => match out.forces_n {
-                        Some(f) => f,
+                        Some(f) => (f, true),
                         // The wrench variant: its τ goes through the same allocation as the PID's.
-                        None => inp.actuation.allocator.allocate(&out.tau, &limits).forces_n,
+                        None => (
+                            inp.actuation
+                                .allocator
+                                .allocate(&out.tau, &table_limits)
+                                .forces_n,
+                            false,
+                        ),
                     },
                     None => {
                         trace.fallbacks += 1;
-                        pid_forces(fallback, &x_hat, &r, inp.actuation, &limits, dt_c)
+                        let f =
+                            pid_forces(fallback, &x_hat, &r, inp.actuation, &table_limits, dt_c);
+                        (f, false)
                     }
                 }
             }
         };
-        let forces = sanitize(&forces, &limits);
+        let forces = sanitize(&forces, if planned { &limits } else { &table_limits });
         u_prev = forces;
-        let pwm = inp.actuation.pwm_for_forces(&forces, v_batt);
+        let table_forces = match effectiveness.as_mut() {
+            Some(e) if planned => {
+                let f = e.table_forces(&forces);
+                e.update(&x_hat, &r.nu, &f);
+                f
+            }
+            Some(e) => {
+                e.interrupt();
+                forces
+            }
+            None => forces,
+        };
+        let pwm = inp.actuation.pwm_for_forces(&table_forces, v_batt);
         let mut f_target = Vector8::zeros();
         let mut power_w = 0.0;
         for i in 0..N_THRUSTERS {

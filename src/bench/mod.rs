@@ -341,6 +341,7 @@ fn run_one(
             ardusub: one.ardusub,
             saturation_margin_n: inputs.bench.metrics.saturation_margin_n,
             seed,
+            model: &inputs.controller_vehicle,
             progress,
         },
     )

@@ -10,6 +10,7 @@ use nalgebra::Vector6;
 use serde::Deserialize;
 
 use super::{ConfigError, Document, Origin};
+use crate::control::effectiveness::EffectivenessSettings;
 use crate::control::mpc::{Backend, MpcSettings, ObserverSettings, SolverSettings, Variant};
 use crate::model::Integrator;
 
@@ -31,6 +32,7 @@ struct RawMpc {
     limits: RawLimits,
     terminal: RawTerminal,
     observer: RawObserver,
+    effectiveness: RawEffectiveness,
     deadline: RawDeadline,
     solver: RawSolver,
 }
@@ -86,6 +88,18 @@ struct RawObserver {
     enabled: bool,
     gain: [f64; 6],
     max_wrench: [f64; 6],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEffectiveness {
+    enabled: bool,
+    time_constant_s: f64,
+    highpass_s: f64,
+    instrument_lag_steps: usize,
+    prior_weight: f64,
+    min_excitation: f64,
+    range: [f64; 2],
 }
 
 #[derive(Debug, Deserialize)]
@@ -156,6 +170,16 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
             enabled: raw.observer.enabled,
             gain: Vector6::from(raw.observer.gain),
             max_wrench: Vector6::from(raw.observer.max_wrench),
+        },
+        effectiveness: EffectivenessSettings {
+            enabled: raw.effectiveness.enabled,
+            time_constant_s: raw.effectiveness.time_constant_s,
+            highpass_s: raw.effectiveness.highpass_s,
+            instrument_lag_steps: raw.effectiveness.instrument_lag_steps,
+            prior_weight: raw.effectiveness.prior_weight,
+            min_excitation: raw.effectiveness.min_excitation,
+            min: raw.effectiveness.range[0],
+            max: raw.effectiveness.range[1],
         },
         time_budget_s: raw.deadline.time_budget_s,
         solver: SolverSettings {

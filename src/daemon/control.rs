@@ -18,6 +18,7 @@ use nalgebra::Vector6;
 
 use super::stack::Stack;
 use crate::actuation::{Actuation, Vector8, ALL_NEUTRAL_US};
+use crate::control::effectiveness::Effectiveness;
 use crate::control::mpc::{Mpc, MpcCommand};
 use crate::control::pid::{Pid, PidSettings};
 use crate::control::reference::{ReferenceError, ReferenceGenerator};
@@ -68,8 +69,10 @@ pub struct Controllers {
     reference: ReferenceGenerator,
     /// The MPC's reference horizon r₀..r_N (preallocated).
     horizon: Vec<RefPoint>,
-    /// Forces applied over the last period (the MPC's u_prev).
+    /// Forces applied over the last period (the MPC's u_prev), in the controllers' units.
     applied_n: Vector8,
+    /// The MPC's thrust-effectiveness estimate (mpc.toml `[effectiveness]`), when on.
+    effectiveness: Option<Effectiveness>,
     dt_s: f64,
 }
 
@@ -77,6 +80,16 @@ impl Controllers {
     /// The controllers of `stack`, `active` first, stepped every `dt_s`.
     pub fn new(stack: Stack, active: ControllerKind, dt_s: f64) -> Self {
         let horizon = vec![RefPoint::default(); stack.mpc_settings.horizon + 1];
+        let s = &stack.mpc_settings;
+        let effectiveness = s.effectiveness.enabled.then(|| {
+            Effectiveness::new(
+                s.effectiveness,
+                &stack.vehicle,
+                &stack.actuation.allocator.b,
+                s.thruster_lag_s,
+                dt_s,
+            )
+        });
         Self {
             pid: Pid::new(&stack.vehicle, stack.pid),
             reference: ReferenceGenerator::new(stack.reference, &Vector6::zeros(), 0.0),
@@ -86,7 +99,20 @@ impl Controllers {
             active,
             horizon,
             applied_n: Vector8::zeros(),
+            effectiveness,
             dt_s,
+        }
+    }
+
+    /// The MPC's effectiveness estimate κ̂ (surge and sway, heave, yaw), when on.
+    pub fn effectiveness(&self) -> Option<[f64; 3]> {
+        self.effectiveness.as_ref().map(Effectiveness::kappa)
+    }
+
+    /// Forgets the effectiveness estimate's last step (a cycle it must not learn across).
+    fn interrupt_effectiveness(&mut self) {
+        if let Some(e) = self.effectiveness.as_mut() {
+            e.interrupt();
         }
     }
 
@@ -98,6 +124,7 @@ impl Controllers {
     pub fn select(&mut self, kind: ControllerKind) {
         if kind != self.active {
             self.active = kind;
+            self.interrupt_effectiveness();
             self.pid.reset();
             self.mpc.reset();
         }
@@ -144,6 +171,7 @@ impl Controllers {
     /// The thrusters went neutral without us: nothing was applied.
     pub fn idle(&mut self) {
         self.applied_n = Vector8::zeros();
+        self.interrupt_effectiveness();
     }
 
     /// One control step at `t_s` on the estimate `est` at battery voltage `voltage_v`.
@@ -158,6 +186,7 @@ impl Controllers {
             && voltage_v.is_finite();
         if !inputs_finite {
             self.applied_n = Vector8::zeros();
+            self.interrupt_effectiveness();
             return neutral_output(r0, err_m);
         }
         let (output, used, solve_ms) = match self.active {
@@ -166,13 +195,14 @@ impl Controllers {
         };
         let (tau, forces_n, pwm_us, used) = match output {
             Some(out) => {
-                let (forces, pwm) = self.actuate_mpc(&out, voltage_v);
+                let (forces, pwm) = self.actuate_mpc(&out, &x, est, &r0, voltage_v);
                 (out.tau, forces, pwm, used)
             }
             None => {
                 let out = self.pid.output(&x, &r0);
                 let cmd = self.actuation.command(&out.tau, voltage_v);
                 self.pid.advance(&cmd.allocation, self.dt_s);
+                self.interrupt_effectiveness();
                 let used = if self.active == ControllerKind::Mpc {
                     Used::PidFallback
                 } else {
@@ -184,6 +214,7 @@ impl Controllers {
         let finite = tau.iter().all(|v| v.is_finite()) && forces_n.iter().all(|v| v.is_finite());
         if !finite {
             self.applied_n = Vector8::zeros();
+            self.interrupt_effectiveness();
             return neutral_output(r0, err_m);
         }
         self.applied_n = forces_n;
@@ -212,7 +243,11 @@ impl Controllers {
         for r in self.horizon.iter_mut() {
             mask_reference(r, x, est);
         }
-        let limits = self.actuation.limits(voltage_v);
+        let table = self.actuation.limits(voltage_v);
+        let limits = self
+            .effectiveness
+            .as_ref()
+            .map_or(table, |e| e.model_limits(&table));
         let outcome = self.mpc.step(x, &self.horizon, &limits, &self.applied_n);
         let solve_ms = (outcome.report.solve_time_s.is_finite()
             && outcome.report.solve_time_s > 0.0)
@@ -224,15 +259,36 @@ impl Controllers {
         }
     }
 
-    /// The MPC's forces (already feasible) to PWM, or its wrench through the allocator.
-    fn actuate_mpc(&self, out: &ControlOutput, voltage_v: f64) -> (Vector8, [u16; 8]) {
-        match out.forces_n {
-            Some(f) => (f, self.actuation.pwm_for_forces(&f, voltage_v)),
-            None => {
-                let cmd = self.actuation.command(&out.tau, voltage_v);
-                (cmd.allocation.forces_n, cmd.pwm_us)
+    /// The MPC's forces (already feasible) to PWM through the effectiveness estimate (which learns
+    /// from this step when the estimate has every DOF it regresses), or its wrench through the
+    /// allocator.
+    fn actuate_mpc(
+        &mut self,
+        out: &ControlOutput,
+        x: &State,
+        est: &Estimate,
+        r0: &RefPoint,
+        voltage_v: f64,
+    ) -> (Vector8, [u16; 8]) {
+        let Some(f) = out.forces_n else {
+            self.interrupt_effectiveness();
+            let cmd = self.actuation.command(&out.tau, voltage_v);
+            return (cmd.allocation.forces_n, cmd.pwm_us);
+        };
+        let observed = est.valid.horizontal_position() && est.valid.depth() && est.valid.attitude();
+        let table = match self.effectiveness.as_mut() {
+            Some(e) => {
+                let table = e.table_forces(&f);
+                if observed {
+                    e.update(x, &r0.nu, &table);
+                } else {
+                    e.interrupt();
+                }
+                table
             }
-        }
+            None => f,
+        };
+        (f, self.actuation.pwm_for_forces(&table, voltage_v))
     }
 }
 

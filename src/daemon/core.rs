@@ -1484,6 +1484,11 @@ impl Core {
                 " | mpc {} cycles: {} fresh, {} shifted, {} fallback ({} late, {} not converged)",
                 m.cycles, m.fresh, m.shifted, m.fallbacks, m.late, m.not_converged
             ));
+            if let Some([xy, z, yaw]) = self.controllers.effectiveness() {
+                line.push_str(&format!(
+                    " | thrust per N: surge/sway ×{xy:.2} heave ×{z:.2} yaw ×{yaw:.2}"
+                ));
+            }
         }
         if self.gate.signing_required() {
             let c = self.gate.counters();

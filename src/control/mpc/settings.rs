@@ -5,6 +5,7 @@
 
 use nalgebra::Vector6;
 
+use crate::control::effectiveness::EffectivenessSettings;
 use crate::model::Integrator;
 
 /// What the QP's input variables are.
@@ -137,6 +138,8 @@ pub struct MpcSettings {
     pub dare_max_iter: usize,
     pub dare_tol: f64,
     pub observer: ObserverSettings,
+    /// The online thrust-effectiveness estimate the daemon and the bench scale the MPC's forces by.
+    pub effectiveness: EffectivenessSettings,
     /// Time budget of one solve (s), on a monotonic clock; a late solve is a failed solve.
     pub time_budget_s: f64,
     pub solver: SolverSettings,
@@ -193,6 +196,7 @@ impl Default for MpcSettings {
             dare_max_iter: 20_000,
             dare_tol: 1e-10,
             observer: ObserverSettings::default(),
+            effectiveness: EffectivenessSettings::default(),
             time_budget_s: 0.010,
             solver: SolverSettings::default(),
         }
@@ -269,6 +273,32 @@ impl MpcSettings {
             200.0,
             "stages",
         )?;
+        let e = &self.effectiveness;
+        check(
+            "effectiveness.time_constant_s",
+            e.time_constant_s,
+            1.0,
+            3600.0,
+            "s",
+        )?;
+        check("effectiveness.highpass_s", e.highpass_s, 0.1, 60.0, "s")?;
+        check(
+            "effectiveness.instrument_lag_steps",
+            e.instrument_lag_steps as f64,
+            0.0,
+            crate::control::effectiveness::INSTRUMENT_LAG_MAX as f64,
+            "steps",
+        )?;
+        check("effectiveness.prior_weight", e.prior_weight, 1e-6, 1e6, "")?;
+        check(
+            "effectiveness.min_excitation",
+            e.min_excitation,
+            0.0,
+            1e3,
+            "",
+        )?;
+        check("effectiveness.range", e.min, 0.1, 1.0, "(lower bound)")?;
+        check("effectiveness.range", e.max, 1.0, 100.0, "(upper bound)")?;
         check6("model.damping_scale", &self.damping_scale, 0.05, 2.0, "")?;
         check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
         check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;

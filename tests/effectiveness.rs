@@ -1,0 +1,198 @@
+//! The online thrust-effectiveness estimate (control::effectiveness) against plants whose thrust per
+//! newton is known: the design model itself with its thrusters scaled per DOF, driven by a velocity
+//! loop that follows a moving reference. The true factors are the plant's; nothing is taken from the
+//! estimator's own output.
+
+use nalgebra::{Vector3, Vector6};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use rovctl::actuation::{Matrix6x8, Vector8};
+use rovctl::config;
+use rovctl::control::effectiveness::{Effectiveness, EffectivenessSettings};
+use rovctl::model::{self, Environment, Integrator, State, Vehicle};
+
+const DT_S: f64 = 0.05;
+const LAG_S: f64 = 0.15;
+
+fn design() -> (Vehicle, Matrix6x8) {
+    let vehicle = config::vehicle::load_vehicle(None).expect("vehicle");
+    let b = config::actuation::load(None)
+        .expect("thrusters")
+        .build()
+        .expect("actuation")
+        .allocator
+        .b;
+    (vehicle, b)
+}
+
+/// What a run feeds the estimate and what the plant does.
+struct Run {
+    /// The plant's thrust per newton of the model, per wrench DOF.
+    kappa: Vector6<f64>,
+    /// The reference's body velocity at t (its motion is the estimate's only teacher).
+    nu_ref: fn(f64) -> Vector6<f64>,
+    /// A current (NED, m/s) switched on at t = 0.
+    current_ned: Vector3<f64>,
+    duration_s: f64,
+}
+
+/// A velocity loop on the design model's inverse dynamics through the estimate's scaling, against
+/// the scaled plant with a first-order thrust lag and σ 5 mm/s of velocity noise on the estimate.
+fn fly(run: &Run) -> [f64; 3] {
+    let (vehicle, b) = design();
+    let b_pinv = b.transpose() * (b * b.transpose()).try_inverse().expect("full rank");
+    let mut est = Effectiveness::new(EffectivenessSettings::default(), &vehicle, &b, LAG_S, DT_S);
+    let mut rng = StdRng::seed_from_u64(3);
+    let noise = Normal::new(0.0, 0.005).expect("σ");
+    let mut x = model::state(
+        &Vector6::zeros(),
+        &Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0),
+    );
+    let mut delivered = Vector8::zeros();
+    let alpha = 1.0 - (-DT_S / LAG_S).exp();
+    let n = (run.duration_s / DT_S) as usize;
+    for k in 0..n {
+        let t = k as f64 * DT_S;
+        let nu_ref = (run.nu_ref)(t);
+        let a_ref = ((run.nu_ref)(t + DT_S) - nu_ref) / DT_S;
+        let mut x_hat: State = x;
+        for i in 0..6 {
+            x_hat[i] += noise.sample(&mut rng);
+        }
+        let nu = model::nu(&x_hat);
+        let tau = vehicle.m * a_ref + Vector6::from_element(20.0).component_mul(&(nu_ref - nu));
+        let forces = b_pinv * tau;
+        let table = est.table_forces(&forces);
+        est.update(&x_hat, &nu_ref, &table);
+        delivered += (table - delivered) * alpha;
+        let env = Environment {
+            nu_c: model::current_body(&model::eta(&x), &run.current_ned),
+            tau_ext: Vector6::zeros(),
+        };
+        let tau_plant = run.kappa.component_mul(&(b * delivered));
+        x = vehicle.step(&x, &tau_plant, &env, DT_S, Integrator::Rk4);
+    }
+    est.kappa()
+}
+
+fn weave(t: f64) -> Vector6<f64> {
+    Vector6::new(
+        0.3 * (0.5 * t).sin(),
+        0.2 * (0.7 * t).sin(),
+        0.1 * (0.9 * t).sin(),
+        0.0,
+        0.0,
+        0.3 * (0.6 * t).sin(),
+    )
+}
+
+fn still(_t: f64) -> Vector6<f64> {
+    Vector6::zeros()
+}
+
+#[test]
+fn a_weaving_reference_recovers_each_groups_thrust_per_newton() {
+    for truth in [
+        Vector6::new(2.5, 2.5, 0.6, 1.0, 1.0, 2.0),
+        Vector6::new(0.5, 0.5, 3.0, 1.0, 1.0, 0.7),
+    ] {
+        let k = fly(&Run {
+            kappa: truth,
+            nu_ref: weave,
+            current_ned: Vector3::zeros(),
+            duration_s: 90.0,
+        });
+        for (g, dof) in [(0, 0), (1, 2), (2, 5)] {
+            let rel = k[g] / truth[dof] - 1.0;
+            assert!(rel.abs() < 0.15, "group {g}: κ̂ {k:?} against {truth}");
+        }
+    }
+}
+
+#[test]
+fn the_design_plant_stays_at_one() {
+    let k = fly(&Run {
+        kappa: Vector6::repeat(1.0),
+        nu_ref: weave,
+        current_ned: Vector3::zeros(),
+        duration_s: 90.0,
+    });
+    assert!(k.iter().all(|k| (k - 1.0).abs() < 0.1), "{k:?}");
+}
+
+/// The failure that shaped the instrument: regressing on the thrust itself, a current switched on
+/// while holding still pushed κ̂ to 0.67 on a plant of κ = 3 (the thrust rises against the drift it
+/// is pushed by). With the reference as the instrument, holding teaches nothing.
+#[test]
+fn holding_still_in_a_current_teaches_nothing() {
+    let k = fly(&Run {
+        kappa: Vector6::new(3.0, 3.0, 3.0, 1.0, 1.0, 3.0),
+        nu_ref: still,
+        current_ned: Vector3::new(0.3, 0.1, 0.0),
+        duration_s: 60.0,
+    });
+    assert_eq!(k, [1.0; 3]);
+}
+
+#[test]
+fn table_forces_scale_the_wrench_and_keep_the_null_space() {
+    let (vehicle, b) = design();
+    let b_pinv = b.transpose() * (b * b.transpose()).try_inverse().expect("full rank");
+    let mut est = Effectiveness::new(EffectivenessSettings::default(), &vehicle, &b, LAG_S, DT_S);
+    // Teach it something first.
+    let truth = Vector6::new(2.0, 2.0, 0.5, 1.0, 1.0, 1.5);
+    let mut x = model::state(
+        &Vector6::zeros(),
+        &Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0),
+    );
+    let mut delivered = Vector8::zeros();
+    let alpha = 1.0 - (-DT_S / LAG_S).exp();
+    for k in 0..1200 {
+        let t = k as f64 * DT_S;
+        let nu_ref = weave(t);
+        let a_ref = (weave(t + DT_S) - nu_ref) / DT_S;
+        let tau = vehicle.m * a_ref + (nu_ref - model::nu(&x)) * 20.0;
+        let table = est.table_forces(&(b_pinv * tau));
+        est.update(&x, &nu_ref, &table);
+        delivered += (table - delivered) * alpha;
+        let tau_plant = truth.component_mul(&(b * delivered));
+        x = vehicle.step(
+            &x,
+            &tau_plant,
+            &Environment::default(),
+            DT_S,
+            Integrator::Rk4,
+        );
+    }
+    let k = est.kappa();
+    assert!(k.iter().any(|k| (k - 1.0).abs() > 0.2), "learnt {k:?}");
+    let kappa_dof = Vector6::new(k[0], k[0], k[1], 1.0, 1.0, k[2]);
+    let f = Vector8::from_fn(|i, _| (i as f64 * 1.7).sin() * 10.0 + 2.0);
+    let table = est.table_forces(&f);
+    // B f_table = diag(κ̂)⁻¹ B f: the plant's κ B f_table gives back the model's wrench.
+    let expected = (b * f).component_div(&kappa_dof);
+    assert!(
+        ((b * table) - expected).norm() < 1e-9,
+        "{}",
+        (b * table) - expected
+    );
+    // The null-space part (the thrust bias lives there) is untouched.
+    let null = |v: &Vector8| v - b_pinv * (b * v);
+    assert!((null(&table) - null(&f)).norm() < 1e-9);
+}
+
+#[test]
+fn non_finite_input_changes_nothing() {
+    let (vehicle, b) = design();
+    let mut est = Effectiveness::new(EffectivenessSettings::default(), &vehicle, &b, LAG_S, DT_S);
+    let mut x = State::zeros();
+    x[0] = f64::NAN;
+    est.update(&x, &weave(1.0), &Vector8::repeat(5.0));
+    est.update(
+        &State::zeros(),
+        &Vector6::repeat(f64::INFINITY),
+        &Vector8::repeat(5.0),
+    );
+    assert_eq!(est.kappa(), [1.0; 3]);
+}
