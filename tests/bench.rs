@@ -219,6 +219,8 @@ fn the_mpc_that_assumes_less_damping_flies_a_lightly_damped_plant_without_a_limi
     let survey = |damping_scale: Vector6<f64>| {
         let mut inputs = inputs(Some("bluerov2-heavy-wu2018"));
         inputs.mpc.damping_scale = damping_scale;
+        // The damping alone: the effectiveness estimate also calms this cycle (0.045 m, none).
+        inputs.mpc.effectiveness.enabled = false;
         let mut opts = options(&[ScenarioName::Survey], &[ControllerName::Mpc], None);
         opts.current_m_s = Some(0.3);
         bench::run(&inputs, &opts).unwrap().remove(0).metrics
