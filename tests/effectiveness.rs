@@ -39,7 +39,7 @@ struct Run {
 
 /// A velocity loop on the design model's inverse dynamics through the estimate's scaling, against
 /// the scaled plant with a first-order thrust lag and σ 5 mm/s of velocity noise on the estimate.
-fn fly(run: &Run) -> [f64; 3] {
+fn fly(run: &Run) -> Effectiveness {
     let (vehicle, b) = design();
     let b_pinv = b.transpose() * (b * b.transpose()).try_inverse().expect("full rank");
     let mut est = Effectiveness::new(EffectivenessSettings::default(), &vehicle, &b, LAG_S, DT_S);
@@ -73,7 +73,7 @@ fn fly(run: &Run) -> [f64; 3] {
         let tau_plant = run.kappa.component_mul(&(b * delivered));
         x = vehicle.step(&x, &tau_plant, &env, DT_S, Integrator::Rk4);
     }
-    est.kappa()
+    est
 }
 
 fn weave(t: f64) -> Vector6<f64> {
@@ -102,7 +102,8 @@ fn a_weaving_reference_recovers_each_groups_thrust_per_newton() {
             nu_ref: weave,
             current_ned: Vector3::zeros(),
             duration_s: 90.0,
-        });
+        })
+        .kappa();
         for (g, dof) in [(0, 0), (1, 2), (2, 5)] {
             let rel = k[g] / truth[dof] - 1.0;
             assert!(rel.abs() < 0.15, "group {g}: κ̂ {k:?} against {truth}");
@@ -117,7 +118,8 @@ fn the_design_plant_stays_at_one() {
         nu_ref: weave,
         current_ned: Vector3::zeros(),
         duration_s: 90.0,
-    });
+    })
+    .kappa();
     assert!(k.iter().all(|k| (k - 1.0).abs() < 0.1), "{k:?}");
 }
 
@@ -131,40 +133,22 @@ fn holding_still_in_a_current_teaches_nothing() {
         nu_ref: still,
         current_ned: Vector3::new(0.3, 0.1, 0.0),
         duration_s: 60.0,
-    });
+    })
+    .kappa();
     assert_eq!(k, [1.0; 3]);
 }
 
 #[test]
 fn table_forces_scale_the_wrench_and_keep_the_null_space() {
-    let (vehicle, b) = design();
+    let (_, b) = design();
     let b_pinv = b.transpose() * (b * b.transpose()).try_inverse().expect("full rank");
-    let mut est = Effectiveness::new(EffectivenessSettings::default(), &vehicle, &b, LAG_S, DT_S);
     // Teach it something first.
-    let truth = Vector6::new(2.0, 2.0, 0.5, 1.0, 1.0, 1.5);
-    let mut x = model::state(
-        &Vector6::zeros(),
-        &Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0),
-    );
-    let mut delivered = Vector8::zeros();
-    let alpha = 1.0 - (-DT_S / LAG_S).exp();
-    for k in 0..1200 {
-        let t = k as f64 * DT_S;
-        let nu_ref = weave(t);
-        let a_ref = (weave(t + DT_S) - nu_ref) / DT_S;
-        let tau = vehicle.m * a_ref + (nu_ref - model::nu(&x)) * 20.0;
-        let table = est.table_forces(&(b_pinv * tau));
-        est.update(&x, &nu_ref, &table);
-        delivered += (table - delivered) * alpha;
-        let tau_plant = truth.component_mul(&(b * delivered));
-        x = vehicle.step(
-            &x,
-            &tau_plant,
-            &Environment::default(),
-            DT_S,
-            Integrator::Rk4,
-        );
-    }
+    let est = fly(&Run {
+        kappa: Vector6::new(2.0, 2.0, 0.5, 1.0, 1.0, 1.5),
+        nu_ref: weave,
+        current_ned: Vector3::zeros(),
+        duration_s: 60.0,
+    });
     let k = est.kappa();
     assert!(k.iter().any(|k| (k - 1.0).abs() > 0.2), "learnt {k:?}");
     let kappa_dof = Vector6::new(k[0], k[0], k[1], 1.0, 1.0, k[2]);
