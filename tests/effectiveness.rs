@@ -7,7 +7,7 @@ use nalgebra::{Vector3, Vector6};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
-use rovctl::actuation::{Matrix6x8, Vector8};
+use rovctl::actuation::{Allocator, Matrix6x8, Matrix8x6, Vector8};
 use rovctl::config;
 use rovctl::control::effectiveness::{Effectiveness, EffectivenessSettings};
 use rovctl::model::{self, Environment, Integrator, State, Vehicle};
@@ -15,15 +15,19 @@ use rovctl::model::{self, Environment, Integrator, State, Vehicle};
 const DT_S: f64 = 0.05;
 const LAG_S: f64 = 0.15;
 
-fn design() -> (Vehicle, Matrix6x8) {
+fn design() -> (Vehicle, Allocator) {
     let vehicle = config::vehicle::load_vehicle(None).expect("vehicle");
-    let b = config::actuation::load(None)
+    let allocator = config::actuation::load(None)
         .expect("thrusters")
         .build()
         .expect("actuation")
-        .allocator
-        .b;
-    (vehicle, b)
+        .allocator;
+    (vehicle, allocator)
+}
+
+/// B⁺ = Bᵀ(BBᵀ)⁻¹, computed here rather than taken from the allocator the estimate uses.
+fn pinv(b: &Matrix6x8) -> Matrix8x6 {
+    b.transpose() * (b * b.transpose()).try_inverse().expect("full rank")
 }
 
 /// What a run feeds the estimate and what the plant does.
@@ -40,9 +44,15 @@ struct Run {
 /// A velocity loop on the design model's inverse dynamics through the estimate's scaling, against
 /// the scaled plant with a first-order thrust lag and σ 5 mm/s of velocity noise on the estimate.
 fn fly(run: &Run) -> Effectiveness {
-    let (vehicle, b) = design();
-    let b_pinv = b.transpose() * (b * b.transpose()).try_inverse().expect("full rank");
-    let mut est = Effectiveness::new(EffectivenessSettings::default(), &vehicle, &b, LAG_S, DT_S);
+    let (vehicle, allocator) = design();
+    let (b, b_pinv) = (allocator.b, pinv(&allocator.b));
+    let mut est = Effectiveness::new(
+        EffectivenessSettings::default(),
+        &vehicle,
+        &allocator,
+        LAG_S,
+        DT_S,
+    );
     let mut rng = StdRng::seed_from_u64(3);
     let noise = Normal::new(0.0, 0.005).expect("σ");
     let mut x = model::state(
@@ -140,8 +150,8 @@ fn holding_still_in_a_current_teaches_nothing() {
 
 #[test]
 fn table_forces_scale_the_wrench_and_keep_the_null_space() {
-    let (_, b) = design();
-    let b_pinv = b.transpose() * (b * b.transpose()).try_inverse().expect("full rank");
+    let b = design().1.b;
+    let b_pinv = pinv(&b);
     // Teach it something first.
     let est = fly(&Run {
         kappa: Vector6::new(2.0, 2.0, 0.5, 1.0, 1.0, 1.5),
@@ -168,8 +178,14 @@ fn table_forces_scale_the_wrench_and_keep_the_null_space() {
 
 #[test]
 fn non_finite_input_changes_nothing() {
-    let (vehicle, b) = design();
-    let mut est = Effectiveness::new(EffectivenessSettings::default(), &vehicle, &b, LAG_S, DT_S);
+    let (vehicle, allocator) = design();
+    let mut est = Effectiveness::new(
+        EffectivenessSettings::default(),
+        &vehicle,
+        &allocator,
+        LAG_S,
+        DT_S,
+    );
     let mut x = State::zeros();
     x[0] = f64::NAN;
     est.update(&x, &weave(1.0), &Vector8::repeat(5.0));

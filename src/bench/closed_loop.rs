@@ -116,7 +116,7 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
             Some(Effectiveness::new(
                 mpc.settings().effectiveness,
                 inp.model,
-                &inp.actuation.allocator.b,
+                &inp.actuation.allocator,
                 mpc.settings().thruster_lag_s,
                 dt_c,
             ))

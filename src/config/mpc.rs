@@ -213,59 +213,56 @@ mod tests {
         );
     }
 
-    #[test]
-    fn bad_value_names_field_and_range() {
-        let text = include_str!("../../config/mpc.toml").replace("dt_s = 0.05", "dt_s = -1.0");
-        let dir = std::env::temp_dir().join(format!("rovctl-mpc-cfg-{}", std::process::id()));
+    /// Loads the shipped mpc.toml edited by `edit` from a file of its own (`tag` names it).
+    fn load_edited(
+        tag: &str,
+        edit: impl FnOnce(&str) -> String,
+    ) -> Result<MpcSettings, ConfigError> {
+        let text = edit(include_str!("../../config/mpc.toml"));
+        let dir = std::env::temp_dir().join(format!("rovctl-mpc-{tag}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("tmp");
         let path = dir.join("mpc.toml");
         std::fs::write(&path, text).expect("write");
-        let err = load(Some(&path)).expect_err("negative dt");
+        let result = load(Some(&path));
+        let _ = std::fs::remove_dir_all(&dir);
+        result
+    }
+
+    #[test]
+    fn bad_value_names_field_and_range() {
+        let err = load_edited("dt", |t| t.replace("dt_s = 0.05", "dt_s = -1.0"))
+            .expect_err("negative dt");
         assert_eq!(err.field, "dt_s");
         assert!(err.message.contains("[0.005, 1]"), "{}", err.message);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn a_zero_damping_scale_names_its_field_and_range() {
-        let text = include_str!("../../config/mpc.toml").replace(
-            "damping_scale = [0.5, 0.5, 0.5,",
-            "damping_scale = [0.5, 0.0, 0.5,",
-        );
-        let dir = std::env::temp_dir().join(format!("rovctl-mpc-damp-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("tmp");
-        let path = dir.join("mpc.toml");
-        std::fs::write(&path, text).expect("write");
-        let err = load(Some(&path)).expect_err("no damping at all in sway");
+        let err = load_edited("damp", |t| {
+            t.replace(
+                "damping_scale = [0.5, 0.5, 0.5,",
+                "damping_scale = [0.5, 0.0, 0.5,",
+            )
+        })
+        .expect_err("no damping at all in sway");
         assert_eq!(err.field, "model.damping_scale");
         assert!(err.message.contains("[0.05, 2]"), "{}", err.message);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn bad_backend_names_field_and_choices() {
-        let text = include_str!("../../config/mpc.toml")
-            .replace("backend = \"clarabel\"", "backend = \"osqp\"")
-            .replace("backend = \"riccati\"", "backend = \"osqp\"");
-        let dir = std::env::temp_dir().join(format!("rovctl-mpc-cfg3-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("tmp");
-        let path = dir.join("mpc.toml");
-        std::fs::write(&path, text).expect("write");
-        let err = load(Some(&path)).expect_err("unknown backend");
+        let err = load_edited("backend", |t| {
+            t.replace("backend = \"clarabel\"", "backend = \"osqp\"")
+                .replace("backend = \"riccati\"", "backend = \"osqp\"")
+        })
+        .expect_err("unknown backend");
         assert_eq!(err.field, "solver.backend");
         assert!(err.message.contains("riccati, clarabel"), "{}", err.message);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn unknown_field_is_an_error() {
-        let text = format!("{}\nhorizn = 3\n", include_str!("../../config/mpc.toml"));
-        let dir = std::env::temp_dir().join(format!("rovctl-mpc-cfg2-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("tmp");
-        let path = dir.join("mpc.toml");
-        std::fs::write(&path, text).expect("write");
-        let err = load(Some(&path)).expect_err("typo");
+        let err = load_edited("typo", |t| format!("{t}\nhorizn = 3\n")).expect_err("typo");
         assert!(err.message.contains("horizn"), "{}", err.message);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

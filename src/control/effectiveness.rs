@@ -39,7 +39,7 @@
 
 use nalgebra::Vector6;
 
-use crate::actuation::{Matrix6x8, Matrix8x6, ThrustLimits, Vector8};
+use crate::actuation::{Allocator, Matrix6x8, Matrix8x6, ThrustLimits, Vector8};
 use crate::model::{self, Environment, Integrator, State, Vehicle};
 
 /// Longest instrument delay (steps).
@@ -128,18 +128,15 @@ pub struct Effectiveness {
 }
 
 impl Effectiveness {
-    /// `model` and `b` are the controllers' design model and thruster matrix, `thruster_lag_s` the
-    /// modelled thrust lag (s), `dt_s` the control period.
+    /// `model` is the controllers' design model, `allocator` their thruster matrix B and its
+    /// pseudo-inverse, `thruster_lag_s` the modelled thrust lag (s), `dt_s` the control period.
     pub fn new(
         settings: EffectivenessSettings,
         model: &Vehicle,
-        b: &Matrix6x8,
+        allocator: &Allocator,
         thruster_lag_s: f64,
         dt_s: f64,
     ) -> Self {
-        let b_pinv = (b * b.transpose())
-            .try_inverse()
-            .map_or_else(Matrix8x6::zeros, |inv| b.transpose() * inv);
         let lag_alpha = if thruster_lag_s > 0.0 {
             1.0 - (-dt_s / thruster_lag_s).exp()
         } else {
@@ -149,8 +146,8 @@ impl Effectiveness {
             settings,
             lag_alpha,
             model: model.clone(),
-            b: *b,
-            b_pinv,
+            b: allocator.b,
+            b_pinv: allocator.b_pinv,
             dt_s,
             last: None,
             w_delivered: Vector6::zeros(),

@@ -7,7 +7,7 @@
 //! - [`robust`]: the natural frequency per DOF that keeps an uncertainty set of plants damped.
 //! - [`pid`]: the PID bank with allocation-driven anti-windup.
 //! - [`mpc`]: the real-time-iteration MPC on clarabel.
-//! - [`effectiveness`]: the online estimate of thrust per newton both controllers' forces are scaled by.
+//! - [`effectiveness`]: the online estimate of thrust per newton the MPC's forces are scaled by.
 
 pub mod effectiveness;
 pub mod gains;

@@ -85,7 +85,7 @@ impl Controllers {
             Effectiveness::new(
                 s.effectiveness,
                 &stack.vehicle,
-                &stack.actuation.allocator.b,
+                &stack.actuation.allocator,
                 s.thruster_lag_s,
                 dt_s,
             )
