@@ -363,7 +363,7 @@ fn chain() -> Actuation {
 fn chain_hover_wrench_gives_pwm_that_reproduce_it_through_the_curves() {
     // 10 N up (−Z) and a little yaw: feasible at 16 V. PWM → force through the same curves must give
     // back the allocated forces to within one µs of curve slope, and B of those forces ≈ τ.
-    let act = chain();
+    let mut act = chain();
     let tau = Vector6::new(5.0, -3.0, -10.0, 0.5, -0.4, 1.0);
     let cmd = act.command(&tau, 16.0);
     assert!(!cmd.allocation.saturated);
@@ -390,7 +390,7 @@ fn chain_zero_wrench_is_exactly_neutral() {
 
 #[test]
 fn chain_non_finite_input_is_all_neutral_and_saturated() {
-    let act = chain();
+    let mut act = chain();
     for tau in [
         Vector6::new(f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0),
         Vector6::new(0.0, 0.0, f64::INFINITY, 0.0, 0.0, 0.0),
@@ -426,7 +426,7 @@ fn chain_huge_wrench_stays_within_pwm_range_and_limits() {
 
 #[test]
 fn pwm_for_forces_maps_each_thruster_through_the_curve() {
-    let act = chain();
+    let mut act = chain();
     let f = Vector8::from_row_slice(&[0.0, 17.8481, -10.0, 100.0, -100.0, 1.0, -1.0, 0.0]);
     let pwm = act.pwm_for_forces(&f, 16.0);
     assert_eq!(pwm[0], 1500);

@@ -52,7 +52,7 @@ fn actuation_chain_does_not_allocate() {
         let mut saturated = 0;
         for k in 0..200 {
             let voltage_v = 10.0 + 10.0 * f64::from(k) / 200.0;
-            for chain in &chains {
+            for chain in &mut chains {
                 for tau in &wrenches {
                     let cmd = chain.command(tau, voltage_v);
                     saturated += usize::from(cmd.allocation.saturated);

@@ -62,6 +62,7 @@ pub struct Command {
     /// The forces that produce the wrench (what controllers account for).
     pub allocation: Allocation,
     /// Those forces plus the null-space bias: what the thrusters are asked for (B of both is equal).
+    /// The bias keeps state (each thruster's side), so the chain is `&mut` and one per set of thrusters.
     pub applied_n: Vector8,
     pub pwm_us: [u16; N_THRUSTERS],
 }
@@ -93,8 +94,9 @@ impl Actuation {
     /// τ → f → f_sat → PWM[8] at the measured battery voltage: the limits at that voltage bound the
     /// allocation, the same curve turns the forces into pulses. A non-finite τ or voltage gives
     /// [`Command::neutral`], never a NaN on the wire.
-    pub fn command(&self, tau: &Vector6<f64>, voltage_v: f64) -> Command {
+    pub fn command(&mut self, tau: &Vector6<f64>, voltage_v: f64) -> Command {
         if !voltage_v.is_finite() || !tau.iter().all(|x| x.is_finite()) {
+            self.bias.reset();
             return Command::neutral();
         }
         let curves = self.curves.at_voltage(voltage_v);
@@ -110,8 +112,9 @@ impl Actuation {
 
     /// Forces already within limits (e.g. from the MPC) → bias → eight PWMs. Forces beyond the limits
     /// give the extreme PWM; a non-finite force or voltage makes all eight neutral.
-    pub fn pwm_for_forces(&self, forces_n: &Vector8, voltage_v: f64) -> [u16; N_THRUSTERS] {
+    pub fn pwm_for_forces(&mut self, forces_n: &Vector8, voltage_v: f64) -> [u16; N_THRUSTERS] {
         if !voltage_v.is_finite() || !forces_n.iter().all(|f| f.is_finite()) {
+            self.bias.reset();
             return ALL_NEUTRAL_US;
         }
         let curves = self.curves.at_voltage(voltage_v);

@@ -110,6 +110,8 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
         1.0
     };
     let table_limits = inp.actuation.curves.limits(v_batt);
+    // This run's own bias state (each thruster's side).
+    let mut actuation = inp.actuation.clone();
     // The MPC's forces go through its effectiveness estimate, as in the daemon (not the PID's).
     let mut effectiveness = match controller {
         Controller::Mpc { mpc, .. } if mpc.settings().effectiveness.enabled => {
@@ -192,7 +194,7 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
             }
             None => forces,
         };
-        let pwm = inp.actuation.pwm_for_forces(&table_forces, v_batt);
+        let pwm = actuation.pwm_for_forces(&table_forces, v_batt);
         let mut f_target = Vector8::zeros();
         let mut power_w = 0.0;
         for i in 0..N_THRUSTERS {

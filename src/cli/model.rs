@@ -290,7 +290,7 @@ fn allocate(args: AllocateArgs) -> ExitCode {
     // The allocation and its PWMs as such: the thrust bias (a daemon stage that adds null-space
     // preload) would make the printed PWMs disagree with the printed forces.
     cfg.bias = rovctl::actuation::BiasSettings::OFF;
-    let actuation: Actuation = match cfg.build() {
+    let mut actuation: Actuation = match cfg.build() {
         Ok(a) => a,
         Err(e) => return super::bad_input(e),
     };

@@ -139,6 +139,8 @@ pub fn run_in_process(run: &InProcess<'_>) -> anyhow::Result<Recording> {
     let mut plant = Plant::new(&cfg, run.plant.clone(), run.seed);
     let knobs = Knobs::from_config(&cfg);
     let mut pid = Pid::new(run.controller_vehicle, run.pid);
+    // The run's own bias state (each thruster's side).
+    let mut actuation = run.actuation.clone();
     let mut rng = StdRng::seed_from_u64(run.seed);
     let unit = Normal::new(0.0, 1.0)?;
     let n = run.noise;
@@ -177,7 +179,7 @@ pub fn run_in_process(run: &InProcess<'_>) -> anyhow::Result<Recording> {
         let volt = plant.battery().voltage_v() + n.voltage_v * unit.sample(&mut rng);
         let r = run.plan.reference(t, &start);
         let out = pid.output(&x_hat, &r);
-        let cmd = run.actuation.command(&out.tau, volt);
+        let cmd = actuation.command(&out.tau, volt);
         pid.advance(&cmd.allocation, dt_c);
         rec.t_s.push(t);
         rec.nu.push(model::nu(&x_hat));
