@@ -44,15 +44,13 @@ struct Run {
 /// A velocity loop on the design model's inverse dynamics through the estimate's scaling, against
 /// the scaled plant with a first-order thrust lag and σ 5 mm/s of velocity noise on the estimate.
 fn fly(run: &Run) -> Effectiveness {
+    fly_with(run, EffectivenessSettings::default())
+}
+
+fn fly_with(run: &Run, settings: EffectivenessSettings) -> Effectiveness {
     let (vehicle, allocator) = design();
     let (b, b_pinv) = (allocator.b, pinv(&allocator.b));
-    let mut est = Effectiveness::new(
-        EffectivenessSettings::default(),
-        &vehicle,
-        &allocator,
-        LAG_S,
-        DT_S,
-    );
+    let mut est = Effectiveness::new(settings, &vehicle, &allocator, LAG_S, DT_S);
     let mut rng = StdRng::seed_from_u64(3);
     let noise = Normal::new(0.0, 0.005).expect("σ");
     let mut x = model::state(
@@ -146,6 +144,42 @@ fn holding_still_in_a_current_teaches_nothing() {
     })
     .kappa();
     assert_eq!(k, [1.0; 3]);
+}
+
+/// `initial` (what an earlier session or `rovctl identify` found) is where the estimate starts and
+/// what it keeps while nothing excites it; a weaving reference on a plant that differs from it still
+/// moves the estimate to the plant's factors.
+#[test]
+fn an_initial_factor_is_kept_holding_still_and_corrected_by_excitation() {
+    let settings = EffectivenessSettings {
+        initial: [2.0, 3.0, 0.5],
+        ..EffectivenessSettings::default()
+    };
+    let held = fly_with(
+        &Run {
+            kappa: Vector6::new(2.0, 2.0, 3.0, 1.0, 1.0, 0.5),
+            nu_ref: still,
+            current_ned: Vector3::new(0.3, 0.1, 0.0),
+            duration_s: 30.0,
+        },
+        settings,
+    )
+    .kappa();
+    assert_eq!(held, [2.0, 3.0, 0.5]);
+    let learnt = fly_with(
+        &Run {
+            kappa: Vector6::repeat(1.0),
+            nu_ref: weave,
+            current_ned: Vector3::zeros(),
+            duration_s: 90.0,
+        },
+        settings,
+    )
+    .kappa();
+    assert!(
+        learnt.iter().all(|k| (k - 1.0).abs() < 0.15),
+        "a prior of [2, 3, 0.5] on the design plant: {learnt:?}"
+    );
 }
 
 #[test]

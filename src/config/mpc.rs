@@ -100,6 +100,7 @@ struct RawEffectiveness {
     prior_weight: f64,
     min_excitation: f64,
     range: [f64; 2],
+    initial: [f64; 3],
 }
 
 #[derive(Debug, Deserialize)]
@@ -180,6 +181,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
             min_excitation: raw.effectiveness.min_excitation,
             min: raw.effectiveness.range[0],
             max: raw.effectiveness.range[1],
+            initial: raw.effectiveness.initial,
         },
         time_budget_s: raw.deadline.time_budget_s,
         solver: SolverSettings {
@@ -247,6 +249,16 @@ mod tests {
         .expect_err("no damping at all in sway");
         assert_eq!(err.field, "model.damping_scale");
         assert!(err.message.contains("[0.05, 2]"), "{}", err.message);
+    }
+
+    #[test]
+    fn an_initial_factor_outside_the_range_names_its_field() {
+        let err = load_edited("initial", |t| {
+            t.replace("initial = [1.0, 1.0, 1.0]", "initial = [1.0, 20.0, 1.0]")
+        })
+        .expect_err("initial above the range's upper bound");
+        assert_eq!(err.field, "effectiveness.initial");
+        assert!(err.message.contains("[0.4, 16]"), "{}", err.message);
     }
 
     #[test]

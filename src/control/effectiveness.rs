@@ -70,6 +70,9 @@ pub struct EffectivenessSettings {
     /// Bounds of κ̂.
     pub min: f64,
     pub max: f64,
+    /// κ̂ at start and the value the ridge pulls towards (surge and sway, heave, yaw): 1 for the
+    /// tables as they are, or what an earlier session or `rovctl identify` found.
+    pub initial: [f64; GROUPS],
 }
 
 impl Default for EffectivenessSettings {
@@ -83,6 +86,7 @@ impl Default for EffectivenessSettings {
             min_excitation: 1e-4,
             min: 0.4,
             max: 16.0,
+            initial: [1.0; GROUPS],
         }
     }
 }
@@ -159,7 +163,9 @@ impl Effectiveness {
             steps: 0,
             s_az: [0.0; GROUPS],
             s_phiz: [0.0; GROUPS],
-            kappa: [1.0; GROUPS],
+            kappa: settings
+                .initial
+                .map(|k| k.clamp(settings.min, settings.max)),
         }
     }
 
@@ -260,7 +266,11 @@ impl Effectiveness {
                 self.s_az[g] = forget * self.s_az[g] + num[g];
                 self.s_phiz[g] = forget * self.s_phiz[g] + den[g];
             }
-            let k = 1.0 + self.s_az[g] / (self.s_phiz[g].max(0.0) + s.prior_weight);
+            // Ridge towards the prior κ₀: (κ − 1)(S_φz + P₀) = S_az + P₀ (κ₀ − 1).
+            let prior = s.initial[g] - 1.0;
+            let k = 1.0
+                + (self.s_az[g] + s.prior_weight * prior)
+                    / (self.s_phiz[g].max(0.0) + s.prior_weight);
             if k.is_finite() {
                 self.kappa[g] = k.clamp(s.min, s.max);
             }

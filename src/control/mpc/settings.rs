@@ -299,6 +299,16 @@ impl MpcSettings {
         )?;
         check("effectiveness.range", e.min, 0.1, 1.0, "(lower bound)")?;
         check("effectiveness.range", e.max, 1.0, 100.0, "(upper bound)")?;
+        for &k in &e.initial {
+            // Within the range, so the estimate starts where it may stay.
+            check(
+                "effectiveness.initial",
+                k,
+                e.min,
+                e.max,
+                "(within effectiveness.range)",
+            )?;
+        }
         check6("model.damping_scale", &self.damping_scale, 0.05, 2.0, "")?;
         check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
         check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;
