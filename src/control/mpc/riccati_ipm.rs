@@ -212,16 +212,22 @@ struct Stage {
     f_row: Vec<usize>,
     f_slot: Vec<usize>,
     f_val: Vec<f64>,
+    /// The same columns dense over their row span: column c holds rows f_lo[c].. of F in
+    /// fd[fd_ptr[c]..fd_ptr[c + 1]] (zeros inside the span included), for contiguous kernels.
+    f_lo: Vec<usize>,
+    fd_ptr: Vec<usize>,
+    fd: Vec<f64>,
     /// QP index of each entry of w_k (the aug part holds u_{k−1}'s indices).
     vars: Vec<usize>,
-    /// Cost Hessian (upper triangle, column-major nw×nw) from P; the working Newton block.
+    /// Cost Hessian (lower triangle, column-major nw×nw) from P; the working Newton block.
     base: Vec<f64>,
     w: Vec<f64>,
-    /// Riccati: P_k (nxi², full), p_k, L (nu², lower), K = L⁻¹S̃ (nu×nxi), L⁻¹r̃.
+    /// Riccati: P_k (nxi², full), p_k, L (nu², lower, stored by rows), K = L⁻¹S̃ (nu×nxi,
+    /// stored by rows), L⁻¹r̃.
     p_mat: Vec<f64>,
     p_vec: Vec<f64>,
     l: Vec<f64>,
-    kt: Vec<f64>,
+    k_mat: Vec<f64>,
     kv: Vec<f64>,
     /// Per-pass data: stage gradient (nw), dynamics right-hand side ĉ_k (nxi_next), solution.
     grad: Vec<f64>,
@@ -269,7 +275,7 @@ pub struct RiccatiIpm {
     /// P entries → (stage, i, j) (stage N = terminal), per slot of P.nzval.
     p_map: Vec<(usize, usize, usize)>,
     rows: Rows,
-    /// Workspace X = P_{k+1} F_k (largest nxi_next × nw) and a stage-sized vector.
+    /// Workspace X = P_{k+1} F_k and its transpose (2 × largest nxi_next × nw), a stage-sized vector.
     x_ws: Vec<f64>,
     t_ws: Vec<f64>,
     // iterate and residuals (QP order)
@@ -448,7 +454,7 @@ impl RiccatiIpm {
         }
 
         let rows = Self::build_rows(&row_entries, &var, a, &stages, nu)?;
-        let ws = stages.iter().map(|s| s.nxi_next * s.nw).max().unwrap_or(0);
+        let ws = 2 * stages.iter().map(|s| s.nxi_next * s.nw).max().unwrap_or(0);
         let tws = stages
             .iter()
             .map(|s| s.nw.max(s.nxi_next))
@@ -557,6 +563,15 @@ impl RiccatiIpm {
             f_ptr.push(f_row.len());
         }
         let nnz = f_row.len();
+        let (mut f_lo, mut fd_ptr) = (Vec::with_capacity(nw), vec![0]);
+        for c in 0..nw {
+            let col = &f_row[f_ptr[c]..f_ptr[c + 1]];
+            let lo = col.iter().copied().min().unwrap_or(0);
+            let hi = col.iter().map(|r| r + 1).max().unwrap_or(0);
+            f_lo.push(lo);
+            fd_ptr.push(fd_ptr[c] + hi.saturating_sub(lo));
+        }
+        let fd = vec![0.0; fd_ptr[nw]];
         Ok(Stage {
             nx_in,
             nxi,
@@ -566,13 +581,16 @@ impl RiccatiIpm {
             f_row,
             f_slot,
             f_val: vec![0.0; nnz],
+            f_lo,
+            fd_ptr,
+            fd,
             vars,
             base: vec![0.0; nw * nw],
             w: vec![0.0; nw * nw],
             p_mat: vec![0.0; nxi * nxi],
             p_vec: vec![0.0; nxi],
             l: vec![0.0; nu * nu],
-            kt: vec![0.0; nu * nxi],
+            k_mat: vec![0.0; nu * nxi],
             kv: vec![0.0; nu],
             grad: vec![0.0; nw],
             c_hat: vec![0.0; nxi_next],
@@ -784,6 +802,13 @@ impl RiccatiIpm {
                 };
                 finite &= v.is_finite();
             }
+            st.fd.fill(0.0);
+            for c in 0..st.nw {
+                let (lo, off) = (st.f_lo[c], st.fd_ptr[c]);
+                for e in st.f_ptr[c]..st.f_ptr[c + 1] {
+                    st.fd[off + st.f_row[e] - lo] += st.f_val[e];
+                }
+            }
             st.base.fill(0.0);
         }
         for (v, &slot) in self.rows.val.iter_mut().zip(&self.rows.slot) {
@@ -797,7 +822,7 @@ impl RiccatiIpm {
                 self.term_base[i + self.term_n * j] += v;
             } else {
                 let nw = self.stages[k].nw;
-                self.stages[k].base[i + nw * j] += v;
+                self.stages[k].base[j + nw * i] += v;
             }
         }
         finite
@@ -975,101 +1000,205 @@ fn step_to_boundary(v: &[f64], dv: &[f64]) -> f64 {
 
 // ---- the Riccati recursion ----
 
-/// X = P' F (P' full nxi_next², F sparse columns), W (upper) += Fᵀ X.
-fn add_ftpf(st: &mut Stage, p_next: &[f64], x: &mut [f64]) {
+/// X = P' F (P' full nxi_next², F sparse columns), W (lower) += Fᵀ X.
+///
+/// Both products are sums of scaled contiguous vectors: X column by column (a column of P' per
+/// entry of F), then, with X transposed into rows, column i of W's lower triangle
+/// (W[i.., i] = Σ_r F[r, i] X[r, i..]).
+fn add_ftpf(st: &mut Stage, p_next: &[f64], ws: &mut [f64]) {
     let (m, nw) = (st.nxi_next, st.nw);
-    let x = &mut x[..m * nw];
-    x.fill(0.0);
-    for c in 0..nw {
-        let col = &mut x[m * c..m * (c + 1)];
-        for e in st.f_ptr[c]..st.f_ptr[c + 1] {
-            let (r, v) = (st.f_row[e], st.f_val[e]);
-            for (xi, pi) in col.iter_mut().zip(&p_next[m * r..m * (r + 1)]) {
-                *xi += v * pi;
-            }
+    let (x, xt) = ws[..2 * m * nw].split_at_mut(m * nw);
+    for (c, col) in x.chunks_exact_mut(m).enumerate() {
+        col.fill(0.0);
+        let e = st.f_ptr[c]..st.f_ptr[c + 1];
+        add_scaled(col, p_next, m, 0, &st.f_row[e.clone()], &st.f_val[e]);
+    }
+    for (r, row) in xt.chunks_exact_mut(nw).enumerate() {
+        assert!(r < m);
+        for (t, col) in row.iter_mut().zip(x.chunks_exact(m)) {
+            *t = col[r];
         }
     }
-    for j in 0..nw {
-        let xj = &x[m * j..m * (j + 1)];
-        for i in 0..=j {
-            let mut acc = 0.0;
-            for e in st.f_ptr[i]..st.f_ptr[i + 1] {
-                acc += st.f_val[e] * xj[st.f_row[e]];
-            }
-            st.w[i + nw * j] += acc;
+    for (i, wi) in st.w.chunks_exact_mut(nw).enumerate() {
+        let e = st.f_ptr[i]..st.f_ptr[i + 1];
+        add_scaled(&mut wi[i..], xt, nw, i, &st.f_row[e.clone()], &st.f_val[e]);
+    }
+}
+
+/// dst += Σ_e vals[e] · src[ld·rows[e] + off ..][..dst.len()], the terms added in order.
+#[inline]
+fn add_scaled(dst: &mut [f64], src: &[f64], ld: usize, off: usize, rows: &[usize], vals: &[f64]) {
+    let n = dst.len();
+    let col = |r: usize| &src[ld * r + off..ld * r + off + n];
+    let (rc, vc) = (rows.chunks_exact(4), vals.chunks_exact(4));
+    let (rr, vr) = (rc.remainder(), vc.remainder());
+    for (r, v) in rc.zip(vc) {
+        axpy_n(
+            dst,
+            [v[0], v[1], v[2], v[3]],
+            [col(r[0]), col(r[1]), col(r[2]), col(r[3])],
+        );
+    }
+    match (rr, vr) {
+        ([r0, r1, r2], [v0, v1, v2]) => {
+            axpy_n(dst, [*v0, *v1, *v2], [col(*r0), col(*r1), col(*r2)])
+        }
+        ([r0, r1], [v0, v1]) => axpy_n(dst, [*v0, *v1], [col(*r0), col(*r1)]),
+        ([r0], [v0]) => axpy_n(dst, [*v0], [col(*r0)]),
+        _ => {}
+    }
+}
+
+/// dst[i] ← (…((dst[i] + a₀s₀[i]) + a₁s₁[i]) …) + a_{K−1}s_{K−1}[i]: K axpys in one pass.
+#[inline]
+fn axpy_n<const K: usize>(dst: &mut [f64], a: [f64; K], s: [&[f64]; K]) {
+    let n = dst.len();
+    let s = s.map(|v| &v[..n]);
+    for i in 0..n {
+        let mut v = dst[i];
+        for k in 0..K {
+            v += a[k] * s[k][i];
+        }
+        dst[i] = v;
+    }
+}
+
+/// aᵀb with four independent partial sums (which the compiler can keep in vector registers);
+/// the two slices have the same length.
+#[inline]
+fn dot4(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let (ac, bc) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ar, br) = (ac.remainder(), bc.remainder());
+    let mut s = [0.0; 4];
+    for (x, y) in ac.zip(bc) {
+        let (x, y): (&[f64; 4], &[f64; 4]) = (x.try_into().unwrap(), y.try_into().unwrap());
+        for l in 0..4 {
+            s[l] += x[l] * y[l];
         }
     }
+    let mut tail = 0.0;
+    for (x, y) in ar.iter().zip(br) {
+        tail += x * y;
+    }
+    (s[0] + s[2]) + (s[1] + s[3]) + tail
 }
 
 /// Cholesky of R̃ (the bottom-right block of W, upper storage) into L; K = L⁻¹S̃; P = Q̃ − KᵀK.
 fn schur(st: &mut Stage, nu: usize, reg: f64) -> bool {
     let (nxi, nw) = (st.nxi, st.nw);
     let w = &st.w;
-    let rt = |i: usize, j: usize| w[(nxi + i) + nw * (nxi + j)];
     // relative to the cost's own input block, never to the barrier terms: those grow without
     // bound near the solution, and a shift in proportion to them spoils the Newton step
     let dmax = (0..nu)
         .map(|i| st.base[(nxi + i) + nw * (nxi + i)])
         .fold(0.0_f64, f64::max);
     let eps = reg * dmax;
+    // L by rows (row j of L at l[nu·j..]: the substitutions read rows contiguously)
     let l = &mut st.l;
     for j in 0..nu {
-        let mut d = rt(j, j) + eps;
-        for p in 0..j {
-            d -= l[j + nu * p] * l[j + nu * p];
+        let (done, rest) = l.split_at_mut(nu * j);
+        let lj = &mut rest[..nu];
+        // R̃[i, j] (i ≤ j) = W[nxi + j, nxi + i]
+        let rt = |i: usize| w[(nxi + j) + nw * (nxi + i)];
+        for i in 0..j {
+            let li = &done[nu * i..nu * i + i];
+            let mut v = rt(i);
+            for (a, b) in li.iter().zip(&lj[..i]) {
+                v -= a * b;
+            }
+            lj[i] = v / done[nu * i + i];
+        }
+        let mut d = rt(j) + eps;
+        for v in &lj[..j] {
+            d -= v * v;
         }
         if !(d > 0.0 && d.is_finite()) {
             return false;
         }
-        let ljj = d.sqrt();
-        l[j + nu * j] = ljj;
-        for i in j + 1..nu {
-            let mut v = rt(j, i);
-            for p in 0..j {
-                v -= l[i + nu * p] * l[j + nu * p];
-            }
-            l[i + nu * j] = v / ljj;
-        }
+        lj[j] = d.sqrt();
     }
-    for b in 0..nxi {
-        for a in 0..nu {
-            let mut v = w[b + nw * (nxi + a)];
-            for p in 0..a {
-                v -= l[a + nu * p] * st.kt[p + nu * b];
-            }
-            st.kt[a + nu * b] = v / l[a + nu * a];
+    // K = L⁻¹S̃ row by row: K[a, :] = (S̃[a, :] − Σ_{p<a} L[a, p] K[p, :]) / L[a, a], with
+    // S̃[a, b] = W[nxi + a, b]
+    let k_mat = &mut st.k_mat;
+    for a in (0..nu).filter(|_| nxi > 0) {
+        let (done, rest) = k_mat.split_at_mut(nxi * a);
+        let ka = &mut rest[..nxi];
+        assert!(nxi + a < nw);
+        for (v, wb) in ka.iter_mut().zip(w.chunks_exact(nw)) {
+            *v = wb[nxi + a];
+        }
+        let la = &l[nu * a..nu * a + a];
+        let (lc, kc) = (la.chunks_exact(4), done.chunks_exact(4 * nxi));
+        let (lr, kr) = (lc.remainder(), kc.remainder());
+        for (lp, kp) in lc.zip(kc) {
+            let (k0, k1) = kp.split_at(2 * nxi);
+            axpy_n(
+                ka,
+                [-lp[0], -lp[1], -lp[2], -lp[3]],
+                [&k0[..nxi], &k0[nxi..], &k1[..nxi], &k1[nxi..]],
+            );
+        }
+        for (lp, kp) in lr.iter().zip(kr.chunks_exact(nxi)) {
+            axpy_n(ka, [-lp], [kp]);
+        }
+        let d = l[nu * a + a];
+        ka.iter_mut().for_each(|v| *v /= d);
+    }
+    // P = Q̃ − KᵀK: column j's lower part P[j.., j] = Q̃[j.., j] − Σ_a K[a, j] K[a, j..], then
+    // mirrored
+    let k_mat = &st.k_mat;
+    for j in 0..nxi {
+        let pj = &mut st.p_mat[nxi * j + j..nxi * (j + 1)];
+        pj.copy_from_slice(&w[nw * j + j..nw * j + nxi]);
+        let coef = |a: usize| -k_mat[nxi * a + j];
+        let row = |a: usize| &k_mat[nxi * a + j..nxi * (a + 1)];
+        let mut a = 0;
+        while a + 4 <= nu {
+            axpy_n(
+                pj,
+                [coef(a), coef(a + 1), coef(a + 2), coef(a + 3)],
+                [row(a), row(a + 1), row(a + 2), row(a + 3)],
+            );
+            a += 4;
+        }
+        while a < nu {
+            axpy_n(pj, [coef(a)], [row(a)]);
+            a += 1;
         }
     }
     for j in 0..nxi {
-        let kj = &st.kt[nu * j..nu * (j + 1)];
-        for i in 0..=j {
-            let v = w[i + nw * j] - dot(&st.kt[nu * i..nu * (i + 1)], kj);
-            st.p_mat[i + nxi * j] = v;
-            st.p_mat[j + nxi * i] = v;
+        let (left, right) = st.p_mat.split_at_mut(nxi * (j + 1));
+        for (v, pi) in left[nxi * j + j + 1..]
+            .iter()
+            .zip(right.chunks_exact_mut(nxi))
+        {
+            pi[j] = *v;
         }
     }
     true
 }
 
-/// y = L⁻¹ y in place (L lower, nu×nu).
+/// y = L⁻¹ y in place (L lower, nu×nu, by rows).
 fn forward_sub(l: &[f64], nu: usize, y: &mut [f64]) {
     for a in 0..nu {
         let mut v = y[a];
-        for p in 0..a {
-            v -= l[a + nu * p] * y[p];
+        for (x, yp) in l[nu * a..nu * a + a].iter().zip(&y[..a]) {
+            v -= x * yp;
         }
-        y[a] = v / l[a + nu * a];
+        y[a] = v / l[nu * a + a];
     }
 }
 
-/// y = L⁻ᵀ y in place.
+/// y = L⁻ᵀ y in place (L by rows).
 fn backward_sub(l: &[f64], nu: usize, y: &mut [f64]) {
     for a in (0..nu).rev() {
         let mut v = y[a];
         for p in a + 1..nu {
-            v -= l[p + nu * a] * y[p];
+            v -= l[nu * p + a] * y[p];
         }
-        y[a] = v / l[a + nu * a];
+        y[a] = v / l[nu * a + a];
     }
 }
 
@@ -1099,7 +1228,7 @@ impl RiccatiIpm {
                     for eb in range.clone().filter(|&e| e >= ea) {
                         let (pa, pb) = (rows.pos[ea], rows.pos[eb]);
                         let v = sg * rows.val[ea] * rows.val[eb];
-                        st.w[pa.min(pb) + st.nw * pa.max(pb)] += v;
+                        st.w[pa.max(pb) + st.nw * pa.min(pb)] += v;
                     }
                 }
             }
@@ -1157,27 +1286,34 @@ impl RiccatiIpm {
             }
             let wt = &mut self.x_ws[..st.nw];
             for (c, wc) in wt.iter_mut().enumerate() {
-                let mut acc = st.grad[c];
-                for e in st.f_ptr[c]..st.f_ptr[c + 1] {
-                    acc += st.f_val[e] * t[st.f_row[e]];
-                }
-                *wc = acc;
+                let fc = &st.fd[st.fd_ptr[c]..st.fd_ptr[c + 1]];
+                let lo = st.f_lo[c];
+                *wc = st.grad[c] + dot4(fc, &t[lo..lo + fc.len()]);
             }
             st.kv.copy_from_slice(&wt[st.nxi..]);
             forward_sub(&st.l, nu, &mut st.kv);
-            for i in 0..st.nxi {
-                st.p_vec[i] = wt[i] - dot(&st.kt[nu * i..nu * (i + 1)], &st.kv);
+            // p = q̃ − Kᵀ(L⁻¹r̃)
+            st.p_vec.copy_from_slice(&wt[..st.nxi]);
+            for (ka, kv) in st.k_mat.chunks_exact(st.nxi.max(1)).zip(&st.kv) {
+                for (p, k) in st.p_vec.iter_mut().zip(ka) {
+                    *p -= k * kv;
+                }
             }
         }
         for k in 0..n {
             let (head, tail) = self.stages.split_at_mut(k + 1);
             let st = &mut head[k];
-            for a in 0..nu {
-                let mut v = st.kv[a];
-                for (b, xb) in st.xi.iter().enumerate() {
-                    v += st.kt[a + nu * b] * xb;
+            // u = kv + K ξ
+            if st.nxi == 0 {
+                st.u.copy_from_slice(&st.kv);
+            } else {
+                for ((u, ka), kv) in
+                    st.u.iter_mut()
+                        .zip(st.k_mat.chunks_exact(st.nxi))
+                        .zip(&st.kv)
+                {
+                    *u = kv + dot4(ka, &st.xi);
                 }
-                st.u[a] = v;
             }
             backward_sub(&st.l, nu, &mut st.u);
             st.u.iter_mut().for_each(|v| *v = -*v);
@@ -1193,8 +1329,10 @@ impl RiccatiIpm {
                     st.u[c - st.nxi]
                 };
                 if wc != 0.0 {
-                    for e in st.f_ptr[c]..st.f_ptr[c + 1] {
-                        next[st.f_row[e]] += st.f_val[e] * wc;
+                    let fc = &st.fd[st.fd_ptr[c]..st.fd_ptr[c + 1]];
+                    let lo = st.f_lo[c];
+                    for (nr, f) in next[lo..lo + fc.len()].iter_mut().zip(fc) {
+                        *nr += f * wc;
                     }
                 }
             }
@@ -1218,13 +1356,16 @@ impl RiccatiIpm {
                 Some(nx) => (&nx.p_mat, &nx.p_vec, &nx.xi, nx.nxi),
                 None => (&self.term_p, &self.term_pv, &self.term_xi, self.term_n),
             };
-            let r0 = layout.eq_index[k];
-            for r in 0..layout.nx[k + 1] {
-                let mut v = pv[r];
-                for (c, xc) in xn.iter().enumerate() {
-                    v += pm[r + m * c] * xc;
+            let (r0, nx) = (layout.eq_index[k], layout.nx[k + 1]);
+            let acc = &mut self.t_ws[..nx];
+            acc.copy_from_slice(&pv[..nx]);
+            for (pc, &xc) in pm.chunks_exact(m).zip(xn) {
+                for (a, pe) in acc.iter_mut().zip(&pc[..nx]) {
+                    *a += pe * xc;
                 }
-                self.cy[r0 + r] = -v;
+            }
+            for (y, a) in self.cy[r0..r0 + nx].iter_mut().zip(acc.iter()) {
+                *y = -a;
             }
         }
         let xi = layout.x_index[n];
