@@ -212,11 +212,6 @@ struct Stage {
     f_row: Vec<usize>,
     f_slot: Vec<usize>,
     f_val: Vec<f64>,
-    /// The same columns dense over their row span: column c holds rows f_lo[c].. of F in
-    /// fd[fd_ptr[c]..fd_ptr[c + 1]] (zeros inside the span included), for contiguous kernels.
-    f_lo: Vec<usize>,
-    fd_ptr: Vec<usize>,
-    fd: Vec<f64>,
     /// QP index of each entry of w_k (the aug part holds u_{k−1}'s indices).
     vars: Vec<usize>,
     /// Cost Hessian (lower triangle, column-major nw×nw) from P; the working Newton block.
@@ -264,6 +259,8 @@ pub struct RiccatiIpm {
     n_in: usize,
     a_nnz: usize,
     p_nnz: usize,
+    /// Per column of A, where its inequality rows start (see [`eq_in_split`]).
+    a_split: Vec<usize>,
     stages: Vec<Stage>,
     /// Terminal: ξ_N = x_N; cost block (upper triangle), P_N, p_N, gradient, solution.
     term_n: usize,
@@ -469,6 +466,7 @@ impl RiccatiIpm {
             n_in,
             a_nnz: a.nzval.len(),
             p_nnz: p.nzval.len(),
+            a_split: eq_in_split(a, n_eq),
             stages,
             term_n,
             term_vars,
@@ -563,15 +561,6 @@ impl RiccatiIpm {
             f_ptr.push(f_row.len());
         }
         let nnz = f_row.len();
-        let (mut f_lo, mut fd_ptr) = (Vec::with_capacity(nw), vec![0]);
-        for c in 0..nw {
-            let col = &f_row[f_ptr[c]..f_ptr[c + 1]];
-            let lo = col.iter().copied().min().unwrap_or(0);
-            let hi = col.iter().map(|r| r + 1).max().unwrap_or(0);
-            f_lo.push(lo);
-            fd_ptr.push(fd_ptr[c] + hi.saturating_sub(lo));
-        }
-        let fd = vec![0.0; fd_ptr[nw]];
         Ok(Stage {
             nx_in,
             nxi,
@@ -581,9 +570,6 @@ impl RiccatiIpm {
             f_row,
             f_slot,
             f_val: vec![0.0; nnz],
-            f_lo,
-            fd_ptr,
-            fd,
             vars,
             base: vec![0.0; nw * nw],
             w: vec![0.0; nw * nw],
@@ -802,13 +788,6 @@ impl RiccatiIpm {
                 };
                 finite &= v.is_finite();
             }
-            st.fd.fill(0.0);
-            for c in 0..st.nw {
-                let (lo, off) = (st.f_lo[c], st.fd_ptr[c]);
-                for e in st.f_ptr[c]..st.f_ptr[c + 1] {
-                    st.fd[off + st.f_row[e] - lo] += st.f_val[e];
-                }
-            }
             st.base.fill(0.0);
         }
         for (v, &slot) in self.rows.val.iter_mut().zip(&self.rows.slot) {
@@ -893,10 +872,10 @@ impl RiccatiIpm {
 impl Rows {
     /// out += α·A_in x (row-wise, over the inequality entries alone).
     fn mul(&self, x: &[f64], alpha: f64, out: &mut [f64]) {
-        for (r, o) in out.iter_mut().enumerate() {
+        for (o, e) in out.iter_mut().zip(self.ptr.windows(2)) {
             let mut acc = 0.0;
-            for e in self.ptr[r]..self.ptr[r + 1] {
-                acc += self.val[e] * x[self.col[e]];
+            for (v, &c) in self.val[e[0]..e[1]].iter().zip(&self.col[e[0]..e[1]]) {
+                acc += v * x[c];
             }
             *o += alpha * acc;
         }
@@ -904,18 +883,35 @@ impl Rows {
 
     /// out += α·A_inᵀ v.
     fn mul_t(&self, v: &[f64], alpha: f64, out: &mut [f64]) {
-        for (r, &vr) in v.iter().enumerate() {
+        for (&vr, e) in v.iter().zip(self.ptr.windows(2)) {
             let w = alpha * vr;
-            for e in self.ptr[r]..self.ptr[r + 1] {
-                out[self.col[e]] += self.val[e] * w;
+            for (val, &c) in self.val[e[0]..e[1]].iter().zip(&self.col[e[0]..e[1]]) {
+                out[c] += val * w;
             }
         }
     }
 }
 
-/// out_eq += α·A_eq x, out_in += α·A_in x.
+/// Per column of A, where its inequality rows start, if every column lists its equality rows
+/// first (empty otherwise: the products then test each row).
+fn eq_in_split(a: &CscMatrix<f64>, n_eq: usize) -> Vec<usize> {
+    let mut split = Vec::with_capacity(a.n);
+    for c in 0..a.n {
+        let rows = &a.rowval[a.colptr[c]..a.colptr[c + 1]];
+        let mid = rows.iter().position(|&r| r >= n_eq).unwrap_or(rows.len());
+        if rows[mid..].iter().any(|&r| r < n_eq) {
+            return Vec::new();
+        }
+        split.push(a.colptr[c] + mid);
+    }
+    split
+}
+
+/// out_eq += α·A_eq x, out_in += α·A_in x; `split` from [`eq_in_split`].
+#[allow(clippy::too_many_arguments)]
 fn a_mul(
     a: &CscMatrix<f64>,
+    split: &[usize],
     x: &[f64],
     n_eq: usize,
     alpha: f64,
@@ -926,11 +922,24 @@ fn a_mul(
         if xc == 0.0 {
             continue;
         }
-        for idx in a.colptr[c]..a.colptr[c + 1] {
-            let r = a.rowval[idx];
-            let v = alpha * a.nzval[idx] * xc;
+        let span = a.colptr[c]..a.colptr[c + 1];
+        if let Some(&mid) = split.get(c) {
+            // an empty `out_eq` skips the equality rows
+            if !out_eq.is_empty() {
+                let eq = span.start..mid;
+                for (&r, &nz) in a.rowval[eq.clone()].iter().zip(&a.nzval[eq]) {
+                    out_eq[r] += alpha * nz * xc;
+                }
+            }
+            let ineq = mid..span.end;
+            for (&r, &nz) in a.rowval[ineq.clone()].iter().zip(&a.nzval[ineq]) {
+                out_in[r - n_eq] += alpha * nz * xc;
+            }
+            continue;
+        }
+        for (&r, &nz) in a.rowval[span.clone()].iter().zip(&a.nzval[span]) {
+            let v = alpha * nz * xc;
             if r < n_eq {
-                // an empty `out_eq` skips the equality rows
                 if let Some(o) = out_eq.get_mut(r) {
                     *o += v;
                 }
@@ -941,9 +950,11 @@ fn a_mul(
     }
 }
 
-/// out += α·(A_eqᵀ v_eq + A_inᵀ v_in); `v_eq` may be empty (then the equality rows are skipped).
+/// out += α·(A_eqᵀ v_eq + A_inᵀ v_in); `v_eq` may be empty (then the equality rows are skipped);
+/// `split` from [`eq_in_split`].
 fn a_t_mul(
     a: &CscMatrix<f64>,
+    split: &[usize],
     v_eq: &[f64],
     v_in: &[f64],
     n_eq: usize,
@@ -952,14 +963,27 @@ fn a_t_mul(
 ) {
     for (c, o) in out.iter_mut().enumerate().take(a.n) {
         let mut acc = 0.0;
-        for idx in a.colptr[c]..a.colptr[c + 1] {
-            let r = a.rowval[idx];
-            if r < n_eq {
-                if let Some(v) = v_eq.get(r) {
-                    acc += a.nzval[idx] * v;
+        let span = a.colptr[c]..a.colptr[c + 1];
+        if let Some(&mid) = split.get(c) {
+            if !v_eq.is_empty() {
+                let eq = span.start..mid;
+                for (&r, &nz) in a.rowval[eq.clone()].iter().zip(&a.nzval[eq]) {
+                    acc += nz * v_eq[r];
                 }
-            } else {
-                acc += a.nzval[idx] * v_in[r - n_eq];
+            }
+            let ineq = mid..span.end;
+            for (&r, &nz) in a.rowval[ineq.clone()].iter().zip(&a.nzval[ineq]) {
+                acc += nz * v_in[r - n_eq];
+            }
+        } else {
+            for (&r, &nz) in a.rowval[span.clone()].iter().zip(&a.nzval[span]) {
+                if r < n_eq {
+                    if let Some(v) = v_eq.get(r) {
+                        acc += nz * v;
+                    }
+                } else {
+                    acc += nz * v_in[r - n_eq];
+                }
             }
         }
         *o += alpha * acc;
@@ -970,9 +994,8 @@ fn a_t_mul(
 fn p_mul(p: &CscMatrix<f64>, x: &[f64], out: &mut [f64]) {
     out.fill(0.0);
     for c in 0..p.n {
-        for idx in p.colptr[c]..p.colptr[c + 1] {
-            let r = p.rowval[idx];
-            let v = p.nzval[idx];
+        let span = p.colptr[c]..p.colptr[c + 1];
+        for (&r, &v) in p.rowval[span.clone()].iter().zip(&p.nzval[span]) {
             out[r] += v * x[c];
             if r != c {
                 out[c] += v * x[r];
@@ -1008,8 +1031,8 @@ fn step_to_boundary(v: &[f64], dv: &[f64]) -> f64 {
 fn add_ftpf(st: &mut Stage, p_next: &[f64], ws: &mut [f64]) {
     let (m, nw) = (st.nxi_next, st.nw);
     let (x, xt) = ws[..2 * m * nw].split_at_mut(m * nw);
+    x.fill(0.0);
     for (c, col) in x.chunks_exact_mut(m).enumerate() {
-        col.fill(0.0);
         let e = st.f_ptr[c]..st.f_ptr[c + 1];
         add_scaled(col, p_next, m, 0, &st.f_row[e.clone()], &st.f_val[e]);
     }
@@ -1046,6 +1069,23 @@ fn add_scaled(dst: &mut [f64], src: &[f64], ld: usize, off: usize, rows: &[usize
         ([r0, r1], [v0, v1]) => axpy_n(dst, [*v0, *v1], [col(*r0), col(*r1)]),
         ([r0], [v0]) => axpy_n(dst, [*v0], [col(*r0)]),
         _ => {}
+    }
+}
+
+/// dst += Σ_c coef[c] · src[ld·c ..][..dst.len()] (consecutive columns), the terms in order.
+#[inline]
+fn add_cols(dst: &mut [f64], src: &[f64], ld: usize, coef: &[f64]) {
+    let n = dst.len();
+    let col = |c: usize| &src[ld * c..ld * c + n];
+    let mut c = 0;
+    while c + 4 <= coef.len() {
+        let a = [coef[c], coef[c + 1], coef[c + 2], coef[c + 3]];
+        axpy_n(dst, a, [col(c), col(c + 1), col(c + 2), col(c + 3)]);
+        c += 4;
+    }
+    while c < coef.len() {
+        axpy_n(dst, [coef[c]], [col(c)]);
+        c += 1;
     }
 }
 
@@ -1277,28 +1317,24 @@ impl RiccatiIpm {
             let m = st.nxi_next;
             let t = &mut self.t_ws[..m];
             t.copy_from_slice(pv_next);
-            for (c, &ch) in st.c_hat.iter().enumerate() {
-                if ch != 0.0 {
-                    for (ti, pi) in t.iter_mut().zip(&p_next[m * c..m * (c + 1)]) {
-                        *ti += ch * pi;
-                    }
-                }
-            }
+            add_cols(t, p_next, m, &st.c_hat);
             let wt = &mut self.x_ws[..st.nw];
-            for (c, wc) in wt.iter_mut().enumerate() {
-                let fc = &st.fd[st.fd_ptr[c]..st.fd_ptr[c + 1]];
-                let lo = st.f_lo[c];
-                *wc = st.grad[c] + dot4(fc, &t[lo..lo + fc.len()]);
+            for ((wc, g), e) in wt.iter_mut().zip(&st.grad).zip(st.f_ptr.windows(2)) {
+                let mut acc = 0.0;
+                for (&r, f) in st.f_row[e[0]..e[1]].iter().zip(&st.f_val[e[0]..e[1]]) {
+                    acc += f * t[r];
+                }
+                *wc = g + acc;
             }
             st.kv.copy_from_slice(&wt[st.nxi..]);
             forward_sub(&st.l, nu, &mut st.kv);
             // p = q̃ − Kᵀ(L⁻¹r̃)
             st.p_vec.copy_from_slice(&wt[..st.nxi]);
-            for (ka, kv) in st.k_mat.chunks_exact(st.nxi.max(1)).zip(&st.kv) {
-                for (p, k) in st.p_vec.iter_mut().zip(ka) {
-                    *p -= k * kv;
-                }
+            let neg_kv = &mut self.t_ws[..nu];
+            for (n, v) in neg_kv.iter_mut().zip(&st.kv) {
+                *n = -v;
             }
+            add_cols(&mut st.p_vec, &st.k_mat, st.nxi, neg_kv);
         }
         for k in 0..n {
             let (head, tail) = self.stages.split_at_mut(k + 1);
@@ -1329,10 +1365,9 @@ impl RiccatiIpm {
                     st.u[c - st.nxi]
                 };
                 if wc != 0.0 {
-                    let fc = &st.fd[st.fd_ptr[c]..st.fd_ptr[c + 1]];
-                    let lo = st.f_lo[c];
-                    for (nr, f) in next[lo..lo + fc.len()].iter_mut().zip(fc) {
-                        *nr += f * wc;
+                    let e = st.f_ptr[c]..st.f_ptr[c + 1];
+                    for (&r, f) in st.f_row[e.clone()].iter().zip(&st.f_val[e]) {
+                        next[r] += f * wc;
                     }
                 }
             }
@@ -1359,11 +1394,7 @@ impl RiccatiIpm {
             let (r0, nx) = (layout.eq_index[k], layout.nx[k + 1]);
             let acc = &mut self.t_ws[..nx];
             acc.copy_from_slice(&pv[..nx]);
-            for (pc, &xc) in pm.chunks_exact(m).zip(xn) {
-                for (a, pe) in acc.iter_mut().zip(&pc[..nx]) {
-                    *a += pe * xc;
-                }
-            }
+            add_cols(acc, pm, m, xn);
             for (y, a) in self.cy[r0..r0 + nx].iter_mut().zip(acc.iter()) {
                 *y = -a;
             }
@@ -1385,7 +1416,15 @@ impl RiccatiIpm {
         }
         // gradient q − A_inᵀ b_in, equality right-hand side b_eq
         self.g_ws.copy_from_slice(q);
-        a_t_mul(a, &[], &b[self.n_eq..], self.n_eq, -1.0, &mut self.g_ws);
+        a_t_mul(
+            a,
+            &self.a_split,
+            &[],
+            &b[self.n_eq..],
+            self.n_eq,
+            -1.0,
+            &mut self.g_ws,
+        );
         self.rhs_into_stages(&b[..self.n_eq], 1.0);
         self.riccati_solve();
         self.collect();
@@ -1393,7 +1432,15 @@ impl RiccatiIpm {
         self.y.copy_from_slice(&self.cy);
         self.s.copy_from_slice(&b[self.n_eq..]);
         let mut dummy: [f64; 0] = [];
-        a_mul(a, &self.z, self.n_eq, -1.0, &mut dummy, &mut self.s);
+        a_mul(
+            a,
+            &self.a_split,
+            &self.z,
+            self.n_eq,
+            -1.0,
+            &mut dummy,
+            &mut self.s,
+        );
         for (l, s) in self.lam.iter_mut().zip(&self.s) {
             *l = -s;
         }
@@ -1438,7 +1485,15 @@ impl RiccatiIpm {
         let floor = self.settings.warm_slack_min * (1.0 + amax(&b[self.n_eq..]));
         self.s.copy_from_slice(&b[self.n_eq..]);
         let mut dummy: [f64; 0] = [];
-        a_mul(a, &self.z, self.n_eq, -1.0, &mut dummy, &mut self.s);
+        a_mul(
+            a,
+            &self.a_split,
+            &self.z,
+            self.n_eq,
+            -1.0,
+            &mut dummy,
+            &mut self.s,
+        );
         self.s.iter_mut().for_each(|s| *s = s.max(floor));
         let mu0 = floor;
         for (l, s) in self.lam.iter_mut().zip(&self.s) {
@@ -1454,14 +1509,30 @@ impl RiccatiIpm {
         for ((r, h), qi) in self.rd.iter_mut().zip(&self.hz).zip(q) {
             *r = h + qi;
         }
-        a_t_mul(a, &self.y, &self.lam, self.n_eq, 1.0, &mut self.rd);
+        a_t_mul(
+            a,
+            &self.a_split,
+            &self.y,
+            &self.lam,
+            self.n_eq,
+            1.0,
+            &mut self.rd,
+        );
         for (r, bi) in self.re.iter_mut().zip(&b[..self.n_eq]) {
             *r = -bi;
         }
         for ((r, bi), s) in self.ri.iter_mut().zip(&b[self.n_eq..]).zip(&self.s) {
             *r = s - bi;
         }
-        a_mul(a, &self.z, self.n_eq, 1.0, &mut self.re, &mut self.ri);
+        a_mul(
+            a,
+            &self.a_split,
+            &self.z,
+            self.n_eq,
+            1.0,
+            &mut self.re,
+            &mut self.ri,
+        );
         obj
     }
 
@@ -1587,7 +1658,15 @@ impl RiccatiIpm {
         for _ in 0..steps {
             // e₁ = −r_d − (PΔz + A_eqᵀΔy + A_inᵀΔλ)
             p_mul(p, &self.dz, &mut self.rho_z);
-            a_t_mul(a, &self.dy, &self.dlam, self.n_eq, 1.0, &mut self.rho_z);
+            a_t_mul(
+                a,
+                &self.a_split,
+                &self.dy,
+                &self.dlam,
+                self.n_eq,
+                1.0,
+                &mut self.rho_z,
+            );
             for (r, v) in self.rho_z.iter_mut().zip(&self.rd) {
                 *r = -v - *r;
             }
@@ -1600,6 +1679,7 @@ impl RiccatiIpm {
             }
             a_mul(
                 a,
+                &self.a_split,
                 &self.dz,
                 self.n_eq,
                 -1.0,
