@@ -1191,21 +1191,29 @@ fn schur(st: &mut Stage, nu: usize, reg: f64) -> bool {
     let k_mat = &st.k_mat;
     for j in 0..nxi {
         let pj = &mut st.p_mat[nxi * j + j..nxi * (j + 1)];
-        pj.copy_from_slice(&w[nw * j + j..nw * j + nxi]);
-        let coef = |a: usize| -k_mat[nxi * a + j];
-        let row = |a: usize| &k_mat[nxi * a + j..nxi * (a + 1)];
-        let mut a = 0;
-        while a + 4 <= nu {
-            axpy_n(
-                pj,
-                [coef(a), coef(a + 1), coef(a + 2), coef(a + 3)],
-                [row(a), row(a + 1), row(a + 2), row(a + 3)],
-            );
-            a += 4;
-        }
-        while a < nu {
-            axpy_n(pj, [coef(a)], [row(a)]);
-            a += 1;
+        let qj = &w[nw * j + j..nw * j + nxi];
+        match nu {
+            // one pass for the usual input sizes (thrusters, wrench)
+            8 => sub_ktk::<8>(pj, qj, k_mat, nxi, j),
+            6 => sub_ktk::<6>(pj, qj, k_mat, nxi, j),
+            _ => {
+                pj.copy_from_slice(qj);
+                let coef = |a: usize| -k_mat[nxi * a + j];
+                let row = |a: usize| &k_mat[nxi * a + j..nxi * (a + 1)];
+                let mut a = 0;
+                while a + 4 <= nu {
+                    axpy_n(
+                        pj,
+                        [coef(a), coef(a + 1), coef(a + 2), coef(a + 3)],
+                        [row(a), row(a + 1), row(a + 2), row(a + 3)],
+                    );
+                    a += 4;
+                }
+                while a < nu {
+                    axpy_n(pj, [coef(a)], [row(a)]);
+                    a += 1;
+                }
+            }
         }
     }
     for j in 0..nxi {
@@ -1218,6 +1226,22 @@ fn schur(st: &mut Stage, nu: usize, reg: f64) -> bool {
         }
     }
     true
+}
+
+/// dst[i] = q[i] − Σ_a K[a, j] K[a, j + i] (a = 0..NU in order) for K by rows (NU × nxi).
+#[inline]
+fn sub_ktk<const NU: usize>(dst: &mut [f64], q: &[f64], k: &[f64], nxi: usize, j: usize) {
+    let n = dst.len();
+    let q = &q[..n];
+    let c: [f64; NU] = std::array::from_fn(|a| -k[nxi * a + j]);
+    let r: [&[f64]; NU] = std::array::from_fn(|a| &k[nxi * a + j..nxi * a + j + n]);
+    for i in 0..n {
+        let mut v = q[i];
+        for a in 0..NU {
+            v += c[a] * r[a][i];
+        }
+        dst[i] = v;
+    }
 }
 
 /// y = L⁻¹ y in place (L lower, nu×nu, by rows).
