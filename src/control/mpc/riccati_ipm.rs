@@ -1031,8 +1031,8 @@ fn step_to_boundary(v: &[f64], dv: &[f64]) -> f64 {
 fn add_ftpf(st: &mut Stage, p_next: &[f64], ws: &mut [f64]) {
     let (m, nw) = (st.nxi_next, st.nw);
     let (x, xt) = ws[..2 * m * nw].split_at_mut(m * nw);
-    x.fill(0.0);
     for (c, col) in x.chunks_exact_mut(m).enumerate() {
+        col.fill(0.0);
         let e = st.f_ptr[c]..st.f_ptr[c + 1];
         add_scaled(col, p_next, m, 0, &st.f_row[e.clone()], &st.f_val[e]);
     }
