@@ -109,7 +109,18 @@ def open_link(addr, baud, wake=None, timeout=30.0, source_system=TOOL_SYSID, sou
 def connect(addr, baud, wake=None, timeout=30.0):
     conn = open_link(addr, baud, wake, timeout)
     deadline = time.time() + 15
+    # A SITL that has not started its clock may accept on SERIAL1/2 (it binds them at start-up) and
+    # send nothing until a client connects to SERIAL0: wake it once if the link stays silent.
+    wake_at = time.time() + 3 if wake and addr.startswith("tcp:") else None
     while time.time() < deadline:
+        if wake_at is not None and time.time() >= wake_at:
+            print(f"{addr} silent: waking SITL through {wake}", file=sys.stderr)
+            try:
+                wake_sitl(wake, timeout=10.0)
+            except LinkError as e:
+                print(f"not woken: {e}", file=sys.stderr)
+            wake_at = None
+            deadline = max(deadline, time.time() + 15)
         if addr.startswith("udpout:"):
             # A UDP server (a router endpoint, `rovctl sim`) answers only peers it has heard from.
             conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
