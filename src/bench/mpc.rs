@@ -38,8 +38,8 @@
 //! and LTO gain < 5 %, looser tolerances save no time.
 //!
 //! Issue 13's structure-exploiting solver (`control::mpc::riccati_ipm`, the default backend,
-//! warm-started) reaches it: N = 20 median 0.47 ms, p99 0.90 ms, 3.3× faster than clarabel in the
-//! same lockstep run; 5.6 M instead of 13.9 M instructions per cycle (README "MPC cycle time").
+//! warm-started) reaches it: N = 20 median 0.34 ms, p99 0.70 ms, 4.4× faster than clarabel in the
+//! same lockstep run; 3.7 M instead of 14.6 M instructions per cycle (README "MPC cycle time").
 //!
 //! Time the cycle with the budget in mind: under `valgrind` every solve is over the 10 ms budget
 //! and is stopped after its first iteration, so compare instruction counts with a settings file
