@@ -182,6 +182,29 @@ fn an_initial_factor_is_kept_holding_still_and_corrected_by_excitation() {
     );
 }
 
+/// A group that does not learn keeps its `initial` factor however much the others are excited.
+#[test]
+fn a_group_that_does_not_learn_keeps_its_initial_factor() {
+    let settings = EffectivenessSettings {
+        learn: [true, true, false],
+        initial: [1.0, 1.0, 1.2],
+        ..EffectivenessSettings::default()
+    };
+    let k = fly_with(
+        &Run {
+            kappa: Vector6::new(2.5, 2.5, 0.6, 1.0, 1.0, 2.0),
+            nu_ref: weave,
+            current_ned: Vector3::zeros(),
+            duration_s: 90.0,
+        },
+        settings,
+    )
+    .kappa();
+    assert_eq!(k[2], 1.2, "{k:?}");
+    assert!((k[0] / 2.5 - 1.0).abs() < 0.15, "{k:?}");
+    assert!((k[1] / 0.6 - 1.0).abs() < 0.15, "{k:?}");
+}
+
 #[test]
 fn table_forces_scale_the_wrench_and_keep_the_null_space() {
     let b = design().1.b;

@@ -101,6 +101,7 @@ struct RawEffectiveness {
     min_excitation: f64,
     range: [f64; 2],
     initial: [f64; 3],
+    learn: [bool; 3],
 }
 
 #[derive(Debug, Deserialize)]
@@ -182,6 +183,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
             min: raw.effectiveness.range[0],
             max: raw.effectiveness.range[1],
             initial: raw.effectiveness.initial,
+            learn: raw.effectiveness.learn,
         },
         time_budget_s: raw.deadline.time_budget_s,
         solver: SolverSettings {

@@ -73,6 +73,8 @@ pub struct EffectivenessSettings {
     /// κ̂ at start and the value the ridge pulls towards (surge and sway, heave, yaw): 1 for the
     /// tables as they are, or what an earlier session or `rovctl identify` found.
     pub initial: [f64; GROUPS],
+    /// Which groups learn (surge and sway, heave, yaw); one that does not keeps `initial`.
+    pub learn: [bool; GROUPS],
 }
 
 impl Default for EffectivenessSettings {
@@ -87,6 +89,7 @@ impl Default for EffectivenessSettings {
             min: 0.4,
             max: 16.0,
             initial: [1.0; GROUPS],
+            learn: [true; GROUPS],
         }
     }
 }
@@ -262,6 +265,9 @@ impl Effectiveness {
         }
         let forget = (-dt / s.time_constant_s).exp();
         for g in 0..GROUPS {
+            if !s.learn[g] {
+                continue;
+            }
             if den[g] > s.min_excitation {
                 self.s_az[g] = forget * self.s_az[g] + num[g];
                 self.s_phiz[g] = forget * self.s_phiz[g] + den[g];
