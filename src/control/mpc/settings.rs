@@ -196,7 +196,12 @@ impl Default for MpcSettings {
             dare_max_iter: 20_000,
             dare_tol: 1e-10,
             observer: ObserverSettings::default(),
-            effectiveness: EffectivenessSettings::default(),
+            // Heave does not learn in the MPC: on ArduSub SITL a learnt heave factor preceded a
+            // yaw-then-surge oscillation in the hold after a step (config/mpc.toml, README).
+            effectiveness: EffectivenessSettings {
+                learn: [true, false, true],
+                ..EffectivenessSettings::default()
+            },
             time_budget_s: 0.010,
             solver: SolverSettings::default(),
         }
