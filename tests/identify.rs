@@ -297,10 +297,9 @@ fn recovers_heave_and_the_vertical_effectiveness_on_both_plants() {
     }
 }
 
-/// Every DOF the daemon excites. Known to miss: the horizontal effectiveness comes out 13 % high on both
-/// plants (1.14 for 1, 2.25 for 2), which scales surge, sway and yaw with it.
+/// Every DOF the daemon excites: η_h and η_v within 5 %, M, damping and W − B within 10 %, on both
+/// plants. (Before the payload's Coriolis share was in its known term, η_h came out 13 % high.)
 #[test]
-#[ignore = "horizontal effectiveness 13 % high: open, see the report"]
 fn recovers_every_live_dof_within_the_issue_tolerances() {
     for (label, case) in [("wu2018", wu_case()), ("variant", variant_case())] {
         let misses = recovery_misses(case, &identified(case), label, &LIVE);

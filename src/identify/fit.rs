@@ -430,15 +430,23 @@ fn prior_inertia(p: &VehicleParams) -> Vector6<f64> {
 }
 
 /// The payload's known contribution to DOF `i` at sample k (what the thrust spent on it).
+///
+/// A point mass m_p at the CO moves with the body's origin: its share of M_RB ν̇ + C_RB(ν) ν is
+/// m_p (u̇ − v r + w q, v̇ − w p + u r, ẇ − u q + v p) (Fossen 2011, ch. 3: M_RB, C_RB at r_g = 0). The
+/// Coriolis part matters: the coupling nuisances are shared by the runs with and without the payload,
+/// so leaving m_p's share of them out biased the horizontal effectiveness by 13 % (a surge chirp
+/// swings v r and w q in phase with u̇).
 fn payload_term(s: &Series, k: usize, dof: Dof, payload: Option<Payload>) -> f64 {
-    match (s.loaded, payload) {
-        // Its inertia, and its wet weight as g(η) has it: W_p [sin θ, −cos θ sin φ, −cos θ cos φ].
-        (true, Some(p)) => match dof {
-            Dof::Surge => p.mass_kg * s.nu_dot[k][0] + p.wet_weight_n * s.trig[k][2],
-            Dof::Sway => p.mass_kg * s.nu_dot[k][1] - p.wet_weight_n * s.trig[k][1],
-            Dof::Heave => p.mass_kg * s.nu_dot[k][2] - p.wet_weight_n * s.trig[k][0],
-            _ => 0.0,
-        },
+    let (Some(p), true) = (payload, s.loaded) else {
+        return 0.0;
+    };
+    let (n, nd) = (&s.nu[k], &s.nu_dot[k]);
+    let (u, v, w, pr, q, r) = (n[0], n[1], n[2], n[3], n[4], n[5]);
+    // Its inertia, and its wet weight as g(η) has it: W_p [sin θ, −cos θ sin φ, −cos θ cos φ].
+    match dof {
+        Dof::Surge => p.mass_kg * (nd[0] - v * r + w * q) + p.wet_weight_n * s.trig[k][2],
+        Dof::Sway => p.mass_kg * (nd[1] - w * pr + u * r) - p.wet_weight_n * s.trig[k][1],
+        Dof::Heave => p.mass_kg * (nd[2] - u * q + v * pr) - p.wet_weight_n * s.trig[k][0],
         _ => 0.0,
     }
 }
