@@ -89,7 +89,11 @@ pub struct BenchInputs {
     pub controller_vehicle: Vehicle,
     /// The vehicle the plant integrates.
     pub plant_vehicle: Vehicle,
+    /// The controllers' thrusters (allocation, T200 inversion, biasing).
     pub actuation: Actuation,
+    /// The plant's thruster matrix: its own geometry and effectiveness (often the controllers' B; a
+    /// different one when the controllers fly an identified or mistaken thruster file).
+    pub plant_b: Matrix6x8,
     pub control: ControlConfig,
     pub bench: BenchConfig,
     pub mpc: MpcSettings,
@@ -132,7 +136,7 @@ impl PlantCase {
             name: None,
             vehicle: inputs.plant_vehicle.clone(),
             settings: inputs.bench.plant,
-            b: inputs.actuation.allocator.b,
+            b: inputs.plant_b,
         }
     }
 
@@ -146,7 +150,7 @@ impl PlantCase {
         };
         let vehicle = Vehicle::new(scaled(&params, point.mass_scale, point.added_mass))
             .map_err(|e| anyhow::anyhow!("grid point {}: {e}", point.name))?;
-        let design_b = inputs.actuation.allocator.b;
+        let design_b = inputs.plant_b;
         Ok(Self {
             name: Some(point.name.clone()),
             vehicle,

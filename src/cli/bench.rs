@@ -8,6 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use anyhow::Context;
 use rovctl::bench::scenario::ScenarioName;
 use rovctl::bench::{self, BenchInputs, BenchOptions, ControllerName};
 use rovctl::config::{self, ConfigError};
@@ -76,9 +77,13 @@ struct RunArgs {
     /// Vehicle file the plant integrates (default: the controller's).
     #[arg(long, value_name = "FILE")]
     plant_vehicle: Option<String>,
-    /// Thruster file (default: the embedded thrusters.toml).
+    /// Thruster file the controllers allocate with (default: the embedded thrusters.toml).
     #[arg(long, value_name = "FILE")]
     actuation: Option<PathBuf>,
+    /// Thruster file of the PLANT: its geometry and per-thruster effectiveness (default: --actuation's).
+    /// E.g. the controllers fly `rovctl identify`'s thruster file against the thrusters that made it.
+    #[arg(long, value_name = "FILE")]
+    plant_actuation: Option<PathBuf>,
     /// Controller settings (default: the embedded control.toml).
     #[arg(long, value_name = "FILE")]
     control: Option<PathBuf>,
@@ -406,6 +411,17 @@ fn load_inputs(a: &RunArgs) -> anyhow::Result<BenchInputs> {
     let plant_vehicle =
         Vehicle::new(plant_params).map_err(|e| anyhow::anyhow!("--plant-vehicle: {e}"))?;
     let actuation = config::actuation::load(a.actuation.as_deref())?.build()?;
+    let plant_b = match a.plant_actuation.as_deref() {
+        Some(path) => {
+            config::actuation::load(Some(path))
+                .context("--plant-actuation")?
+                .build()
+                .context("--plant-actuation")?
+                .allocator
+                .b
+        }
+        None => actuation.allocator.b,
+    };
     let control = config::control::load(a.control.as_deref())?;
     let bench = config::bench::load(a.bench_config.as_deref())?;
     let mpc = config::mpc::load(a.mpc_config.as_deref())?;
@@ -423,6 +439,7 @@ fn load_inputs(a: &RunArgs) -> anyhow::Result<BenchInputs> {
         controller_vehicle,
         plant_vehicle,
         actuation,
+        plant_b,
         control,
         bench,
         mpc,
