@@ -5,7 +5,9 @@ use std::f64::consts::{FRAC_PI_2, PI};
 
 use nalgebra::{Complex, DMatrix, Matrix6, Vector3, Vector6};
 use rovctl::config;
-use rovctl::control::gains::{closed_loop_poles, dof_plants, pole_placement, PidGains};
+use rovctl::control::gains::{
+    closed_loop_poles, dof_plants, munk_stiffness, pole_placement, PidGains,
+};
 use rovctl::control::pid::{AntiWindup, Pid, PidSettings, PresetName, Tuning};
 use rovctl::control::reference::{ReferenceGenerator, ReferenceSettings};
 use rovctl::control::{RefPoint, Setpoint};
@@ -57,7 +59,12 @@ fn placed_spec() -> rovctl::control::gains::PolePlacement {
 fn pole_placement_roots_of_the_characteristic_polynomial() {
     let v = set_a();
     let spec = placed_spec();
-    let plants = dof_plants(&v, &spec.linearisation_speed, true);
+    let plants = dof_plants(
+        &v,
+        &spec.linearisation_speed,
+        spec.munk_flow_speed_m_s,
+        true,
+    );
     let g = pole_placement(&plants, &spec).unwrap();
     for (i, plant) in plants.iter().enumerate() {
         let got = closed_loop_poles(plant, g.kp[i], g.ki[i], g.kd[i]);
@@ -85,9 +92,15 @@ fn pole_placement_roots_of_the_characteristic_polynomial() {
 fn pole_placement_on_the_full_model_jacobian() {
     let v = set_a();
     let mut spec = placed_spec();
-    // At hover the Jacobian's damping is D_L: linearise the design there too.
+    // At hover the Jacobian's damping is D_L, and still water has no Munk moment: design there too.
     spec.linearisation_speed = Vector6::zeros();
-    let plants = dof_plants(&v, &spec.linearisation_speed, true);
+    spec.munk_flow_speed_m_s = 0.0;
+    let plants = dof_plants(
+        &v,
+        &spec.linearisation_speed,
+        spec.munk_flow_speed_m_s,
+        true,
+    );
     let g = pole_placement(&plants, &spec).unwrap();
 
     let eta0 = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0);
@@ -423,4 +436,51 @@ fn the_integrators_learn_at_rest_not_while_the_reference_moves() {
     let i = pid.integral_wrench();
     assert!((i[0] - 0.05).abs() < 1e-12, "surge at rest: {i}");
     assert!((i[2] - 0.06).abs() < 1e-12, "heave: {i}");
+}
+
+/// The yaw stiffness the placement adds back is the model's own Munk moment: a vehicle at rest in a
+/// current U, turned by ±δ, feels N(δ) from its full dynamics (C_A(ν_r) ν_r, damping, everything); the
+/// most destabilising ∂N/∂ψ over the flow's directions is |a_y − a_x| U² (Wu 2018: 7.2 kg × U²).
+#[test]
+fn the_yaw_placement_covers_the_model_munk_moment_in_the_worst_flow_direction() {
+    let wu =
+        Vehicle::new(config::vehicle::load_builtin("bluerov2-heavy-wu2018.toml").unwrap()).unwrap();
+    let u = 0.5;
+    let yaw_moment = |psi: f64, beta: f64| {
+        let eta = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, psi);
+        let env = Environment {
+            nu_c: model::current_body(&eta, &Vector3::new(u * beta.cos(), u * beta.sin(), 0.0)),
+            ..Environment::default()
+        };
+        let x = model::state(&Vector6::zeros(), &eta);
+        // M ν̇ = τ − (C + D) ν_r − g at τ = g: yaw is decoupled in M here (r_g on the z axis).
+        let tau = wu.g(&eta);
+        wu.m[(5, 5)] * wu.xdot(&x, &tau, &env)[5]
+    };
+    let h = 1e-4;
+    let worst = (0..72)
+        .map(|k| {
+            let beta = (k as f64 * 5.0).to_radians();
+            (yaw_moment(h, beta) - yaw_moment(-h, beta)) / (2.0 * h)
+        })
+        .fold(f64::NEG_INFINITY, f64::max);
+    let want = munk_stiffness(&wu.params, u);
+    assert!((want - 7.2 * u * u).abs() < 1e-9, "{want}");
+    assert!(
+        (worst - want).abs() < 0.01 * want,
+        "model: ∂N/∂ψ up to {worst:.4} N m/rad, the placement's term {want:.4}"
+    );
+    // And the placed yaw loop keeps the requested poles on that negative spring.
+    let mut spec = placed_spec();
+    spec.munk_flow_speed_m_s = u;
+    let plants = dof_plants(&wu, &spec.linearisation_speed, u, true);
+    assert!((plants[5].k + want).abs() < 1e-12);
+    let g = pole_placement(&plants, &spec).unwrap();
+    let got = closed_loop_poles(&plants[5], g.kp[5], g.ki[5], g.kd[5]);
+    let asked = requested(
+        spec.natural_frequency_rad_s[5],
+        spec.damping_ratio[5],
+        spec.integral_pole_fraction[5],
+    );
+    assert!(worst_match(&asked, &got) < 1e-9, "{got:?} vs {asked:?}");
 }

@@ -179,11 +179,11 @@ pub fn gain_analysis(pid: &PidConfig, vehicle: &Vehicle, current_m_s: f64) -> St
             );
             continue;
         };
-        let speed = match pid.pole_placement.tuning {
-            Tuning::PolePlacement(spec) => spec.linearisation_speed,
-            Tuning::Fixed(_) => Vector6::zeros(),
+        let (speed, flow) = match pid.pole_placement.tuning {
+            Tuning::PolePlacement(spec) => (spec.linearisation_speed, spec.munk_flow_speed_m_s),
+            Tuning::Fixed(_) => (Vector6::zeros(), 0.0),
         };
-        let plants = dof_plants(vehicle, &speed, settings.restoring_feedforward);
+        let plants = dof_plants(vehicle, &speed, flow, settings.restoring_feedforward);
         let g = &settings.gains;
         for i in 0..6 {
             let poles = closed_loop_poles(&plants[i], g.kp[i], g.ki[i], g.kd[i]);

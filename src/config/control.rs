@@ -83,6 +83,7 @@ struct RawPlaced {
     damping_ratio: [f64; 6],
     integral_pole_fraction: [f64; 6],
     linearisation_speed: [f64; 6],
+    munk_flow_speed_m_s: f64,
     restoring_feedforward: bool,
     damping_feedforward: bool,
     #[serde(default)]
@@ -213,6 +214,14 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
                 0.0,
                 3.0,
                 "m/s or rad/s",
+            )?,
+            munk_flow_speed_m_s: check_range(
+                origin,
+                &format!("{pp}.munk_flow_speed_m_s"),
+                q.munk_flow_speed_m_s,
+                0.0,
+                3.0,
+                "m/s",
             )?,
         }),
         restoring_feedforward: q.restoring_feedforward,

@@ -7,7 +7,15 @@
 //! m_i = (M_RB + M_A)_ii                      rigid-body plus added inertia
 //! d_i = D_L,ii + 2 D_NL,ii |v_i*|            tangent of d_l v + d_q |v| v at the linearisation speed v_i*
 //! k_i = ∂g_i/∂η_i at level                  roll, pitch: z_g W − z_b B (0 when g(η) is fed forward)
+//! k_ψ = −|a_y − a_x| U²                     yaw: the Munk moment in a flow of relative speed U
 //! ```
+//!
+//! The Munk moment: for a diagonal added mass (a_x, a_y) the yaw row of C_A(ν_r) ν_r is (a_y − a_x) u_r v_r
+//! (Fossen 2011, ch. 6), so a vehicle turned by δ from a flow of speed U feels a moment (a_y − a_x) U² δ
+//! that turns it further when the flow comes from ahead (a_y > a_x), and the other way from the side: a
+//! negative spring of |a_y − a_x| U² in the worst direction. In a 0.3 m/s current it is 0.65 N m/rad on
+//! the Wu 2018 set (a_x 5.5, a_y 12.7 kg), more than a yaw loop placed at 1.2 rad/s on its 0.28 kg m²
+//! of inertia (0.40 N m/rad). The placement adds it back at the design flow speed `munk_flow_speed_m_s`.
 //!
 //! Under the PID τ = K_p e + K_i ∫e − K_d ẏ (derivative on the measured velocity) and a constant reference
 //! the closed loop has the characteristic polynomial
@@ -57,6 +65,9 @@ pub struct PolePlacement {
     pub integral_pole_fraction: Vector6<f64>,
     /// Speed v* at which the quadratic damping is linearised (m/s, rad/s).
     pub linearisation_speed: Vector6<f64>,
+    /// Relative water speed U (current plus the vehicle's own) at which yaw must keep the requested poles
+    /// against the Munk moment's negative stiffness (m/s; 0 leaves it out).
+    pub munk_flow_speed_m_s: f64,
 }
 
 /// The linearised single-DOF plant m ÿ + d ẏ + k y = τ.
@@ -83,24 +94,31 @@ pub enum GainError {
 }
 
 /// The six linearised DOF plants of `vehicle` (see the module doc). `restoring_fed_forward` removes the
-/// restoring stiffness, which the feed-forward g(η) cancels.
+/// restoring stiffness, which the feed-forward g(η) cancels; `munk_flow_speed_m_s` is the flow speed U
+/// of yaw's Munk stiffness.
 pub fn dof_plants(
     vehicle: &Vehicle,
     linearisation_speed: &Vector6<f64>,
+    munk_flow_speed_m_s: f64,
     restoring_fed_forward: bool,
 ) -> [DofPlant; 6] {
     let p = &vehicle.params;
-    // ∂g_4/∂φ = ∂g_5/∂θ = z_g W − z_b B at level (Fossen 2011, eq. 4.6); translation and yaw have none.
+    // ∂g_4/∂φ = ∂g_5/∂θ = z_g W − z_b B at level (Fossen 2011, eq. 4.6); translation has none.
     let righting = p.r_g_m.z * p.weight_n - p.r_b_m.z * p.buoyancy_n;
     std::array::from_fn(|i| DofPlant {
         m: vehicle.m[(i, i)],
         d: p.d_lin[i] + 2.0 * p.d_quad[i] * linearisation_speed[i].abs(),
-        k: if !restoring_fed_forward && (i == 3 || i == 4) {
-            righting
-        } else {
-            0.0
+        k: match i {
+            3 | 4 if !restoring_fed_forward => righting,
+            5 => -munk_stiffness(p, munk_flow_speed_m_s),
+            _ => 0.0,
         },
     })
+}
+
+/// |a_y − a_x| U²: the Munk moment's negative yaw stiffness in the worst flow direction (N m/rad).
+pub fn munk_stiffness(p: &crate::model::VehicleParams, flow_speed_m_s: f64) -> f64 {
+    (p.added_mass[(1, 1)] - p.added_mass[(0, 0)]).abs() * flow_speed_m_s * flow_speed_m_s
 }
 
 /// Gains that put each DOF's closed-loop poles at the requested places (formula in the module doc).

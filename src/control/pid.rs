@@ -373,6 +373,7 @@ impl PidConfig {
                 let plants = dof_plants(
                     vehicle,
                     &spec.linearisation_speed,
+                    spec.munk_flow_speed_m_s,
                     preset.restoring_feedforward,
                 );
                 match &preset.robust {
