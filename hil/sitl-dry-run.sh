@@ -3,6 +3,7 @@
 #
 #   hil/sitl-dry-run.sh [--autopilot ADDR] [--monitor ADDR] [--wake ADDR|none] [--depth M] [--turn DEG]
 #                       [--timeout S] [--position-timeout S] [--depth-yaw-only] [--config FILE] [--out DIR]
+#                       [--excite DOFS]
 #
 # Starts `rovctl run` against SITL, arms the vehicle, waits until ArduSub has a horizontal position, commands
 # a dive to --depth and a heading change of --turn degrees on the spot through `rovctl goto`, waits until
@@ -20,6 +21,9 @@
 #               fresh SITL's EKF uses GPS about 40 s after start)
 # --depth-yaw-only    skip that wait: send a depth + yaw goto (x, y ignored) from hil_mav.py instead of
 #               `rovctl goto X Y Z YAW` (which always sets x, y and is refused without a horizontal position)
+# --excite      once there, fly `rovctl identify --excite --dof DOFS` (identify.toml's plan, e.g.
+#               surge,sway,heave,yaw) through the daemon, then fit the model from the recording:
+#               OUT/identified.toml and OUT/identify/report.md (procedure 6; hil/sitl-identify.sh)
 # Environment: ROVCTL (the binary; default target/release/rovctl, else rovctl on PATH), PYTHON (python3, with
 # pymavlink).
 set -euo pipefail
@@ -33,6 +37,7 @@ turn_deg=90
 timeout_s=90
 position_timeout_s=180
 depth_yaw_only=0
+excite=""
 wake="auto"
 config="$here/rovctl-sitl.toml"
 out="${TMPDIR:-/tmp}/rovctl-sitl-$(date +%Y%m%d-%H%M%S)"
@@ -47,6 +52,7 @@ while [[ $# -gt 0 ]]; do
         --timeout) timeout_s="$2"; shift 2 ;;
         --position-timeout) position_timeout_s="$2"; shift 2 ;;
         --depth-yaw-only) depth_yaw_only=1; shift ;;
+        --excite) excite="$2"; shift 2 ;;
         --wake) wake="$2"; shift 2 ;;
         --config) config="$2"; shift 2 ;;
         --out) out="$2"; shift 2 ;;
@@ -180,6 +186,15 @@ fi
 reached=0
 mav track "$depth_m" "$yaw_deg" --timeout "$timeout_s" --settle 5 --depth-tol 0.15 --yaw-tol 5 || reached=$?
 
+excited=0
+if [[ $reached -eq 0 && -n "$excite" ]]; then
+    echo "-- exciting $excite through the daemon: rovctl identify --excite (Ctrl-C holds at once)"
+    # The daemon answers one operator peer, the last one heard: identify keeps the ground-station
+    # heartbeat going itself, so this script's own heartbeat stops first.
+    stop_heartbeat
+    "$rovctl" identify --excite --dof "$excite" --connect "$operator" || excited=$?
+fi
+
 "$rovctl" release --connect "$operator" || true
 mav disarm || true
 stop_daemon
@@ -187,6 +202,16 @@ stop_heartbeat
 
 restored=0
 mav check-restored "$snap" || restored=$?
+
+if [[ $reached -eq 0 && -n "$excite" ]]; then
+    if [[ $excited -ne 0 ]]; then
+        echo "== FAIL: the excitation stopped early (status $excited); nothing fitted"
+        exit 1
+    fi
+    echo "-- fitting the model to $out/telemetry/rovctl.csv (prior: the config's vehicle file)"
+    "$rovctl" identify --from "$out/telemetry/rovctl.csv" --dof "$excite" \
+        --out "$out/identified.toml" --report "$out/identify" || { echo "== FAIL: rovctl identify" >&2; exit 1; }
+fi
 
 echo "== daemon log: $log"
 if [[ $reached -ne 0 ]]; then

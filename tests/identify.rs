@@ -463,3 +463,71 @@ fn write_tlog(path: &std::path::Path, rec: &Recording) {
     }
     tlog.finish().unwrap();
 }
+
+/// A recording that starts at the surface (the daemon waits there for the autopilot's position: still,
+/// neutral thrust, buoyancy balanced by the surface, not by the thrusters) must not bend the fit: those
+/// rows are left out (`fit.min_depth_m`). Kept in, they teach heave that W − B is zero.
+#[test]
+fn the_time_at_the_surface_is_left_out_of_the_fit() {
+    let case = wu_case();
+    let mut rec = case.bare.clone();
+    let n = 800; // 40 s at 20 Hz
+    let dt = rec.t_s[1] - rec.t_s[0];
+    let t0 = rec.t_s[0] - n as f64 * dt;
+    let mut floating = |k: usize| {
+        let mut eta = rec.eta[0];
+        eta[2] = 0.0;
+        (t0 + k as f64 * dt, eta)
+    };
+    let (mut t, mut eta): (Vec<f64>, Vec<nalgebra::Vector6<f64>>) =
+        (0..n).map(&mut floating).unzip();
+    t.extend(&rec.t_s);
+    eta.extend(&rec.eta);
+    let mut nu = vec![nalgebra::Vector6::zeros(); n];
+    nu.extend(&rec.nu);
+    let mut pwm = vec![[1500.0; 8]; n];
+    pwm.extend(&rec.pwm_us);
+    let mut volt = vec![rec.voltage_v[0]; n];
+    volt.extend(&rec.voltage_v);
+    (rec.t_s, rec.eta, rec.nu, rec.pwm_us, rec.voltage_v) = (t, eta, nu, pwm, volt);
+    let truth_wb = case.truth.weight_n - case.truth.buoyancy_n;
+    let wb = |min_depth_m: f64| -> Result<f64, IdentifyError> {
+        let mut cfg = config::identify::load(None).unwrap();
+        cfg.fit.min_depth_m = min_depth_m;
+        let prior = config::vehicle::load(None).unwrap();
+        let act = common::shipped_actuation();
+        let id = identify::identify(&FitInputs {
+            bare: std::slice::from_ref(&rec),
+            loaded: &[],
+            payload: None,
+            prior: &prior,
+            geometry: &act.geometry,
+            curves: &act.curves,
+            mass_kg: Some(case.truth.mass_kg),
+            settings: &cfg.fit,
+            velocity_amplitude: cfg.excite.velocity,
+            dofs: vec![Dof::Heave],
+        })?;
+        Ok(id
+            .dof(Dof::Heave)
+            .unwrap()
+            .parameter("W - B")
+            .unwrap()
+            .value())
+    };
+    let shipped = config::identify::load(None).unwrap().fit.min_depth_m;
+    assert!(shipped > 0.0);
+    let left_out = wb(shipped).unwrap();
+    assert!(
+        (left_out - truth_wb).abs() < 0.1 * truth_wb.abs(),
+        "W - B {left_out} vs {truth_wb}"
+    );
+    // Kept in, the floating rows make heave's fit non-physical (or at least wrong).
+    match wb(0.0) {
+        Ok(kept) => assert!(
+            (kept - truth_wb).abs() > 0.3 * truth_wb.abs(),
+            "kept in: {kept}"
+        ),
+        Err(e) => assert!(matches!(e, IdentifyError::NonPhysical { .. }), "{e}"),
+    }
+}

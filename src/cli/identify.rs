@@ -345,6 +345,9 @@ fn excite_live(addr: &str, key: Option<&Path>, plan: &Plan) -> Result<(), Failur
         let settings = ClientSettings::default();
         let me = settings.me;
         let client = OperatorClient::new(&link, settings);
+        // A ground station announces itself first: the daemon's operator endpoint answers the peer it
+        // last heard, and a new one has said nothing yet.
+        link.send(me, &rovctl::demo::gcs::heartbeat()).await?;
         client.wait_for_daemon(Duration::from_secs(5)).await?;
         let ack = client.hold().await?;
         let start = match ack.target {

@@ -20,6 +20,9 @@ pub struct FitSettings {
     pub thruster_time_constant_s: f64,
     pub edge_s: f64,
     pub max_gap_s: f64,
+    /// Samples shallower than this are left out (m): at the surface the hull breaches, so the buoyancy
+    /// is not B and the water pushes back.
+    pub min_depth_m: f64,
     pub max_relative_half_width: f64,
     pub min_excitation_fraction: f64,
     pub holdout_block_s: f64,
@@ -61,6 +64,7 @@ struct RawFit {
     thruster_time_constant_s: f64,
     edge_s: f64,
     max_gap_s: f64,
+    min_depth_m: f64,
     max_relative_half_width: f64,
     min_excitation_fraction: f64,
     holdout_block_s: f64,
@@ -117,6 +121,7 @@ fn fit(o: &Origin, f: &RawFit) -> Result<FitSettings, ConfigError> {
         )?,
         edge_s: c("edge_s", f.edge_s, 0.0, 10.0, "s")?,
         max_gap_s: c("max_gap_s", f.max_gap_s, 0.01, 10.0, "s")?,
+        min_depth_m: c("min_depth_m", f.min_depth_m, 0.0, 100.0, "m")?,
         max_relative_half_width: c(
             "max_relative_half_width",
             f.max_relative_half_width,

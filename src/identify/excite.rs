@@ -167,6 +167,7 @@ pub fn run_in_process(run: &InProcess<'_>) -> anyhow::Result<Recording> {
         attitude: true,
         pwm: true,
         voltage: true,
+        depth: true,
     };
     let mut rec = empty("in-process", SourceKind::Csv, available);
     let cycles = (run.plan.duration_s() * run.control_rate_hz).round() as usize;

@@ -187,7 +187,11 @@ fn prepare(
     let s = inp.settings;
     let (cols, groups) = unit_columns(inp.geometry);
     let t_origin = rec.t_s.first().copied().unwrap_or(0.0);
-    for range in signals::stretches(&rec.t_s, s.max_gap_s) {
+    let submerged = |j: usize| !rec.available.depth || rec.eta[j][2] >= s.min_depth_m;
+    let ranges = signals::stretches(&rec.t_s, s.max_gap_s)
+        .into_iter()
+        .flat_map(|r| signals::split_where(r, submerged));
+    for range in ranges {
         let t = &rec.t_s[range.clone()];
         let Some(dt) = signals::median_dt_s(t) else {
             continue;

@@ -26,6 +26,8 @@ pub struct Available {
     pub attitude: bool,
     pub pwm: bool,
     pub voltage: bool,
+    /// The pose's z (depth): without it every sample counts as submerged.
+    pub depth: bool,
 }
 
 /// One recording on its own time base (rows in time order, every value finite).
@@ -205,6 +207,7 @@ pub fn parse_csv(name: &str, text: &str) -> Result<Recording, IdentifyError> {
         attitude: any_finite(eta_cols[3]) && any_finite(eta_cols[4]),
         pwm: pwm_cols.iter().all(|c| any_finite(*c)),
         voltage: any_finite(volt_col),
+        depth: any_finite(eta_cols[2]),
         ..Available::default()
     };
     for i in 0..6 {

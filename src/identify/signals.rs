@@ -16,6 +16,29 @@ pub fn stretches(t_s: &[f64], max_gap_s: f64) -> Vec<std::ops::Range<usize>> {
     out
 }
 
+/// The maximal sub-ranges of `range` whose every index satisfies `keep`.
+pub fn split_where(
+    range: std::ops::Range<usize>,
+    keep: impl Fn(usize) -> bool,
+) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let mut start = None;
+    for k in range.clone() {
+        match (keep(k), start) {
+            (true, None) => start = Some(k),
+            (false, Some(s)) => {
+                out.push(s..k);
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(s) = start {
+        out.push(s..range.end);
+    }
+    out
+}
+
 /// Median sample interval (s) of a stretch; `None` for fewer than two samples.
 pub fn median_dt_s(t_s: &[f64]) -> Option<f64> {
     let mut dt: Vec<f64> = t_s.windows(2).map(|w| w[1] - w[0]).collect();
@@ -143,5 +166,13 @@ mod tests {
     fn stretches_split_at_gaps() {
         let t = [0.0, 0.05, 0.1, 2.0, 2.05];
         assert_eq!(stretches(&t, 0.5), vec![0..3, 3..5]);
+    }
+
+    #[test]
+    fn split_where_keeps_the_runs_that_satisfy_the_predicate() {
+        let deep = [false, true, true, false, false, true];
+        assert_eq!(split_where(0..6, |k| deep[k]), vec![1..3, 5..6]);
+        assert_eq!(split_where(2..5, |k| deep[k]), vec![2..3]);
+        assert!(split_where(3..5, |k| deep[k]).is_empty());
     }
 }

@@ -155,6 +155,7 @@ fn resample(name: &str, tr: &Tracks, hz: f64) -> Recording {
         attitude: !tr.attitude.is_empty(),
         pwm: !tr.pwm.is_empty(),
         voltage: !tr.voltage.is_empty(),
+        depth: !tr.position_ned.is_empty(),
     };
     let mut rec = empty(name, SourceKind::Tlog, available);
     let (Some(first), Some(last)) = (tr.attitude.first(), tr.attitude.last()) else {
