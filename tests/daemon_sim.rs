@@ -493,7 +493,9 @@ servo_mismatch_limit = 3
         target_component: 1,
         ..RC_CHANNELS_OVERRIDE_DATA::DEFAULT
     });
-    let until = Instant::now() + secs(4.0);
+    // 10 s: the detection takes ~servo_mismatch_limit SERVO_OUTPUT_RAW samples, but on a loaded CI
+    // machine (six daemon scenarios on two cores) 4 s once saw no answer at all.
+    let until = Instant::now() + secs(10.0);
     let mut faulted = false;
     while Instant::now() < until && !faulted {
         s.plant.peer.send(&intruder);
