@@ -24,6 +24,8 @@ use rovctl::link::{status, ConnectOptions, Connection, Ident, Link, LinkAddress}
 const US: Ident = Ident::new(1, 191);
 const GCS: Ident = Ident::new(255, 190);
 
+/// A streamed setpoint: position, yaw, velocity and yaw rate used; accelerations ignored (bits 6..8).
+const STREAM: u16 = 0b0001_1100_0000;
 /// Position + yaw, velocity/acceleration/yaw-rate ignored: bits 3..8 and 11.
 const POS_YAW: u16 = 0b1001_1111_1000;
 /// Position only (yaw ignored too): add bit 10.
@@ -160,10 +162,12 @@ fn type_mask_selects_axes() {
 #[test]
 fn unsupported_type_masks_are_refused_with_a_reason() {
     for (mask, why) in [
-        (0u16, "velocity"),
-        (0b1001_1100_0000, "velocity"), // velocities used
-        (0b1000_0011_1000, "velocity"), // accelerations used
-        (0b0001_1111_1000, "yaw-rate"),
+        (0u16, "acceleration"),
+        (0b1001_1100_0000, "velocity or yaw-rate targets alone"), // velocities without the yaw rate
+        (0b1000_0011_1000, "acceleration"),                       // accelerations used
+        (0b0001_1111_1000, "yaw-rate"),                           // yaw rate without velocities
+        (0b0001_1100_0001, "needs x, y, z and yaw"),              // streamed, but x ignored
+        (0b0101_1100_0000, "needs x, y, z and yaw"),              // streamed, but yaw ignored
         (0b1101_1111_1111, "nothing to do"),
     ] {
         let r = refusal(&local(MavFrame::MAV_FRAME_LOCAL_NED, mask, [1.0; 3], 0.0));
@@ -456,6 +460,7 @@ fn resolving_frames_and_ignored_axes() {
         y_m: y,
         z_m: z,
         yaw_rad: yaw,
+        rates: None,
     };
     // Absolute, depth only: horizontal and yaw keep the active target.
     let t = resolve(
@@ -745,4 +750,93 @@ async fn client_round_trip() {
         (Some(MavResult::MAV_RESULT_UNSUPPORTED), 5)
     );
     daemon.abort();
+}
+
+fn streamed(frame: MavFrame, v: [f32; 3], yaw_rate: f32) -> MavMessage {
+    match local(frame, STREAM, [1.0, -2.0, 3.0], 0.5) {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(mut d) => {
+            (d.vx, d.vy, d.vz, d.yaw_rate) = (v[0], v[1], v[2], yaw_rate);
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(d)
+        }
+        _ => unreachable!(),
+    }
+}
+
+/// A streamed setpoint (pose with its velocity and yaw rate) decodes to a goto with rates, only in
+/// LOCAL_NED; its non-finite velocity fields are named; rovctl's own encoder sends what the spec's bits say.
+#[test]
+fn a_streamed_setpoint_carries_its_velocity() {
+    let g = goto(&streamed(
+        MavFrame::MAV_FRAME_LOCAL_NED,
+        [0.25, -0.1, 0.05],
+        0.3,
+    ));
+    assert_eq!(
+        (g.x_m, g.y_m, g.z_m, g.yaw_rad),
+        (Some(1.0), Some(-2.0), Some(3.0), Some(0.5))
+    );
+    let r = g.rates.expect("rates");
+    assert_eq!(
+        [r.north_m_s, r.east_m_s, r.down_m_s, r.yaw_rate_rad_s],
+        [0.25f32, -0.1, 0.05, 0.3].map(f64::from)
+    );
+    // Position-only setpoints have none.
+    assert_eq!(
+        goto(&local(
+            MavFrame::MAV_FRAME_LOCAL_NED,
+            POS_YAW,
+            [1.0; 3],
+            0.0
+        ))
+        .rates,
+        None
+    );
+    for frame in [
+        MavFrame::MAV_FRAME_LOCAL_OFFSET_NED,
+        MavFrame::MAV_FRAME_BODY_OFFSET_NED,
+    ] {
+        let r = refusal(&streamed(frame, [0.1, 0.0, 0.0], 0.0));
+        assert_eq!(r.field, "coordinate_frame", "{frame:?}");
+    }
+    let r = refusal(&streamed(
+        MavFrame::MAV_FRAME_LOCAL_NED,
+        [f32::NAN, 0.0, 0.0],
+        0.0,
+    ));
+    assert_eq!((r.field.as_ref(), r.code()), ("vx", 1));
+    let r = refusal(&streamed(
+        MavFrame::MAV_FRAME_LOCAL_NED,
+        [0.0; 3],
+        f32::INFINITY,
+    ));
+    assert_eq!((r.field.as_ref(), r.code()), ("yaw_rate", 1));
+    // The encoder: the spec's stream mask and the fields, decoded back unchanged.
+    let sent = Goto {
+        rates: Some(r_of(0.2, 0.1, -0.05, -0.4)),
+        ..g
+    };
+    let msg = operator::set_position_target(US, 0, &sent).unwrap();
+    match &msg {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => assert_eq!(d.type_mask.bits(), STREAM),
+        other => panic!("{other:?}"),
+    }
+    let back = goto(&msg);
+    let (a, b) = (back.rates.unwrap(), sent.rates.unwrap());
+    for (x, y) in [
+        (a.north_m_s, b.north_m_s),
+        (a.east_m_s, b.east_m_s),
+        (a.down_m_s, b.down_m_s),
+        (a.yaw_rate_rad_s, b.yaw_rate_rad_s),
+    ] {
+        assert!((x - y).abs() < 1e-7, "{x} vs {y}");
+    }
+}
+
+fn r_of(n: f64, e: f64, d: f64, r: f64) -> operator::Rates {
+    operator::Rates {
+        north_m_s: n,
+        east_m_s: e,
+        down_m_s: d,
+        yaw_rate_rad_s: r,
+    }
 }

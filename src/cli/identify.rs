@@ -11,7 +11,7 @@ use rovctl::identify::excite::{run_in_process, InProcess, Plan, RecordNoise};
 use rovctl::identify::{self, recording, report, Dof, FitInputs, Payload};
 use rovctl::link::client::{daemon_state_name, ClientSettings, OperatorClient};
 use rovctl::link::dialect::MavType;
-use rovctl::link::operator::{GotoFrame, TargetNed};
+use rovctl::link::operator::{Goto, GotoFrame, Rates, TargetNed};
 use rovctl::link::signing::SigningSetup;
 use rovctl::link::status::DaemonState;
 use rovctl::link::{
@@ -446,8 +446,24 @@ async fn fly(
                 if t >= plan.duration_s() {
                     return Ok(None);
                 }
+                // A streamed setpoint (pose and velocity): the daemon follows it between messages
+                // instead of planning a stop-and-go move to each.
                 let r = plan.reference(t, start);
-                client.send_goto(GotoFrame::LocalNed, Some(r.eta[0]), Some(r.eta[1]), Some(r.eta[2]), Some(r.eta[5])).await?;
+                let (s, c) = start[5].sin_cos();
+                let rates = Rates {
+                    north_m_s: c * r.nu[0] - s * r.nu[1],
+                    east_m_s: s * r.nu[0] + c * r.nu[1],
+                    down_m_s: r.nu[2],
+                    yaw_rate_rad_s: r.nu[5],
+                };
+                client.send_setpoint(&Goto {
+                    frame: GotoFrame::LocalNed,
+                    x_m: Some(r.eta[0]),
+                    y_m: Some(r.eta[1]),
+                    z_m: Some(r.eta[2]),
+                    yaw_rad: Some(r.eta[5]),
+                    rates: Some(rates),
+                }).await?;
                 if let Some((dof, tau)) = plan.segment(t) {
                     eprint!(
                         "\rexcite: {} {:>4.0}/{:.0} s | total {:>4.0}/{:.0} s | daemon {state}   ",

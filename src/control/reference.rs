@@ -11,6 +11,11 @@
 //! A new setpoint while moving does not jump the reference: the current motion is first braked to rest at
 //! the acceleration limits (a short segment continuing the present velocity), then the new move starts.
 //!
+//! A streamed setpoint ([`ReferenceGenerator::stream`]: a pose with its velocity, sent several times a
+//! second) is taken as it is: the reference is that pose now and moves on at that velocity for
+//! [`STREAM_COAST_S`], then brakes to rest. Each new one replaces the plan, so a stream is followed
+//! without the stop at every message a goto would make, and a stream that ends leaves the vehicle holding.
+//!
 //! Time comes in as a value (seconds on any monotonic clock); nothing here reads a clock. Sampling never
 //! allocates: the plan lives in a `Vec` reserved for `max_segments` at construction.
 //!
@@ -21,6 +26,10 @@ use nalgebra::{Vector3, Vector6};
 
 use super::{RefPoint, Setpoint};
 use crate::model::wrap_pi;
+
+/// How long a streamed setpoint's velocity is continued before the reference brakes (s): 2.5 periods of
+/// a 5 Hz stream (what `rovctl identify --excite` sends), so one late message does not stop the move.
+pub const STREAM_COAST_S: f64 = 0.5;
 
 /// Speed and acceleration limits of the reference, and the plan's capacity.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,6 +79,13 @@ pub enum ReferenceError {
     NotFinite { index: usize },
     #[error("time {t_s} s is not finite")]
     BadTime { t_s: f64 },
+    #[error("{what} {value:.3} is above the reference's limit {max:.3} ({limit})")]
+    TooFast {
+        what: &'static str,
+        value: f64,
+        max: f64,
+        limit: &'static str,
+    },
 }
 
 /// A rest-to-rest (or brake-to-rest) speed profile along one coordinate s ≥ 0:
@@ -135,6 +151,14 @@ impl Trapezoid {
             t1: 0.0,
             t2: 0.0,
             t3: if v0 > 0.0 { v0 / a_max } else { 0.0 },
+        }
+    }
+
+    /// Speed `v` ≥ 0 held for [`STREAM_COAST_S`], then braked to rest at `a_max`.
+    pub fn coast(v: f64, a_max: f64) -> Self {
+        Self {
+            t2: STREAM_COAST_S,
+            ..Self::brake(v, a_max)
         }
     }
 
@@ -285,6 +309,78 @@ impl ReferenceGenerator {
             p = target;
             psi = psi_goal;
             self.plan.push(seg);
+        }
+        Ok(())
+    }
+
+    /// Take a streamed setpoint at `t_s`: the reference is `target` with NED velocity `v_ned` (m/s) and
+    /// yaw rate `yaw_rate_rad_s` now, continues so for [`STREAM_COAST_S`], then brakes to rest at the
+    /// acceleration limits. Velocities beyond the speed limits are refused; the plan is then unchanged.
+    pub fn stream(
+        &mut self,
+        target: &Setpoint,
+        v_ned: &Vector3<f64>,
+        yaw_rate_rad_s: f64,
+        t_s: f64,
+    ) -> Result<(), ReferenceError> {
+        if !t_s.is_finite() {
+            return Err(ReferenceError::BadTime { t_s });
+        }
+        let pose = [target.x_m, target.y_m, target.z_m, target.yaw_rad];
+        if !(pose.iter().all(|v| v.is_finite())
+            && v_ned.iter().all(|v| v.is_finite())
+            && yaw_rate_rad_s.is_finite())
+        {
+            return Err(ReferenceError::NotFinite { index: 0 });
+        }
+        // Continuous yaw: the streamed heading on the same turn as the present reference.
+        let (_, _, psi_now, _) = self.segment_at(t_s).sample(t_s);
+        let psi0 = psi_now + wrap_pi(target.yaw_rad - psi_now);
+        let mut seg = Segment::hold(t_s, Vector3::new(target.x_m, target.y_m, target.z_m), psi0);
+        self.check_stream(v_ned, yaw_rate_rad_s)?;
+        let speed = v_ned.norm();
+        if speed > 1e-9 {
+            seg.dir = v_ned / speed;
+            seg.line = Trapezoid::coast(speed, self.line_limits(&seg.dir).1);
+        }
+        let rate = yaw_rate_rad_s.abs();
+        if rate > 1e-12 {
+            seg.turn = yaw_rate_rad_s.signum();
+            seg.yaw = Trapezoid::coast(rate, self.settings.yaw_accel_rad_s2);
+        }
+        seg.duration_s = seg.line.duration_s().max(seg.yaw.duration_s());
+        self.plan.clear();
+        self.plan.push(seg);
+        Ok(())
+    }
+
+    /// Whether [`Self::stream`] would take this velocity: within the speed limits along its direction
+    /// and the yaw-rate limit.
+    pub fn check_stream(
+        &self,
+        v_ned: &Vector3<f64>,
+        yaw_rate_rad_s: f64,
+    ) -> Result<(), ReferenceError> {
+        let speed = v_ned.norm();
+        if speed > 1e-9 {
+            let (v_max, _) = self.line_limits(&(v_ned / speed));
+            if speed > v_max * (1.0 + 1e-9) {
+                return Err(ReferenceError::TooFast {
+                    what: "speed",
+                    value: speed,
+                    max: v_max,
+                    limit: "reference speed limits along that direction, m/s",
+                });
+            }
+        }
+        let max = self.settings.yaw_rate_rad_s;
+        if yaw_rate_rad_s.abs() > max * (1.0 + 1e-9) {
+            return Err(ReferenceError::TooFast {
+                what: "yaw rate",
+                value: yaw_rate_rad_s.abs(),
+                max,
+                limit: "reference.yaw_rate_rad_s, rad/s",
+            });
         }
         Ok(())
     }
@@ -494,6 +590,90 @@ mod tests {
         let end = g.sample(g.end_time_s() + 5.0);
         assert!((end.eta - Vector6::new(2.0, 2.0, 2.0, 0.0, 0.0, PI / 2.0)).norm() < 1e-9);
         assert_eq!(end.nu, Vector6::zeros());
+    }
+
+    #[test]
+    fn a_streamed_setpoint_moves_on_at_its_velocity_then_brakes_to_rest() {
+        let mut g = gen();
+        let st = *g.settings();
+        let sp = Setpoint {
+            x_m: 1.0,
+            y_m: 2.0,
+            z_m: 3.0,
+            yaw_rad: 0.5,
+        };
+        let v = Vector3::new(0.3, 0.0, 0.0);
+        g.stream(&sp, &v, 0.2, 10.0).unwrap();
+        let r = g.sample(10.3);
+        assert!((r.eta[0] - (1.0 + 0.3 * 0.3)).abs() < 1e-12, "{:?}", r.eta);
+        assert!((r.eta[5] - (0.5 + 0.2 * 0.3)).abs() < 1e-12);
+        assert!((r.nu[0] - 0.3 * (0.5 + 0.06_f64).cos()).abs() < 1e-12);
+        // After the coast, braked at the acceleration limits: s = v T + v²/(2a).
+        let end = g.sample(100.0);
+        let want = 1.0 + 0.3 * STREAM_COAST_S + 0.09 / (2.0 * st.horizontal_accel_m_s2);
+        assert!((end.eta[0] - want).abs() < 1e-9, "{} vs {want}", end.eta[0]);
+        assert!(end.nu.norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_five_hertz_stream_of_a_sine_is_followed_between_its_messages() {
+        let mut g = gen();
+        let (amp, w) = (0.3, std::f64::consts::TAU * 0.25);
+        let mut worst: f64 = 0.0;
+        for k in 0..100 {
+            let t = k as f64 * 0.2;
+            let sp = Setpoint {
+                x_m: amp * (w * t).sin(),
+                y_m: 0.0,
+                z_m: 1.0,
+                yaw_rad: 0.0,
+            };
+            g.stream(
+                &sp,
+                &Vector3::new(amp * w * (w * t).cos(), 0.0, 0.0),
+                0.0,
+                t,
+            )
+            .unwrap();
+            for j in 0..4 {
+                let tj = t + j as f64 * 0.05;
+                worst = worst.max((g.sample(tj).eta[0] - amp * (w * tj).sin()).abs());
+            }
+        }
+        // Linear extrapolation over 0.15 s: at most A ω² (0.15 s)² / 2 = 8 mm.
+        assert!(worst < 0.009, "{worst}");
+    }
+
+    #[test]
+    fn a_stream_faster_than_the_limits_is_refused_and_the_plan_kept() {
+        let mut g = gen();
+        let st = *g.settings();
+        let sp = Setpoint {
+            x_m: 1.0,
+            y_m: 0.0,
+            z_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        let too_fast = Vector3::new(st.horizontal_speed_m_s * 1.1, 0.0, 0.0);
+        let e = g.stream(&sp, &too_fast, 0.0, 1.0).unwrap_err();
+        assert!(
+            matches!(e, ReferenceError::TooFast { what: "speed", .. }),
+            "{e}"
+        );
+        let e = g
+            .stream(&sp, &Vector3::zeros(), st.yaw_rate_rad_s * 2.0, 1.0)
+            .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ReferenceError::TooFast {
+                    what: "yaw rate",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert_eq!(g.sample(5.0).eta, Vector6::zeros());
     }
 
     #[test]

@@ -14,7 +14,7 @@
 //! - Switching controller or (re)engaging resets the controller that takes over, so it starts from the
 //!   present state rather than from an old integrator or an old solution.
 
-use nalgebra::Vector6;
+use nalgebra::{Vector3, Vector6};
 
 use super::stack::Stack;
 use crate::actuation::{Actuation, Vector8, ALL_NEUTRAL_US};
@@ -161,6 +161,26 @@ impl Controllers {
     /// Plan a move to `target` from wherever the reference is at `t_s`.
     pub fn goto(&mut self, target: &Setpoint, t_s: f64) -> Result<(), ReferenceError> {
         self.reference.goto(target, t_s)
+    }
+
+    /// Take a streamed setpoint (a pose with its NED velocity and yaw rate).
+    pub fn stream(
+        &mut self,
+        target: &Setpoint,
+        v_ned: &Vector3<f64>,
+        yaw_rate_rad_s: f64,
+        t_s: f64,
+    ) -> Result<(), ReferenceError> {
+        self.reference.stream(target, v_ned, yaw_rate_rad_s, t_s)
+    }
+
+    /// Whether a streamed setpoint's velocity is within the reference's limits.
+    pub fn check_stream(
+        &self,
+        v_ned: &Vector3<f64>,
+        yaw_rate_rad_s: f64,
+    ) -> Result<(), ReferenceError> {
+        self.reference.check_stream(v_ned, yaw_rate_rad_s)
     }
 
     /// The final pose of the present plan.

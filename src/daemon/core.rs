@@ -16,6 +16,8 @@
 use std::borrow::Cow;
 use std::f64::consts::PI;
 
+use nalgebra::Vector3;
+
 use super::battery::MedianFilter;
 use super::control::{ControllerKind, Controllers, StepOutput, Used};
 use super::stats::LoopStats;
@@ -23,11 +25,12 @@ use super::supervisor::{Mode, Observation, OperatorIntent, Supervisor};
 use super::surface::{self, SurfaceRef};
 use crate::actuation::ALL_NEUTRAL_US;
 use crate::config::daemon::{DaemonConfig, OutputMode};
+use crate::control::reference::ReferenceError;
 use crate::control::Setpoint;
 use crate::estimate::{Estimate, Estimator, Measurement};
 use crate::link::dialect::{MavSeverity, MavType};
 use crate::link::operator::{
-    self, check_envelope, resolve, OperatorInput, OperatorRequest, Refusal, RefusalReason,
+    self, check_envelope, resolve, OperatorInput, OperatorRequest, Rates, Refusal, RefusalReason,
     TargetNed,
 };
 use crate::link::params::{ParamAction, ParamSpec, ParamTable};
@@ -95,10 +98,11 @@ pub enum Outputs {
     Pilot,
 }
 
-/// An engagement waiting for the output functions to be re-applied.
+/// An engagement waiting for the output functions to be re-applied: a target, and a streamed
+/// setpoint's velocity when it has one.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Pending {
-    Goto(TargetNed),
+    Goto(TargetNed, Option<Rates>),
 }
 
 /// What the autopilot told us.
@@ -924,7 +928,7 @@ impl Core {
                     .down_m
                     .clamp(self.envelope.min_depth_m, self.envelope.max_depth_m);
                 self.check_target(&target, &est)?;
-                self.engage(Pending::Goto(target), &est, now_s);
+                self.engage(Pending::Goto(target, None), &est, now_s);
                 Ok(Some(target))
             }
             OperatorRequest::Goto(goto) => {
@@ -949,7 +953,22 @@ impl Core {
                 };
                 let target = resolve(goto, &now, active.as_ref());
                 self.check_target(&target, &est)?;
-                self.engage(Pending::Goto(target), &est, now_s);
+                if let Some(r) = goto.rates {
+                    let v_ned = Vector3::new(r.north_m_s, r.east_m_s, r.down_m_s);
+                    if let Err(ReferenceError::TooFast {
+                        what,
+                        value,
+                        max,
+                        limit,
+                    }) = self.controllers.check_stream(&v_ned, r.yaw_rate_rad_s)
+                    {
+                        return Err(Refusal::new(
+                            what,
+                            RefusalReason::AboveMax { value, max, limit },
+                        ));
+                    }
+                }
+                self.engage(Pending::Goto(target, goto.rates), &est, now_s);
                 Ok(Some(target))
             }
         }
@@ -999,14 +1018,23 @@ impl Core {
         if !self.supervisor.mode().drives_thrusters() {
             self.controllers.engage(&est.eta(), now_s);
         }
-        let Pending::Goto(target) = what;
+        let Pending::Goto(target, rates) = what;
         let sp = Setpoint {
             x_m: target.north_m,
             y_m: target.east_m,
             z_m: target.down_m,
             yaw_rad: target.yaw_rad,
         };
-        if let Err(e) = self.controllers.goto(&sp, now_s) {
+        let planned = match rates {
+            Some(r) => self.controllers.stream(
+                &sp,
+                &Vector3::new(r.north_m_s, r.east_m_s, r.down_m_s),
+                r.yaw_rate_rad_s,
+                now_s,
+            ),
+            None => self.controllers.goto(&sp, now_s),
+        };
+        if let Err(e) = planned {
             tracing::error!("reference: {e}");
             return;
         }

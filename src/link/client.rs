@@ -142,14 +142,21 @@ impl<'a> OperatorClient<'a> {
         z_m: Option<f64>,
         yaw_rad: Option<f64>,
     ) -> Result<Ack, ClientError> {
-        let goto = Goto {
+        self.send_setpoint(&Goto {
             frame,
             x_m,
             y_m,
             z_m,
             yaw_rad,
-        };
-        let msg = operator::set_position_target(self.settings.daemon, self.time_boot_ms(), &goto)?;
+            rates: None,
+        })
+        .await
+    }
+
+    /// Send a goto or a streamed setpoint (with `rates`) and wait for the answer.
+    pub async fn send_setpoint(&self, goto: &Goto) -> Result<Ack, ClientError> {
+        let frame = goto.frame;
+        let msg = operator::set_position_target(self.settings.daemon, self.time_boot_ms(), goto)?;
         let attempts = if frame == GotoFrame::LocalNed {
             self.settings.attempts
         } else {

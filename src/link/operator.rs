@@ -14,9 +14,12 @@
 //! | | MAV_FRAME_GLOBAL_INT (5) or GLOBAL (0): depth = origin altitude − alt (AMSL) | |
 //!
 //! type_mask: the X/Y/Z/YAW ignore bits select the axes; an ignored axis keeps the active target (or the
-//! current pose when nothing is active). Velocity, acceleration and yaw-rate targets are not supported:
-//! bits 3..8 and 11 must be set, or the setpoint is refused with that reason (ArduSub drops such
-//! combinations silently; rovctl answers). Lat/lon are converted to N/E metres from the EKF origin
+//! current pose when nothing is active). A **streamed setpoint** carries its velocity: in
+//! MAV_FRAME_LOCAL_NED with x, y, z, yaw and vx, vy, vz, yaw_rate all used (bits 0..5, 10, 11 clear),
+//! the reference becomes that pose moving at that velocity (see `control::reference`), for a ground
+//! station that streams a trajectory several times a second (`rovctl identify --excite`). Any other use
+//! of the velocity or yaw-rate bits, and every acceleration target (bits 6..8 must be set), is refused
+//! with that reason (ArduSub drops such combinations silently; rovctl answers). Lat/lon are converted to N/E metres from the EKF origin
 //! (GPS_GLOBAL_ORIGIN) with a local flat-earth projection, exact to millimetres over the envelope's
 //! tens of metres; without a known origin a horizontal global target is refused. A setpoint is answered
 //! by STATUSTEXT (`rovctl: accepted goto …` / `rovctl: refused goto: …`) and, once active, by
@@ -159,6 +162,17 @@ pub struct Goto {
     pub y_m: Option<f64>,
     pub z_m: Option<f64>,
     pub yaw_rad: Option<f64>,
+    /// A streamed setpoint's velocity (LOCAL_NED only, with every position axis and yaw given).
+    pub rates: Option<Rates>,
+}
+
+/// The velocity of a streamed setpoint: NED (m/s) and the yaw rate (rad/s).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rates {
+    pub north_m_s: f64,
+    pub east_m_s: f64,
+    pub down_m_s: f64,
+    pub yaw_rate_rad_s: f64,
 }
 
 /// The controller the operator may select.
@@ -393,32 +407,47 @@ pub fn authenticate(
     })
 }
 
-/// The axes a type_mask selects; refuses velocity, acceleration and yaw-rate targets.
+/// The axes a type_mask selects, and whether it is a streamed setpoint (velocity and yaw rate used);
+/// refuses acceleration targets and partial velocity ones.
 struct Axes {
     x: bool,
     y: bool,
     z: bool,
     yaw: bool,
+    rates: bool,
 }
 
 fn axes(mask: PositionTargetTypemask) -> Result<Axes, Refusal> {
     use PositionTargetTypemask as M;
-    let higher_order = M::POSITION_TARGET_TYPEMASK_VX_IGNORE
-        | M::POSITION_TARGET_TYPEMASK_VY_IGNORE
-        | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-        | M::POSITION_TARGET_TYPEMASK_AX_IGNORE
+    let acceleration = M::POSITION_TARGET_TYPEMASK_AX_IGNORE
         | M::POSITION_TARGET_TYPEMASK_AY_IGNORE
         | M::POSITION_TARGET_TYPEMASK_AZ_IGNORE;
-    if !mask.contains(higher_order) {
+    if !mask.contains(acceleration) {
         return Err(Refusal::unsupported(
             "type_mask",
-            "velocity/acceleration targets (set bits 3..8)",
+            "acceleration targets (set bits 6..8)",
         ));
     }
-    if !mask.contains(M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE) {
+    let rate_bits = M::POSITION_TARGET_TYPEMASK_VX_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_VY_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+    let pose_bits = M::POSITION_TARGET_TYPEMASK_X_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_Y_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_Z_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_YAW_IGNORE;
+    let rates = !mask.intersects(rate_bits);
+    if !rates && !mask.contains(rate_bits) {
         return Err(Refusal::unsupported(
             "type_mask",
-            "yaw-rate target (set bit 11)",
+            "velocity or yaw-rate targets alone: a streamed setpoint uses vx, vy, vz and yaw_rate \
+             together with x, y, z and yaw (bits 0..5, 10, 11 clear); otherwise set bits 3..5 and 11",
+        ));
+    }
+    if rates && mask.intersects(pose_bits) {
+        return Err(Refusal::unsupported(
+            "type_mask",
+            "a streamed setpoint (velocity and yaw rate) needs x, y, z and yaw too (bits 0..2, 10 clear)",
         ));
     }
     let a = Axes {
@@ -426,6 +455,7 @@ fn axes(mask: PositionTargetTypemask) -> Result<Axes, Refusal> {
         y: !mask.contains(M::POSITION_TARGET_TYPEMASK_Y_IGNORE),
         z: !mask.contains(M::POSITION_TARGET_TYPEMASK_Z_IGNORE),
         yaw: !mask.contains(M::POSITION_TARGET_TYPEMASK_YAW_IGNORE),
+        rates,
     };
     if !(a.x || a.y || a.z || a.yaw) {
         return Err(Refusal::unsupported(
@@ -483,13 +513,38 @@ fn decode_local(d: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<OperatorReques
         }
     };
     let a = axes(d.type_mask)?;
+    if a.rates && frame != GotoFrame::LocalNed {
+        return Err(Refusal::unsupported(
+            "coordinate_frame",
+            format!("{frame:?} with a velocity: a streamed setpoint is in LOCAL_NED"),
+        ));
+    }
+    let rates = if a.rates {
+        Some(Rates {
+            north_m_s: finite("vx", d.vx)?,
+            east_m_s: finite("vy", d.vy)?,
+            down_m_s: finite("vz", d.vz)?,
+            yaw_rate_rad_s: finite("yaw_rate", d.yaw_rate)?,
+        })
+    } else {
+        None
+    };
     Ok(OperatorRequest::Goto(Goto {
         frame,
         x_m: used("x", a.x, d.x)?,
         y_m: used("y", a.y, d.y)?,
         z_m: used("z", a.z, d.z)?,
         yaw_rad: used_yaw(a.yaw, d.yaw)?,
+        rates,
     }))
+}
+
+fn finite(field: &'static str, value: f32) -> Result<f64, Refusal> {
+    if value.is_finite() {
+        Ok(f64::from(value))
+    } else {
+        Err(Refusal::non_finite(field))
+    }
 }
 
 fn decode_global(
@@ -509,6 +564,12 @@ fn decode_global(
         }
     };
     let a = axes(d.type_mask)?;
+    if a.rates {
+        return Err(Refusal::unsupported(
+            "type_mask",
+            "a velocity in a global frame: a streamed setpoint is SET_POSITION_TARGET_LOCAL_NED",
+        ));
+    }
     if a.x != a.y {
         return Err(Refusal::unsupported(
             "type_mask",
@@ -537,6 +598,7 @@ fn decode_global(
         y_m: east_m,
         z_m: down_m,
         yaw_rad: used_yaw(a.yaw, d.yaw)?,
+        rates: None,
     }))
 }
 
@@ -661,6 +723,7 @@ fn decode_override_goto(d: &COMMAND_LONG_DATA) -> Result<OperatorRequest, Refusa
         y_m: keep_or("param6", d.param6)?,
         z_m: keep_or("param7", d.param7)?,
         yaw_rad,
+        rates: None,
     };
     if goto.x_m.is_none() && goto.y_m.is_none() && goto.z_m.is_none() && goto.yaw_rad.is_none() {
         return Ok(OperatorRequest::Hold);
@@ -922,20 +985,38 @@ pub fn set_position_target(
     let y = axis(goto.y_m, M::POSITION_TARGET_TYPEMASK_Y_IGNORE, "y")?;
     let z = axis(goto.z_m, M::POSITION_TARGET_TYPEMASK_Z_IGNORE, "z")?;
     let yaw = axis(goto.yaw_rad, M::POSITION_TARGET_TYPEMASK_YAW_IGNORE, "yaw")?;
+    let mut rates = [0.0f32; 4];
+    if let Some(r) = goto.rates {
+        let v = [r.north_m_s, r.east_m_s, r.down_m_s, r.yaw_rate_rad_s];
+        if let Some(bad) = v.iter().position(|x| !x.is_finite()) {
+            let name = ["vx", "vy", "vz", "yaw_rate"][bad];
+            return Err(LinkError::invalid(
+                name,
+                format!("{} is not finite", v[bad]),
+            ));
+        }
+        rates = v.map(|x| x as f32);
+        mask.remove(
+            M::POSITION_TARGET_TYPEMASK_VX_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_VY_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+                | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        );
+    }
     Ok(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
         SET_POSITION_TARGET_LOCAL_NED_DATA {
             time_boot_ms,
             x,
             y,
             z,
-            vx: 0.0,
-            vy: 0.0,
-            vz: 0.0,
+            vx: rates[0],
+            vy: rates[1],
+            vz: rates[2],
             afx: 0.0,
             afy: 0.0,
             afz: 0.0,
             yaw,
-            yaw_rate: 0.0,
+            yaw_rate: rates[3],
             type_mask: mask,
             target_system: to.system_id,
             target_component: to.component_id,
