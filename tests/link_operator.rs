@@ -765,6 +765,7 @@ fn streamed(frame: MavFrame, v: [f32; 3], yaw_rate: f32) -> MavMessage {
 /// A streamed setpoint (pose with its velocity and yaw rate) decodes to a goto with rates, only in
 /// LOCAL_NED; its non-finite velocity fields are named; rovctl's own encoder sends what the spec's bits say.
 #[test]
+#[allow(deprecated)] // BODY_OFFSET_NED: ArduSub still takes it
 fn a_streamed_setpoint_carries_its_velocity() {
     let g = goto(&streamed(
         MavFrame::MAV_FRAME_LOCAL_NED,

@@ -195,7 +195,7 @@ impl<'a> OperatorClient<'a> {
                                 down_m: d.z.into(),
                                 yaw_rad: d.yaw.into(),
                             };
-                            echoes(&goto, &echoed).then_some(Ok(Ack {
+                            echoes(goto, &echoed).then_some(Ok(Ack {
                                 text: None,
                                 target: Some(echoed),
                             }))

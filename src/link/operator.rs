@@ -389,6 +389,9 @@ pub fn via(msg: &MavMessage) -> Option<Via> {
 /// (COMMAND_ACK DENIED with code 7 for commands). Run it before [`decode`] and before the parameter
 /// table sees the frame. Rate-limit the replies: a flood of forged frames should not become a flood
 /// of STATUSTEXT.
+// The refused input is returned by value: boxing it would allocate for every refused frame, and its
+// size (a goto with a streamed velocity) only moves bytes on the refusal path.
+#[allow(clippy::result_large_err)]
 pub fn authenticate(
     gate: &mut OperatorGate,
     frame: &Frame,
