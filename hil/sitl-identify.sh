@@ -8,8 +8,8 @@
 #   hil/sitl-identify.sh [--dofs surge,sway,heave,yaw] [any hil/sitl-dry-run.sh option]
 #
 # With no SITL listening it stops at the parameter snapshot with a set-up error (exit 2), like the dry run.
-# Known (2026-12-23): the daemon plans every streamed goto from rest, so the live chirp moves the vehicle by
-# centimetres and the fit refuses (hil/README.md, procedure 6).
+# On SITL the fit is refused without a payload run (hil/README.md, procedure 6): rerun
+# `rovctl identify --from OUT/telemetry/rovctl.csv --mass-kg M` to see the figures per table newton.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 dofs="surge,sway,heave,yaw"
