@@ -522,12 +522,62 @@ fn the_time_at_the_surface_is_left_out_of_the_fit() {
         (left_out - truth_wb).abs() < 0.1 * truth_wb.abs(),
         "W - B {left_out} vs {truth_wb}"
     );
-    // Kept in, the floating rows make heave's fit non-physical (or at least wrong).
+    // Kept in, the floating rows make heave's fit non-physical, or W − B wrong beyond the tolerance.
     match wb(0.0) {
         Ok(kept) => assert!(
-            (kept - truth_wb).abs() > 0.3 * truth_wb.abs(),
+            (kept - truth_wb).abs() > 0.1 * truth_wb.abs(),
             "kept in: {kept}"
         ),
         Err(e) => assert!(matches!(e, IdentifyError::NonPhysical { .. }), "{e}"),
     }
+}
+
+/// A plant with quadratic drag only (as ArduSub SITL's): its linear damping is too small for the data to
+/// resolve (relative interval wide), and the prior's (set A: 13.7 N s/m in surge) lies far outside the
+/// data's interval. Fixed there, it would take most of the drag from the quadratic term; fixed at the
+/// interval's nearest end, the quadratic drag and the mass are recovered.
+#[test]
+fn an_unresolved_term_is_fixed_within_the_data_not_at_a_prior_it_rules_out() {
+    let wu = wu_text();
+    let quadratic_only = wu.replace(
+        "linear = [4.03, 6.22, 5.18, 0.07, 0.07, 0.07]",
+        "linear = [0.0, 0.0, 0.0, 0.07, 0.07, 0.07]",
+    );
+    assert_ne!(quadratic_only, wu, "the Wu file's damping line moved");
+    let truth = parse_vehicle(&quadratic_only);
+    let rec = fly(&quadratic_only, 1.0, &[Dof::Surge], 31);
+    let id = fit(
+        std::slice::from_ref(&rec),
+        &[],
+        Some(truth.mass_kg),
+        &[Dof::Surge],
+    )
+    .unwrap();
+    let d = id.dof(Dof::Surge).unwrap();
+    let (m, dl, dq) = (
+        d.parameter("mass").unwrap(),
+        d.parameter("linear damping").unwrap(),
+        d.parameter("quadratic damping").unwrap(),
+    );
+    eprintln!("M {:?}\nd {:?}\nd2 {:?}", m, dl, dq);
+    let prior = config::vehicle::load(None).unwrap();
+    assert!(!dl.identified(), "{dl:?}");
+    assert!(
+        dl.value() < 0.5 * prior.d_lin[0],
+        "linear damping {} (prior {})",
+        dl.value(),
+        prior.d_lin[0]
+    );
+    assert!(
+        rel(dq.value(), truth.d_quad[0]) < 0.10,
+        "d2 {} vs {}",
+        dq.value(),
+        truth.d_quad[0]
+    );
+    assert!(
+        rel(m.value(), mass_diag(&truth)[0]) < 0.10,
+        "M {} vs {}",
+        m.value(),
+        mass_diag(&truth)[0]
+    );
 }

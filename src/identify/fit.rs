@@ -61,6 +61,9 @@ pub struct Parameter {
     pub status: Status,
     /// A coupling or bias term: fitted so it does not bias the others, never written out.
     pub nuisance: bool,
+    /// A term too uncertain to fit whose prior lay outside the data's 95 % interval is fixed to the
+    /// interval's nearest end instead (`None`: fixed to the prior, or fitted).
+    pub fixed: Option<f64>,
 }
 
 impl Parameter {
@@ -73,14 +76,16 @@ impl Parameter {
             prior,
             status: Status::NotIdentifiable(why.to_owned()),
             nuisance: false,
+            fixed: None,
         }
     }
 
-    /// The estimate when identified, else the prior.
+    /// The estimate when identified, else the value it was fixed to (the prior, or the prior moved
+    /// into the data's interval).
     pub fn value(&self) -> f64 {
         match (&self.status, self.estimate) {
             (Status::Identified, Some(v)) => v,
-            _ => self.prior,
+            _ => self.fixed.unwrap_or(self.prior),
         }
     }
 
@@ -575,6 +580,7 @@ fn effectiveness(series: &[Series], inp: &FitInputs<'_>) -> Result<[Parameter; 2
             prior,
             status,
             nuisance: false,
+            fixed: None,
         }
     };
     let h = one(Group::Horizontal, prior_h, &[Dof::Surge, Dof::Sway]);
@@ -651,6 +657,10 @@ fn fit_dof(
         })
         .collect();
     let mut free = vec![true; ts.len()];
+    // What a term no longer free is fixed to: its prior, moved into the data's 95 % interval when the
+    // data rule the prior out (a linear damping the data put near zero must not become the prior's
+    // 13.7 N s/m because its relative interval is wide).
+    let mut fixed_at: Vec<f64> = ts.iter().map(|t| t.prior).collect();
     let infl = inflation(series, inp.settings);
     loop {
         let idx: Vec<usize> = (0..ts.len()).filter(|&j| free[j]).collect();
@@ -662,7 +672,7 @@ fn fit_dof(
             let (si, k) = rs[r];
             let fixed: f64 = (0..ts.len())
                 .filter(|&j| !free[j])
-                .map(|j| ts[j].prior * (ts[j].column)(&series[si], k, i))
+                .map(|j| fixed_at[j] * (ts[j].column)(&series[si], k, i))
                 .sum();
             y0[r] - fixed
         });
@@ -670,7 +680,7 @@ fn fit_dof(
             return Ok(prior_all("the regressors are collinear (rank deficient)"));
         };
         let rel = rel_eta(dof.group());
-        let params = parameters(&ts, &free, &idx, &fit, rel);
+        let params = parameters(&ts, &free, &idx, &fit, rel, &fixed_at);
         match worst(&params, &ts, inp.settings.max_relative_half_width, dof)? {
             Some(0) => {
                 return Ok(prior_all(&format!(
@@ -678,7 +688,10 @@ fn fit_dof(
                     params[0].half_width
                 )))
             }
-            Some(j) => free[j] = false,
+            Some(j) => {
+                fixed_at[j] = within_interval(ts[j].prior, &params[j], ts[j].positive);
+                free[j] = false;
+            }
             None => {
                 let validation = validate(series, dof, inp, eta, &params);
                 return Ok(DofFit {
@@ -695,12 +708,31 @@ fn fit_dof(
     }
 }
 
+/// `prior` clamped into the 95 % interval of `p`'s estimate (at or above 0 for a term that must be).
+fn within_interval(prior: f64, p: &Parameter, positive: bool) -> f64 {
+    let Some(est) = p.estimate else {
+        return prior;
+    };
+    let hi = est + p.half_width;
+    let lo = if positive {
+        (est - p.half_width).max(0.0)
+    } else {
+        est - p.half_width
+    };
+    if lo <= hi && hi.is_finite() {
+        prior.clamp(lo, hi)
+    } else {
+        prior
+    }
+}
+
 fn parameters(
     ts: &[Term],
     free: &[bool],
     idx: &[usize],
     fit: &LsFit,
     rel_eta: f64,
+    fixed_at: &[f64],
 ) -> Vec<Parameter> {
     ts.iter()
         .enumerate()
@@ -716,8 +748,19 @@ fn parameters(
                     prior: t.prior,
                     status: Status::Identified,
                     nuisance: t.nuisance,
+                    fixed: None,
                 }
             }
+            _ if fixed_at[j] != t.prior => Parameter {
+                nuisance: t.nuisance,
+                fixed: Some(fixed_at[j]),
+                ..Parameter::prior(
+                    t.name,
+                    t.unit,
+                    t.prior,
+                    "interval too wide, the prior outside it: fixed to its nearest end",
+                )
+            },
             _ => Parameter {
                 nuisance: t.nuisance,
                 ..Parameter::prior(t.name, t.unit, t.prior, "interval too wide: kept the prior")

@@ -277,10 +277,9 @@ fn param_row(out: &mut String, dof: &str, p: &Parameter) {
         p.unit,
         p.prior,
         p.value(),
-        if p.identified() {
-            "identified".to_owned()
-        } else {
-            status_text(&p.status)
+        match (&p.status, p.fixed) {
+            (Status::NotIdentifiable(why), Some(_)) => format!("not identifiable ({why})"),
+            (s, _) => status_text(s),
         }
     );
 }
