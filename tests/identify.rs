@@ -580,4 +580,11 @@ fn an_unresolved_term_is_fixed_within_the_data_not_at_a_prior_it_rules_out() {
         m.value(),
         mass_diag(&truth)[0]
     );
+    // And the written vehicle carries the value it was fixed to, not the prior.
+    assert!(
+        (id.vehicle.d_lin[0] - dl.value()).abs() < 1e-12,
+        "{} vs {}",
+        id.vehicle.d_lin[0],
+        dl.value()
+    );
 }

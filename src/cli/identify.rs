@@ -207,6 +207,7 @@ fn fit(a: &Args) -> Result<(), Failure> {
         a.out.display(),
         out_thrusters.display()
     );
+    pid_check(&id.vehicle);
     if let Some(dir) = &a.report {
         let files = report::write_report(dir, &id).map_err(Failure::Runtime)?;
         for f in files {
@@ -214,6 +215,28 @@ fn fit(a: &Args) -> Result<(), Failure> {
         }
     }
     Ok(())
+}
+
+/// Whether the shipped PID placement takes the identified vehicle: the daemon computes its gains at
+/// start and refuses a vehicle it cannot place (e.g. a yaw the water already damps more than asked).
+fn pid_check(vehicle: &VehicleParams) {
+    let placed = Vehicle::new(vehicle.clone())
+        .map_err(|e| e.to_string())
+        .and_then(|v| {
+            let control = config::control::load(None).map_err(|e| e.to_string())?;
+            control
+                .pid
+                .settings(rovctl::control::pid::PresetName::PolePlacement, &v)
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        });
+    if let Err(why) = placed {
+        println!(
+            "warning: the shipped PID placement (config/control.toml) refuses this vehicle: {why}. \
+             `rovctl run` with it needs a control file that places it (e.g. a lower \
+             linearisation_speed or a higher natural_frequency_rad_s for that DOF)."
+        );
+    }
 }
 
 /// `identified.toml` → `identified-thrusters.toml` beside it.

@@ -17,7 +17,8 @@ fn value(dofs: &[DofFit], dof: Dof, name: &str) -> Option<f64> {
     dofs.iter()
         .find(|d| d.dof == dof)
         .and_then(|d| d.parameter(name))
-        .filter(|p| p.identified())
+        // Identified, or fixed within the data's interval (a prior the data ruled out is not written).
+        .filter(|p| p.identified() || p.fixed.is_some())
         .map(Parameter::value)
 }
 
