@@ -2,6 +2,7 @@
 //! makes them (`--excite`: through a running daemon with `--connect`, or in process against the built-in
 //! plant with `--in-process --record FILE`).
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -448,6 +449,7 @@ async fn fly(
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
     let mut state = "engaged".to_owned();
+    let mut last_line_s = u64::MAX;
     loop {
         tokio::select! {
             _ = &mut ctrl_c => return Ok(Some(Stop::Interrupted)),
@@ -487,11 +489,18 @@ async fn fly(
                     yaw_rad: Some(r.eta[5]),
                     rates: Some(rates),
                 }).await?;
-                if let Some((dof, tau)) = plan.segment(t) {
-                    eprint!(
-                        "\rexcite: {} {:>4.0}/{:.0} s | total {:>4.0}/{:.0} s | daemon {state}   ",
-                        dof.name(), tau, plan.settings.chirp_s + plan.settings.settle_s, t, plan.duration_s()
-                    );
+                // On a terminal the progress line redraws in place; into a log, one line every 5 s.
+                let tty = std::io::stderr().is_terminal();
+                let second = t.floor() as u64;
+                if tty || (second % 5 == 0 && second != last_line_s) {
+                    last_line_s = second;
+                    if let Some((dof, tau)) = plan.segment(t) {
+                        let line = format!(
+                            "excite: {} {:>4.0}/{:.0} s | total {:>4.0}/{:.0} s | daemon {state}",
+                            dof.name(), tau, plan.settings.chirp_s + plan.settings.settle_s, t, plan.duration_s()
+                        );
+                        if tty { eprint!("\r{line}   "); } else { eprintln!("{line}"); }
+                    }
                 }
             }
         }
