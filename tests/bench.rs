@@ -5,16 +5,6 @@ use rovctl::bench::scenario::ScenarioName;
 use rovctl::bench::{self, BenchInputs, BenchOptions, ControllerName, Run};
 use rovctl::config;
 
-/// The shipped thrusters' B: the plant's thrusters are the controllers'.
-fn shipped_b() -> rovctl::actuation::Matrix6x8 {
-    config::actuation::load(None)
-        .unwrap()
-        .build()
-        .unwrap()
-        .allocator
-        .b
-}
-
 fn inputs(plant: Option<&str>) -> BenchInputs {
     let controller = config::vehicle::load_vehicle(None).unwrap();
     let plant = match plant {
@@ -23,11 +13,12 @@ fn inputs(plant: Option<&str>) -> BenchInputs {
         }
         None => controller.clone(),
     };
+    let actuation = config::actuation::load(None).unwrap().build().unwrap();
     BenchInputs {
         controller_vehicle: controller,
         plant_vehicle: plant,
-        plant_b: shipped_b(),
-        actuation: config::actuation::load(None).unwrap().build().unwrap(),
+        plant_b: actuation.allocator.b,
+        actuation,
         control: config::control::load(None).unwrap(),
         bench: config::bench::load(None).unwrap(),
         mpc: config::mpc::load(None).unwrap(),

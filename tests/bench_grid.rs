@@ -20,23 +20,14 @@ use rovctl::sim::thrusters::{PlantThrusters, ThrusterModel};
 
 const DT_S: f64 = 0.05;
 
-/// The shipped thrusters' B: the plant's thrusters are the controllers'.
-fn shipped_b() -> rovctl::actuation::Matrix6x8 {
-    config::actuation::load(None)
-        .unwrap()
-        .build()
-        .unwrap()
-        .allocator
-        .b
-}
-
 fn inputs() -> BenchInputs {
     let controller = config::vehicle::load_vehicle(None).unwrap();
+    let actuation = config::actuation::load(None).unwrap().build().unwrap();
     BenchInputs {
         plant_vehicle: controller.clone(),
         controller_vehicle: controller,
-        plant_b: shipped_b(),
-        actuation: config::actuation::load(None).unwrap().build().unwrap(),
+        plant_b: actuation.allocator.b,
+        actuation,
         control: config::control::load(None).unwrap(),
         bench: config::bench::load(None).unwrap(),
         mpc: config::mpc::load(None).unwrap(),

@@ -449,6 +449,8 @@ async fn fly(
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
     let mut state = "engaged".to_owned();
+    // On a terminal the progress line redraws in place; into a log, one line every 5 s.
+    let tty = std::io::stderr().is_terminal();
     let mut last_line_s = u64::MAX;
     loop {
         tokio::select! {
@@ -489,8 +491,6 @@ async fn fly(
                     yaw_rad: Some(r.eta[5]),
                     rates: Some(rates),
                 }).await?;
-                // On a terminal the progress line redraws in place; into a log, one line every 5 s.
-                let tty = std::io::stderr().is_terminal();
                 let second = t.floor() as u64;
                 if tty || (second % 5 == 0 && second != last_line_s) {
                     last_line_s = second;

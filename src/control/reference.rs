@@ -333,11 +333,11 @@ impl ReferenceGenerator {
         {
             return Err(ReferenceError::NotFinite { index: 0 });
         }
+        self.check_stream(v_ned, yaw_rate_rad_s)?;
         // Continuous yaw: the streamed heading on the same turn as the present reference.
         let (_, _, psi_now, _) = self.segment_at(t_s).sample(t_s);
         let psi0 = psi_now + wrap_pi(target.yaw_rad - psi_now);
         let mut seg = Segment::hold(t_s, Vector3::new(target.x_m, target.y_m, target.z_m), psi0);
-        self.check_stream(v_ned, yaw_rate_rad_s)?;
         let speed = v_ned.norm();
         if speed > 1e-9 {
             seg.dir = v_ned / speed;

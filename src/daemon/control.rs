@@ -24,6 +24,7 @@ use crate::control::pid::{Pid, PidSettings};
 use crate::control::reference::{ReferenceError, ReferenceGenerator};
 use crate::control::{ControlOutput, RefPoint, Setpoint};
 use crate::estimate::Estimate;
+use crate::link::operator::Rates;
 use crate::model::{self, State, Vehicle};
 
 pub use crate::config::daemon::ControllerKind;
@@ -167,20 +168,17 @@ impl Controllers {
     pub fn stream(
         &mut self,
         target: &Setpoint,
-        v_ned: &Vector3<f64>,
-        yaw_rate_rad_s: f64,
+        rates: &Rates,
         t_s: f64,
     ) -> Result<(), ReferenceError> {
-        self.reference.stream(target, v_ned, yaw_rate_rad_s, t_s)
+        self.reference
+            .stream(target, &v_ned(rates), rates.yaw_rate_rad_s, t_s)
     }
 
     /// Whether a streamed setpoint's velocity is within the reference's limits.
-    pub fn check_stream(
-        &self,
-        v_ned: &Vector3<f64>,
-        yaw_rate_rad_s: f64,
-    ) -> Result<(), ReferenceError> {
-        self.reference.check_stream(v_ned, yaw_rate_rad_s)
+    pub fn check_stream(&self, rates: &Rates) -> Result<(), ReferenceError> {
+        self.reference
+            .check_stream(&v_ned(rates), rates.yaw_rate_rad_s)
     }
 
     /// The final pose of the present plan.
@@ -363,6 +361,11 @@ pub fn position_error_m(x: &State, r: &RefPoint, est: &Estimate) -> f64 {
         (0.0, 0.0)
     };
     (dx * dx + dy * dy + dz * dz).sqrt()
+}
+
+/// A streamed setpoint's NED velocity (m/s).
+fn v_ned(r: &Rates) -> Vector3<f64> {
+    Vector3::new(r.north_m_s, r.east_m_s, r.down_m_s)
 }
 
 #[cfg(test)]

@@ -16,8 +16,6 @@
 use std::borrow::Cow;
 use std::f64::consts::PI;
 
-use nalgebra::Vector3;
-
 use super::battery::MedianFilter;
 use super::control::{ControllerKind, Controllers, StepOutput, Used};
 use super::stats::LoopStats;
@@ -953,14 +951,13 @@ impl Core {
                 };
                 let target = resolve(goto, &now, active.as_ref());
                 self.check_target(&target, &est)?;
-                if let Some(r) = goto.rates {
-                    let v_ned = Vector3::new(r.north_m_s, r.east_m_s, r.down_m_s);
+                if let Some(r) = &goto.rates {
                     if let Err(ReferenceError::TooFast {
                         what,
                         value,
                         max,
                         limit,
-                    }) = self.controllers.check_stream(&v_ned, r.yaw_rate_rad_s)
+                    }) = self.controllers.check_stream(r)
                     {
                         return Err(Refusal::new(
                             what,
@@ -1025,13 +1022,8 @@ impl Core {
             z_m: target.down_m,
             yaw_rad: target.yaw_rad,
         };
-        let planned = match rates {
-            Some(r) => self.controllers.stream(
-                &sp,
-                &Vector3::new(r.north_m_s, r.east_m_s, r.down_m_s),
-                r.yaw_rate_rad_s,
-                now_s,
-            ),
+        let planned = match &rates {
+            Some(r) => self.controllers.stream(&sp, r, now_s),
             None => self.controllers.goto(&sp, now_s),
         };
         if let Err(e) = planned {

@@ -474,10 +474,7 @@ fn used(field: &'static str, on: bool, value: f32) -> Result<Option<f64>, Refusa
     if !on {
         return Ok(None);
     }
-    if !value.is_finite() {
-        return Err(Refusal::non_finite(field));
-    }
-    Ok(Some(f64::from(value)))
+    finite(field, value).map(Some)
 }
 
 fn used_yaw(on: bool, value: f32) -> Result<Option<f64>, Refusal> {
