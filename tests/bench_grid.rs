@@ -420,3 +420,41 @@ fn the_effectiveness_estimate_holds_the_half_thrust_step_within_the_overshoot_ta
     );
     assert!(adapted.iae < fixed.iae, "{adapted:?} vs {fixed:?}");
 }
+
+/// The PID's disturbance observer on the plants that answer harder than the model (SITL's physics, the
+/// ×3 thrust plant, the Wu 2018 set with a third of set A's damping): the coupled step overshoots beyond
+/// issue 10's 10 % with the pole-placement gains alone and within it with the observer, which makes the
+/// plant look like its model.
+#[test]
+fn the_pid_observer_holds_the_strong_plants_step_within_the_overshoot_target() {
+    let run = |observer: bool| {
+        let mut inp = inputs();
+        if !observer {
+            inp.control.pid.observer_bandwidth_rad_s = Vector6::zeros();
+        }
+        let points = ["sitl-like", "effectiveness-3", "wu2018"].map(str::to_owned);
+        let cases = grid::cases(&inp, &points).unwrap();
+        let opts = BenchOptions {
+            scenarios: vec![ScenarioName::CoupledStep],
+            controllers: vec![ControllerName::Pid],
+            current_m_s: None,
+            duration_s: None,
+            seed: 1,
+            jobs: 2,
+            progress: false,
+            extra: Vec::new(),
+        };
+        bench::run_cases(&inp, &cases, &opts).unwrap()
+    };
+    let target = inputs().bench.targets.step_overshoot_pct;
+    for (off, on) in run(false).iter().zip(&run(true)) {
+        let point = on.grid_point.as_deref().unwrap_or("?");
+        let (o_off, o_on) = (off.metrics.overshoot_max_pct, on.metrics.overshoot_max_pct);
+        assert!(
+            o_off.is_some_and(|o| o > target),
+            "{point} without: {o_off:?}"
+        );
+        assert!(o_on.is_some_and(|o| o <= target), "{point} with: {o_on:?}");
+        assert!(on.metrics.iae < off.metrics.iae, "{point}");
+    }
+}

@@ -184,6 +184,9 @@ fn unit_p() -> PidSettings {
         coriolis_feedforward: false,
         anti_windup: AntiWindup::Conditional,
         integral_while_moving: 1.0,
+        observer_bandwidth_rad_s: Vector6::zeros(),
+        observer_max_wrench: Vector6::zeros(),
+        observer_thruster_lag_s: 0.0,
     }
 }
 
@@ -483,4 +486,116 @@ fn the_yaw_placement_covers_the_model_munk_moment_in_the_worst_flow_direction() 
         spec.integral_pole_fraction[5],
     );
     assert!(worst_match(&asked, &got) < 1e-9, "{got:?} vs {asked:?}");
+}
+
+/// Closed loop of the shipped PID on set A through the real allocation, the plant's thrust per newton
+/// `kappa` times the model's and `tether_n` pulling in +x (NED) from t = 1 s. Returns the NED trajectory
+/// (one sample per 20 Hz cycle) and the PID's final disturbance estimate.
+fn fly(
+    observer: bool,
+    kappa: f64,
+    tether_n: f64,
+    goal: Setpoint,
+    seconds: f64,
+) -> (Vec<Vector6<f64>>, Vector6<f64>) {
+    let v = set_a();
+    let act = config::actuation::load(None).unwrap().build().unwrap();
+    let limits = act.curves.limits(16.0);
+    let cfg = config::control::load(None).unwrap();
+    let mut settings = cfg.pid.settings(PresetName::PolePlacement, &v).unwrap();
+    if !observer {
+        settings.observer_bandwidth_rad_s = Vector6::zeros();
+    }
+    let mut pid = Pid::new(&v, settings);
+    let start = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0);
+    let mut reference = ReferenceGenerator::new(cfg.reference, &start, 0.0);
+    reference.goto(&goal, 0.0).unwrap();
+    let mut x = model::state(&Vector6::zeros(), &start);
+    let dt = 0.05;
+    // The plant's thrust follows the command through the T200's lag (bench.toml's 0.15 s).
+    let mut delivered = Vector6::zeros();
+    let a = (-dt / 10.0 / 0.15f64).exp();
+    let mut path = Vec::new();
+    for k in 0..(seconds / dt) as usize {
+        let t = k as f64 * dt;
+        let out = pid.output(&x, &reference.sample(t));
+        let alloc = act.allocator.allocate(&out.tau, &limits);
+        pid.advance(&alloc, dt);
+        let tau = act.allocator.b * alloc.forces_n * kappa;
+        let pull = if t >= 1.0 { tether_n } else { 0.0 };
+        for _ in 0..10 {
+            delivered = a * delivered + (1.0 - a) * tau;
+            let r = model::rotation_zyx(x[9], x[10], x[11]);
+            let f = r.transpose() * Vector3::new(pull, 0.0, 0.0);
+            let env = Environment {
+                nu_c: Vector6::zeros(),
+                tau_ext: Vector6::new(f.x, f.y, f.z, 0.0, 0.0, 0.0),
+            };
+            x = v.step(&x, &delivered, &env, dt / 10.0, Integrator::Rk4);
+        }
+        path.push(model::eta(&x));
+    }
+    (path, *pid.disturbance())
+}
+
+/// A tether pulling 20 N in surge from t = 1 s, holding station: the observer finds the pull (the
+/// force injected, not a figure of the code) and holds the vehicle within half the excursion of the integrator
+/// alone, whose error must grow until K_p e + τ_I balances the pull.
+#[test]
+fn the_disturbance_observer_finds_a_tether_pull_and_holds_station_against_it() {
+    let hold = Setpoint {
+        x_m: 0.0,
+        y_m: 0.0,
+        z_m: 2.0,
+        yaw_rad: 0.0,
+    };
+    let peak = |path: &[Vector6<f64>]| path.iter().map(|e| e[0].abs()).fold(0.0, f64::max);
+    let (with, d_hat) = fly(true, 1.0, 20.0, hold, 30.0);
+    let (without, _) = fly(false, 1.0, 20.0, hold, 30.0);
+    assert!((d_hat[0] - 20.0).abs() < 0.5, "surge estimate {d_hat}");
+    assert!(d_hat[1].abs() < 0.5 && d_hat[2].abs() < 0.5, "{d_hat}");
+    let (p_with, p_without) = (peak(&with), peak(&without));
+    assert!(p_with < 0.5 * p_without, "{p_with} m vs {p_without} m");
+    assert!(with.last().unwrap()[0].abs() < 0.005, "{:?}", with.last());
+}
+
+/// The disturbance-observer loop makes a plant whose thrust per newton is 2.5× the model's answer like
+/// the model (nominal-model recovery): the 1 m depth step on it follows the nominal plant's own step
+/// response far more closely than without the observer, and overshoots within issue 10's 10 %.
+#[test]
+fn the_disturbance_observer_makes_a_stronger_plant_answer_like_its_model() {
+    let down = Setpoint {
+        x_m: 0.0,
+        y_m: 0.0,
+        z_m: 3.0,
+        yaw_rad: 0.0,
+    };
+    let (nominal, _) = fly(true, 1.0, 0.0, down, 30.0);
+    let deviation = |path: &[Vector6<f64>]| {
+        path.iter()
+            .zip(&nominal)
+            .map(|(a, b)| (a[2] - b[2]).abs())
+            .fold(0.0, f64::max)
+    };
+    let overshoot_pct = |path: &[Vector6<f64>]| {
+        (path.iter().map(|e| e[2]).fold(f64::MIN, f64::max) - 3.0).max(0.0) * 100.0
+    };
+    let (strong_with, _) = fly(true, 2.5, 0.0, down, 30.0);
+    let (strong_without, _) = fly(false, 2.5, 0.0, down, 30.0);
+    let (dev_with, dev_without) = (deviation(&strong_with), deviation(&strong_without));
+    assert!(
+        dev_with < 0.5 * dev_without,
+        "{dev_with} m vs {dev_without} m"
+    );
+    assert!(
+        overshoot_pct(&strong_with) <= 10.0,
+        "{}",
+        overshoot_pct(&strong_with)
+    );
+    assert!(
+        overshoot_pct(&strong_with) < overshoot_pct(&strong_without),
+        "{} vs {}",
+        overshoot_pct(&strong_with),
+        overshoot_pct(&strong_without)
+    );
 }

@@ -159,7 +159,12 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
                 let started = Instant::now();
                 let outcome = mpc.step(&x_hat, horizon, &limits, &u_prev);
                 trace.solve_ms.push(started.elapsed().as_secs_f64() * 1e3);
-                match outcome.output() {
+                let output = outcome.output();
+                if output.is_some() {
+                    // The MPC drives this cycle: the fallback's observer must not take it for its own.
+                    fallback.skip();
+                }
+                match output {
                     Some(out) => match out.forces_n {
                         Some(f) => (f, true),
                         // The wrench variant: its τ goes through the same allocation as the PID's.

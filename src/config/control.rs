@@ -58,6 +58,17 @@ struct RawPid {
     integral_while_moving: f64,
     design_note: RawFixed,
     pole_placement: RawPlaced,
+    /// Absent in older files: off (the behaviour before the observer existed).
+    disturbance_observer: Option<RawObserver>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawObserver {
+    enabled: bool,
+    bandwidth_rad_s: [f64; 6],
+    max_wrench: [f64; 6],
+    thruster_lag_s: f64,
 }
 
 fn always() -> f64 {
@@ -232,6 +243,8 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             _ => None,
         },
     };
+    let (observer_bandwidth_rad_s, observer_max_wrench, observer_thruster_lag_s) =
+        resolve_observer(origin, p.disturbance_observer.as_ref())?;
     Ok(PidConfig {
         preset: p.preset,
         design_note,
@@ -261,7 +274,51 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             1.0,
             "(fraction)",
         )?,
+        observer_bandwidth_rad_s,
+        observer_max_wrench,
+        observer_thruster_lag_s,
     })
+}
+
+/// `[pid.disturbance_observer]` as (bandwidth, bound, lag); absent: off.
+fn resolve_observer(
+    origin: &Origin,
+    raw: Option<&RawObserver>,
+) -> Result<(Vector6<f64>, Vector6<f64>, f64), ConfigError> {
+    let Some(o) = raw else {
+        return Ok((Vector6::zeros(), Vector6::zeros(), 0.0));
+    };
+    let f = "pid.disturbance_observer";
+    let bandwidth = vector6(
+        origin,
+        &format!("{f}.bandwidth_rad_s"),
+        &o.bandwidth_rad_s,
+        0.0,
+        10.0,
+        "rad/s",
+    )?;
+    let max_wrench = vector6(
+        origin,
+        &format!("{f}.max_wrench"),
+        &o.max_wrench,
+        0.0,
+        1e4,
+        "N or N m",
+    )?;
+    let lag_s = check_range(
+        origin,
+        &format!("{f}.thruster_lag_s"),
+        o.thruster_lag_s,
+        0.0,
+        2.0,
+        "s",
+    )?;
+    let bandwidth = if o.enabled {
+        bandwidth
+    } else {
+        Vector6::zeros()
+    };
+    Ok((bandwidth, max_wrench, lag_s))
 }
 
 /// A list of 1..=MAX_SET values, each in [lo, hi].
@@ -386,6 +443,36 @@ mod tests {
             text,
         };
         assert!(doc.parse::<RawControl>().is_err());
+    }
+
+    #[test]
+    fn observer_bandwidth_out_of_range_names_the_field_and_an_absent_section_is_off() {
+        let text = builtin_text().replace(
+            "bandwidth_rad_s = [3.0, 3.0, 3.0, 0.0, 0.0, 0.0]",
+            "bandwidth_rad_s = [3.0, 3.0, 30.0, 0.0, 0.0, 0.0]",
+        );
+        let doc = Document {
+            origin: Origin::Builtin("control.toml"),
+            text,
+        };
+        let raw: RawControl = doc.parse().unwrap();
+        let err = resolve(&doc.origin, &raw).unwrap_err();
+        assert_eq!(err.field, "pid.disturbance_observer.bandwidth_rad_s[2]");
+        assert!(err.message.contains("[0, 10]"), "{err}");
+
+        let c = load(None).unwrap();
+        assert!(c.pid.observer_bandwidth_rad_s[0] > 0.0);
+        let start = builtin_text().find("[pid.disturbance_observer]").unwrap();
+        let end = builtin_text().find("[pid.design_note]").unwrap();
+        let mut text = builtin_text();
+        text.replace_range(start..end, "");
+        let doc = Document {
+            origin: Origin::Builtin("control.toml"),
+            text,
+        };
+        let raw: RawControl = doc.parse().unwrap();
+        let c = resolve(&doc.origin, &raw).unwrap();
+        assert_eq!(c.pid.observer_bandwidth_rad_s, Vector6::zeros());
     }
 
     fn builtin_text() -> String {

@@ -88,6 +88,13 @@ struct RawObserver {
     enabled: bool,
     gain: [f64; 6],
     max_wrench: [f64; 6],
+    /// Absent in older files: 1, the one-step observer (predicting from the measured velocity).
+    #[serde(default = "one_step")]
+    velocity_gain: [f64; 6],
+}
+
+fn one_step() -> [f64; 6] {
+    [1.0; 6]
 }
 
 #[derive(Debug, Deserialize)]
@@ -172,6 +179,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
             enabled: raw.observer.enabled,
             gain: Vector6::from(raw.observer.gain),
             max_wrench: Vector6::from(raw.observer.max_wrench),
+            velocity_gain: Vector6::from(raw.observer.velocity_gain),
         },
         effectiveness: EffectivenessSettings {
             enabled: raw.effectiveness.enabled,

@@ -6,9 +6,11 @@
 //! - [`gains`]: PID gains, fixed or placed on the linearised model.
 //! - [`robust`]: the natural frequency per DOF that keeps an uncertainty set of plants damped.
 //! - [`pid`]: the PID bank with allocation-driven anti-windup.
+//! - [`disturbance`]: the disturbance observer both controllers use (offset-free action).
 //! - [`mpc`]: the real-time-iteration MPC on clarabel.
 //! - [`effectiveness`]: the online estimate of thrust per newton the MPC's forces are scaled by.
 
+pub mod disturbance;
 pub mod effectiveness;
 pub mod gains;
 pub mod mpc;

@@ -60,6 +60,7 @@ use std::path::Path;
 use nalgebra::{DMatrix, Vector6};
 
 use crate::actuation::{Matrix6x8, Matrix8x6, ThrustLimits, Vector8};
+use crate::control::disturbance::DisturbanceObserver;
 use crate::control::{ControlOutput, RefPoint};
 use crate::model::{self, Environment, Integrator, State, Vehicle};
 
@@ -222,7 +223,7 @@ pub struct Mpc {
     x_sol: Vec<State>,
     sol_age: Option<usize>,
     // disturbance observer and delivered-wrench estimate
-    d_hat: Vector6<f64>,
+    observer: DisturbanceObserver,
     w_hat: Option<Vector6<f64>>,
     last_x_hat: Option<State>,
     stats: MpcStats,
@@ -430,7 +431,7 @@ impl Mpc {
             u_sol: vec![0.0; n * nu],
             x_sol: vec![State::zeros(); n + 1],
             sol_age: None,
-            d_hat: Vector6::zeros(),
+            observer: DisturbanceObserver::new(settings.observer),
             w_hat: None,
             last_x_hat: None,
             stats: MpcStats::default(),
@@ -528,7 +529,7 @@ impl Mpc {
     pub fn reset(&mut self) {
         self.sol_age = None;
         self.last_x_hat = None;
-        self.d_hat = Vector6::zeros();
+        self.observer.reset();
         self.w_hat = None;
     }
 
@@ -540,7 +541,7 @@ impl Mpc {
     }
     /// Disturbance wrench estimate d̂ (body frame, N and N m).
     pub fn disturbance_estimate(&self) -> &Vector6<f64> {
-        &self.d_hat
+        self.observer.estimate()
     }
     /// The wrench the thrusters are estimated to deliver now (the lag model run on the applied
     /// forces; the applied wrench itself without lag), once a cycle has run.
@@ -725,21 +726,16 @@ impl Mpc {
     }
 
     fn env(&self) -> Environment {
-        Environment {
-            nu_c: Vector6::zeros(),
-            tau_ext: self.d_hat,
-        }
+        self.observer.environment()
     }
 
-    /// d̂ ← sat(d̂ + ℓ ∘ M (ν̂ − ν_pred) / Δt), ν_pred from last cycle's estimate under the wrench
-    /// the thrusters delivered over the period (the lag model's mean, when modelled).
+    /// d̂ from last cycle's estimate under the wrench the thrusters delivered over the period (the
+    /// lag model's mean, when modelled): [`DisturbanceObserver::update`].
     fn update_observer(&mut self, x_hat: &State, u_prev: &Vector8) {
-        let obs = self.settings.observer;
-        if !obs.enabled {
-            self.d_hat = Vector6::zeros();
-            return;
-        }
         let Some(prev) = self.last_x_hat else {
+            if !self.settings.observer.enabled {
+                self.observer.reset();
+            }
             return;
         };
         let applied = self.b_thr * u_prev;
@@ -747,21 +743,11 @@ impl Mpc {
             Some(w) => self.stage.acting_wrench(&w, &applied),
             None => applied,
         };
-        let dt = self.settings.dt_s;
-        let pred = self
-            .vehicle
-            .step(&prev, &tau, &self.env(), dt, self.settings.integrator);
-        let e = model::nu(x_hat) - model::nu(&pred);
-        let innovation = self.vehicle.m * e / dt;
-        let mut saturated = false;
-        for i in 0..6 {
-            let d = self.d_hat[i] + obs.gain[i] * innovation[i];
-            let bound = obs.max_wrench[i];
-            let clipped = d.clamp(-bound, bound);
-            saturated |= clipped != d;
-            self.d_hat[i] = if clipped.is_finite() { clipped } else { 0.0 };
-        }
-        if saturated {
+        let (dt, integrator) = (self.settings.dt_s, self.settings.integrator);
+        if self
+            .observer
+            .update(&self.vehicle, &prev, x_hat, &tau, dt, integrator)
+        {
             self.stats.observer_saturated += 1;
         }
     }

@@ -34,11 +34,12 @@
 
 use nalgebra::{Matrix3, Vector3, Vector6};
 
+use super::disturbance::{DisturbanceObserver, ObserverSettings};
 use super::gains::{dof_plants, pole_placement, GainError, PidGains, PolePlacement};
 use super::robust::{self, RobustSpec};
 use super::{ControlOutput, RefPoint};
 use crate::actuation::Allocation;
-use crate::model::{self, kinetics, State, Vehicle};
+use crate::model::{self, kinetics, Integrator, State, Vehicle};
 
 /// How the integrators avoid winding up when the thrusters saturate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
@@ -68,6 +69,22 @@ pub struct PidSettings {
     pub anti_windup: AntiWindup,
     /// Fraction of the error integrated in a DOF whose reference is moving, in [0, 1] (1: always).
     pub integral_while_moving: f64,
+    /// Bandwidth per DOF of the disturbance observer whose estimate the output subtracts (rad/s;
+    /// 0 leaves the DOF out, all 0: off): a double pole ([`ObserverSettings::double_pole`]).
+    pub observer_bandwidth_rad_s: Vector6<f64>,
+    /// Bound on the observer's estimate per DOF (N, N m).
+    pub observer_max_wrench: Vector6<f64>,
+    /// First-order lag of the thrust the thrusters deliver behind the allocation's (s; 0: none),
+    /// for the wrench the observer's prediction acts with.
+    pub observer_thruster_lag_s: f64,
+}
+
+/// The control period the observer's gains start from (s): the daemon's 20 Hz; recomputed for
+/// whatever period [`Pid::advance`] reports.
+const NOMINAL_PERIOD_S: f64 = 0.05;
+
+fn observer_settings(s: &PidSettings, dt_s: f64) -> ObserverSettings {
+    ObserverSettings::double_pole(&s.observer_bandwidth_rad_s, dt_s, s.observer_max_wrench)
 }
 
 /// A reference speed below this (m/s, rad/s) is at rest for the integrators.
@@ -84,6 +101,17 @@ struct Pending {
     r_nb: Matrix3<f64>,
     /// Per DOF, the fraction of the error to integrate (1 at rest, `integral_while_moving` moving).
     integrate: Vector6<f64>,
+    /// The estimate the output was computed from (the observer's next update starts from it).
+    x_hat: State,
+}
+
+/// The last cycle as the observer needs it: where the vehicle was and what acted on it since.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LastStep {
+    x_hat: State,
+    /// Mean wrench the thrusters delivered over the period (N, N m).
+    acting_n: Vector6<f64>,
+    dt_s: f64,
 }
 
 /// Six PID loops on the body-frame pose error.
@@ -98,6 +126,12 @@ pub struct Pid {
     pending: Option<Pending>,
     /// R(η) at the last estimate, to report the integral term in the body.
     last_r_nb: Matrix3<f64>,
+    observer: DisturbanceObserver,
+    /// The period the observer's gains were computed for (s).
+    observer_dt_s: f64,
+    /// The wrench the thrusters deliver now, behind the allocation's by the lag (`None`: unknown).
+    delivered_n: Option<Vector6<f64>>,
+    last_step: Option<LastStep>,
 }
 
 /// Body-frame pose error [R(η)ᵀ(p_ref − p); φ_ref − φ; θ_ref − θ; ψ_ref − ψ], angles on the circle.
@@ -151,6 +185,10 @@ impl Pid {
             integral_rot_nm: Vector3::zeros(),
             pending: None,
             last_r_nb: Matrix3::identity(),
+            observer: DisturbanceObserver::new(observer_settings(&settings, NOMINAL_PERIOD_S)),
+            observer_dt_s: NOMINAL_PERIOD_S,
+            delivered_n: None,
+            last_step: None,
         }
     }
 
@@ -163,6 +201,21 @@ impl Pid {
         self.integral_ned_n = Vector3::zeros();
         self.integral_rot_nm = Vector3::zeros();
         self.pending = None;
+        self.observer.reset();
+        self.skip();
+    }
+
+    /// Another controller drove the thrusters this cycle (or nothing did): the observer forgets the
+    /// last step and what the thrusters deliver, and keeps its estimate.
+    pub fn skip(&mut self) {
+        self.delivered_n = None;
+        self.last_step = None;
+        self.observer.restart();
+    }
+
+    /// The disturbance observer's estimate d̂ (N, N m), subtracted from the output.
+    pub fn disturbance(&self) -> &Vector6<f64> {
+        self.observer.estimate()
     }
 
     /// The integral term as a body wrench at the last estimate (N, N m).
@@ -178,10 +231,21 @@ impl Pid {
             && reference.nu.iter().all(|v| v.is_finite()))
         {
             self.pending = None;
+            self.skip();
             return ControlOutput {
                 tau: Vector6::zeros(),
                 forces_n: None,
             };
+        }
+        if let Some(last) = self.last_step.take() {
+            self.observer.update(
+                &self.vehicle,
+                &last.x_hat,
+                x_hat,
+                &last.acting_n,
+                last.dt_s,
+                Integrator::Rk4,
+            );
         }
         let nu = model::nu(x_hat);
         let eta = model::eta(x_hat);
@@ -205,6 +269,7 @@ impl Pid {
         if self.settings.damping_feedforward {
             tau += self.damping(&nu_ref);
         }
+        tau -= self.observer.estimate();
         let limit = &self.settings.output_limit;
         let tau_out = tau.zip_map(limit, |t, l| t.clamp(-l, l));
         self.last_r_nb = r_nb;
@@ -221,6 +286,7 @@ impl Pid {
             tau_raw: tau,
             r_nb,
             integrate,
+            x_hat: *x_hat,
         });
         ControlOutput {
             tau: tau_out,
@@ -235,8 +301,10 @@ impl Pid {
             return;
         };
         if !(dt_s.is_finite() && dt_s > 0.0) {
+            self.skip();
             return;
         }
+        self.remember_step(&p.x_hat, &allocation.achieved_wrench, dt_s);
         let limit = &self.settings.output_limit;
         // What was asked and not delivered, per DOF: the output limit plus the thrusters' saturation.
         let deficit = p.tau_raw - allocation.achieved_wrench;
@@ -263,6 +331,39 @@ impl Pid {
         self.integral_ned_n = p.r_nb * f_body;
         let m = self.integral_rot_nm + increment.fixed_rows::<3>(3);
         self.integral_rot_nm = m.zip_map(&il.fixed_rows::<3>(3), |v, l| v.clamp(-l, l));
+    }
+
+    /// What the observer's next update needs: this cycle's estimate and the mean wrench the thrusters
+    /// deliver over the period when they are asked for `achieved_n` (the lag's mean, as the MPC's).
+    fn remember_step(&mut self, x_hat: &State, achieved_n: &Vector6<f64>, dt_s: f64) {
+        if !achieved_n.iter().all(|v| v.is_finite()) {
+            self.skip();
+            return;
+        }
+        if (dt_s - self.observer_dt_s).abs() > 1e-9 {
+            self.observer
+                .set_settings(observer_settings(&self.settings, dt_s));
+            self.observer_dt_s = dt_s;
+        }
+        let lag_s = self.settings.observer_thruster_lag_s;
+        let (acting_n, next_n) = match self.delivered_n {
+            Some(w) if lag_s > 0.0 => {
+                // w → w_next = a w + (1 − a) cmd over the period; its mean there is β w + (1 − β) cmd.
+                let a = (-dt_s / lag_s).exp();
+                let beta = lag_s / dt_s * (1.0 - a);
+                (
+                    beta * w + (1.0 - beta) * achieved_n,
+                    a * w + (1.0 - a) * achieved_n,
+                )
+            }
+            _ => (*achieved_n, *achieved_n),
+        };
+        self.delivered_n = Some(next_n);
+        self.last_step = Some(LastStep {
+            x_hat: *x_hat,
+            acting_n,
+            dt_s,
+        });
     }
 
     fn integral_body(&self, r_nb: &Matrix3<f64>) -> Vector6<f64> {
@@ -358,6 +459,13 @@ pub struct PidConfig {
     pub anti_windup: AntiWindup,
     /// See [`PidSettings::integral_while_moving`].
     pub integral_while_moving: f64,
+    /// See [`PidSettings::observer_bandwidth_rad_s`]; the pole-placement preset's (the design note's
+    /// Table 2 flies without it).
+    pub observer_bandwidth_rad_s: Vector6<f64>,
+    /// See [`PidSettings::observer_max_wrench`].
+    pub observer_max_wrench: Vector6<f64>,
+    /// See [`PidSettings::observer_thruster_lag_s`].
+    pub observer_thruster_lag_s: f64,
 }
 
 impl PidConfig {
@@ -391,6 +499,13 @@ impl PidConfig {
             coriolis_feedforward: preset.coriolis_feedforward,
             anti_windup: self.anti_windup,
             integral_while_moving: self.integral_while_moving,
+            // The design note's controller is Table 2 as printed: no observer either.
+            observer_bandwidth_rad_s: match name {
+                PresetName::DesignNote => Vector6::zeros(),
+                PresetName::PolePlacement => self.observer_bandwidth_rad_s,
+            },
+            observer_max_wrench: self.observer_max_wrench,
+            observer_thruster_lag_s: self.observer_thruster_lag_s,
         })
     }
 

@@ -190,6 +190,7 @@ impl Controllers {
     pub fn idle(&mut self) {
         self.applied_n = Vector8::zeros();
         self.interrupt_effectiveness();
+        self.pid.skip();
     }
 
     /// One control step at `t_s` on the estimate `est` at battery voltage `voltage_v`.
@@ -205,6 +206,7 @@ impl Controllers {
         if !inputs_finite {
             self.applied_n = Vector8::zeros();
             self.interrupt_effectiveness();
+            self.pid.skip();
             return neutral_output(r0, err_m);
         }
         let (output, used, solve_ms) = match self.active {
@@ -213,6 +215,8 @@ impl Controllers {
         };
         let (tau, forces_n, pwm_us, used) = match output {
             Some(out) => {
+                // The MPC drives this cycle: the PID's observer must not take it for its own.
+                self.pid.skip();
                 let (forces, pwm) = self.actuate_mpc(&out, &x, est, &r0, voltage_v);
                 (out.tau, forces, pwm, used)
             }
@@ -233,6 +237,7 @@ impl Controllers {
         if !finite {
             self.applied_n = Vector8::zeros();
             self.interrupt_effectiveness();
+            self.pid.skip();
             return neutral_output(r0, err_m);
         }
         self.applied_n = forces_n;

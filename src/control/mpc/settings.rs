@@ -76,16 +76,8 @@ pub struct SolverSettings {
     pub accept_almost_solved: bool,
 }
 
-/// Offset-free action: the disturbance wrench observer.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ObserverSettings {
-    pub enabled: bool,
-    /// Per-DOF gain ℓ ∈ (0, 1] of d̂ ← d̂ + ℓ ∘ M (ν_meas − ν_pred) / Δt; ℓ = 1 is dead-beat,
-    /// smaller values average the velocity noise over ≈ Δt/ℓ seconds.
-    pub gain: Vector6<f64>,
-    /// Bound |d̂_i| ≤ max (N, N m): the estimate can never ask for more than this.
-    pub max_wrench: Vector6<f64>,
-}
+/// Offset-free action: the disturbance wrench observer (shared with the PID).
+pub use crate::control::disturbance::ObserverSettings;
 
 /// Everything the MPC needs besides the vehicle, the thruster matrix and the per-cycle data.
 #[derive(Debug, Clone, PartialEq)]
@@ -159,16 +151,6 @@ impl Default for SolverSettings {
             static_regularization_constant: 1e-8,
             equilibrate: true,
             accept_almost_solved: true,
-        }
-    }
-}
-
-impl Default for ObserverSettings {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            gain: Vector6::from_element(0.1),
-            max_wrench: Vector6::new(60.0, 60.0, 60.0, 10.0, 10.0, 10.0),
         }
     }
 }
@@ -354,6 +336,13 @@ impl MpcSettings {
         )?;
         check("terminal.dare_tol", self.dare_tol, 1e-15, 1e-3, "")?;
         check6("observer.gain", &self.observer.gain, 0.0, 1.0, "")?;
+        check6(
+            "observer.velocity_gain",
+            &self.observer.velocity_gain,
+            1e-3,
+            1.0,
+            "",
+        )?;
         check6(
             "observer.max_wrench",
             &self.observer.max_wrench,
