@@ -182,6 +182,7 @@ fn unit_p() -> PidSettings {
         restoring_feedforward: false,
         damping_feedforward: false,
         coriolis_feedforward: false,
+        inertia_feedforward: false,
         anti_windup: AntiWindup::Conditional,
         integral_while_moving: 1.0,
         observer_bandwidth_rad_s: Vector6::zeros(),

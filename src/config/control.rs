@@ -85,6 +85,8 @@ struct RawFixed {
     damping_feedforward: bool,
     #[serde(default)]
     coriolis_feedforward: bool,
+    #[serde(default)]
+    inertia_feedforward: bool,
 }
 
 #[derive(Debug, Deserialize)]
@@ -99,6 +101,8 @@ struct RawPlaced {
     damping_feedforward: bool,
     #[serde(default)]
     coriolis_feedforward: bool,
+    #[serde(default)]
+    inertia_feedforward: bool,
     robust: Option<RawRobust>,
 }
 
@@ -188,6 +192,7 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
         restoring_feedforward: d.restoring_feedforward,
         damping_feedforward: d.damping_feedforward,
         coriolis_feedforward: d.coriolis_feedforward,
+        inertia_feedforward: d.inertia_feedforward,
         robust: None,
     };
     let q = &p.pole_placement;
@@ -238,6 +243,7 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
         restoring_feedforward: q.restoring_feedforward,
         damping_feedforward: q.damping_feedforward,
         coriolis_feedforward: q.coriolis_feedforward,
+        inertia_feedforward: q.inertia_feedforward,
         robust: match &q.robust {
             Some(r) if r.enabled => Some(resolve_robust(origin, r)?),
             _ => None,

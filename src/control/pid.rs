@@ -24,8 +24,12 @@
 //!   ramp otherwise winds the integrator up and the step overshoots (26 % in depth on ArduSub SITL). The
 //!   translational integral is kept in NED, so a current's force learnt before a leg still pushes against
 //!   it along the leg.
-//! - Optional feed-forward of the restoring wrench g(η) (buoyancy and righting moments) and of the damping
-//!   at the reference velocity D(ν_ref')ν_ref' (so a moving reference needs no position lag to push water).
+//! - Optional feed-forward of the restoring wrench g(η) (buoyancy and righting moments), of the damping
+//!   at the reference velocity D(ν_ref')ν_ref' (so a moving reference needs no position lag to push water)
+//!   and of the inertia M a_ref at the reference's acceleration (nor to accelerate the vehicle).
+//! - A disturbance observer ([`DisturbanceObserver`]) estimates the wrench the model does not explain and
+//!   the output subtracts it: within its bandwidth the plant answers like the model (a current, a tether,
+//!   a thrust per newton or damping unlike the vehicle file's).
 //!
 //! Use per cycle: [`Pid::output`] (τ_des from the estimate and the reference), allocate it, then
 //! [`Pid::advance`] with the allocation (integrator update). No allocation on the heap in either.
@@ -66,6 +70,9 @@ pub struct PidSettings {
     /// Feed forward the rotational part of C(ν)ν (rigid body and added mass, at the measured ν): the
     /// Munk moment (Z_ẇ − X_u̇) u w that pitches a moving Heavy, so low attitude gains suffice.
     pub coriolis_feedforward: bool,
+    /// Feed forward M a_ref, the model's inertia times the reference's acceleration (a move starts and
+    /// stops without waiting for a position error to push it).
+    pub inertia_feedforward: bool,
     pub anti_windup: AntiWindup,
     /// Fraction of the error integrated in a DOF whose reference is moving, in [0, 1] (1: always).
     pub integral_while_moving: f64,
@@ -86,6 +93,10 @@ const NOMINAL_PERIOD_S: f64 = 0.05;
 fn observer_settings(s: &PidSettings, dt_s: f64) -> ObserverSettings {
     ObserverSettings::double_pole(&s.observer_bandwidth_rad_s, dt_s, s.observer_max_wrench)
 }
+
+/// Bounds on the reference acceleration fed forward (m/s², rad/s²).
+const MAX_REFERENCE_ACCEL_M_S2: f64 = 0.5;
+const MAX_REFERENCE_YAW_ACCEL: f64 = 1.0;
 
 /// A reference speed below this (m/s, rad/s) is at rest for the integrators.
 const REFERENCE_AT_REST: f64 = 1e-6;
@@ -132,6 +143,8 @@ pub struct Pid {
     /// The wrench the thrusters deliver now, behind the allocation's by the lag (`None`: unknown).
     delivered_n: Option<Vector6<f64>>,
     last_step: Option<LastStep>,
+    /// The reference's NED velocity and yaw rate last cycle (for its acceleration).
+    last_reference: Option<(Vector3<f64>, f64)>,
 }
 
 /// Body-frame pose error [R(η)ᵀ(p_ref − p); φ_ref − φ; θ_ref − θ; ψ_ref − ψ], angles on the circle.
@@ -189,6 +202,7 @@ impl Pid {
             observer_dt_s: NOMINAL_PERIOD_S,
             delivered_n: None,
             last_step: None,
+            last_reference: None,
         }
     }
 
@@ -208,6 +222,7 @@ impl Pid {
     /// Another controller drove the thrusters this cycle (or nothing did): the observer forgets the
     /// last step and what the thrusters deliver, and keeps its estimate.
     pub fn skip(&mut self) {
+        self.last_reference = None;
         self.delivered_n = None;
         self.last_step = None;
         self.observer.restart();
@@ -268,6 +283,10 @@ impl Pid {
         }
         if self.settings.damping_feedforward {
             tau += self.damping(&nu_ref);
+        }
+        let a_ref = self.reference_acceleration(reference, &r_nb);
+        if self.settings.inertia_feedforward {
+            tau += self.vehicle.m * a_ref;
         }
         tau -= self.observer.estimate();
         let limit = &self.settings.output_limit;
@@ -331,6 +350,36 @@ impl Pid {
         self.integral_ned_n = p.r_nb * f_body;
         let m = self.integral_rot_nm + increment.fixed_rows::<3>(3);
         self.integral_rot_nm = m.zip_map(&il.fixed_rows::<3>(3), |v, l| v.clamp(-l, l));
+    }
+
+    /// The reference's acceleration seen from the vehicle's body, [R(η)ᵀ a_ned; 0; 0; ṙ], by
+    /// differencing its NED velocity and yaw rate over the period; each part bounded (a stream's
+    /// velocity steps would otherwise be impulses).
+    fn reference_acceleration(
+        &mut self,
+        reference: &RefPoint,
+        r_nb: &Matrix3<f64>,
+    ) -> Vector6<f64> {
+        let e = &reference.eta;
+        let v_ned = model::rotation_zyx(e[3], e[4], e[5]) * reference.nu.fixed_rows::<3>(0);
+        let r = reference.nu[5];
+        let dt = self.observer_dt_s;
+        let out = match self.last_reference {
+            Some((v0, r0)) => {
+                let mut a = (v_ned - v0) / dt;
+                let n = a.norm();
+                if n > MAX_REFERENCE_ACCEL_M_S2 {
+                    a *= MAX_REFERENCE_ACCEL_M_S2 / n;
+                }
+                let a_body = r_nb.transpose() * a;
+                let r_dot =
+                    ((r - r0) / dt).clamp(-MAX_REFERENCE_YAW_ACCEL, MAX_REFERENCE_YAW_ACCEL);
+                Vector6::new(a_body.x, a_body.y, a_body.z, 0.0, 0.0, r_dot)
+            }
+            None => Vector6::zeros(),
+        };
+        self.last_reference = Some((v_ned, r));
+        out
     }
 
     /// What the observer's next update needs: this cycle's estimate and the mean wrench the thrusters
@@ -442,6 +491,7 @@ pub struct PidPreset {
     pub restoring_feedforward: bool,
     pub damping_feedforward: bool,
     pub coriolis_feedforward: bool,
+    pub inertia_feedforward: bool,
     /// Pole placement only: choose each DOF's natural frequency (at most the configured one) so the
     /// loop stays damped over this set of plants ([`robust`]).
     pub robust: Option<RobustSpec>,
@@ -497,6 +547,7 @@ impl PidConfig {
             restoring_feedforward: preset.restoring_feedforward,
             damping_feedforward: preset.damping_feedforward,
             coriolis_feedforward: preset.coriolis_feedforward,
+            inertia_feedforward: preset.inertia_feedforward,
             anti_windup: self.anti_windup,
             integral_while_moving: self.integral_while_moving,
             // The design note's controller is Table 2 as printed: no observer either.

@@ -121,6 +121,27 @@ impl Controllers {
         self.active
     }
 
+    /// The disturbance wrench the controller that drove the last cycle estimates (body frame, N and
+    /// N m): the MPC's, or the PID's when it flew (as itself or as the fallback); `None` when that
+    /// controller runs without an observer.
+    pub fn disturbance(&self, used: Used) -> Option<Vector6<f64>> {
+        match used {
+            Used::Mpc | Used::MpcShifted => self
+                .mpc
+                .settings()
+                .observer
+                .enabled
+                .then(|| *self.mpc.disturbance_estimate()),
+            Used::Pid | Used::PidFallback => self
+                .pid
+                .settings()
+                .observer_bandwidth_rad_s
+                .iter()
+                .any(|w| *w > 0.0)
+                .then(|| *self.pid.disturbance()),
+        }
+    }
+
     /// Switch the controller live; the one taking over starts fresh.
     pub fn select(&mut self, kind: ControllerKind) {
         if kind != self.active {

@@ -1498,6 +1498,16 @@ impl Core {
             if self.ap.armed { "armed" } else { "disarmed" },
             self.voltage_v(),
         );
+        if let Some(d) = self
+            .last_step
+            .and_then(|s| self.controllers.disturbance(s.used))
+        {
+            // What the model does not explain, in the body: a current, a tether, a buoyancy error.
+            line.push_str(&format!(
+                " | disturbance: surge {:+.1} sway {:+.1} heave {:+.1} N",
+                d[0], d[1], d[2]
+            ));
+        }
         let m = self.controllers.mpc().stats();
         if m.cycles > 0 {
             line.push_str(&format!(

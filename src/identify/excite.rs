@@ -138,7 +138,13 @@ pub fn run_in_process(run: &InProcess<'_>) -> anyhow::Result<Recording> {
     cfg.environment.tether_force_ned_n = [0.0; 3];
     let mut plant = Plant::new(&cfg, run.plant.clone(), run.seed);
     let knobs = Knobs::from_config(&cfg);
-    let mut pid = Pid::new(run.controller_vehicle, run.pid);
+    // The excitation flies without the disturbance observer: the observer feeds the sensors' noise
+    // back into the thrust and makes the plant answer like the model, and a fit of thrust against
+    // motion on such a closed loop is biased (the Wu 2018 plant's sway mass came out 21.0 kg for
+    // 24.2 with it, tests/identify.rs).
+    let mut settings = run.pid;
+    settings.observer_bandwidth_rad_s = nalgebra::Vector6::zeros();
+    let mut pid = Pid::new(run.controller_vehicle, settings);
     // The run's own bias state (each thruster's side).
     let mut actuation = run.actuation.clone();
     let mut rng = StdRng::seed_from_u64(run.seed);
