@@ -254,6 +254,19 @@ def frame_offset(rec, frame, w0, w1):
     return sum(pz) / len(pz) - sum(lz) / len(lz)
 
 
+def horizontal_split(lp, x0, y0):
+    """The horizontal error's steady part (distance of the mean position from the target) and its wander
+    (RMS about that mean); their squares add up to the RMS's."""
+    if not lp:
+        return {"horiz_mean_offset_m": None, "horiz_wander_rms_m": None}
+    mx = sum(x for _, x, _, _ in lp) / len(lp)
+    my = sum(y for _, _, y, _ in lp) / len(lp)
+    return {
+        "horiz_mean_offset_m": math.hypot(mx - x0, my - y0),
+        "horiz_wander_rms_m": rms([math.hypot(x - mx, y - my) for _, x, y, _ in lp]),
+    }
+
+
 def figures(rec, marks, target_hold, target_step, window_s, frame=None):
     """All figures of one run. marks (autopilot clock): t_hold (hold goto accepted), t_hold_end (just
     before the step goto), t_step (step goto accepted), t_end. frame: (depth-sensor message, p0 Pa, rho g)
@@ -274,6 +287,8 @@ def figures(rec, marks, target_hold, target_step, window_s, frame=None):
         "depth_mean_m": (sum(dz) / len(dz)) if dz else None,
         "depth_max_m": max((abs(v) for v in dz), default=None),
         "horiz_rms_m": rms([math.hypot(x - x0, y - y0) for _, x, y, _ in lp]),
+        # The RMS split into a steady offset of the mean position and the wander about it.
+        **horizontal_split(lp, x0, y0),
         "yaw_rms_deg": rms([wrap_deg(math.degrees(yaw) - yaw0) for _, _, _, yaw in at]),
     }
     f["pwm_var_us_s"], f["reversals_s"] = pwm_figures(sv)
@@ -624,6 +639,8 @@ ROWS = [
     ("depth mean error m", "depth_mean_m", "{:+.3f}"),
     ("depth max |error| m", "depth_max_m", "{:.3f}"),
     ("horizontal RMS m", "horiz_rms_m", "{:.3f}"),
+    ("  of which steady offset m", "horiz_mean_offset_m", "{:.3f}"),
+    ("  and wander RMS m", "horiz_wander_rms_m", "{:.3f}"),
     ("yaw RMS deg", "yaw_rms_deg", "{:.2f}"),
     ("PWM variation us/s per thruster", "pwm_var_us_s", "{:.1f}"),
     ("sign reversals /s per thruster", "reversals_s", "{:.2f}"),

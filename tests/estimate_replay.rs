@@ -42,12 +42,21 @@ struct Replay {
     /// Frames ArduSub sent that were fed to the core.
     autopilot_frames: u64,
     scaled_pressure3: u64,
+    /// After every LOCAL_POSITION_NED: (s, the filter's x, y less the fix's, m).
+    horizontal_gap_m: Vec<(f64, [f64; 2])>,
     end_s: f64,
 }
 
 fn daemon_core() -> Core {
+    daemon_core_with(|_| {})
+}
+
+/// The daemon's core on config/rovctl.toml as changed by `tweak`.
+fn daemon_core_with(tweak: impl FnOnce(&mut daemon_config::DaemonConfig)) -> Core {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rovctl.toml");
-    let cfg = daemon_config::load(Some(&path), &Overrides::default()).expect("config/rovctl.toml");
+    let mut cfg =
+        daemon_config::load(Some(&path), &Overrides::default()).expect("config/rovctl.toml");
+    tweak(&mut cfg);
     let stack = stack::build(&cfg).expect("controller stack");
     let controllers = Controllers::new(stack, ControllerKind::Pid, 1.0 / cfg.rate_hz);
     Core::new(cfg, controllers, AUTOPILOT, 255, 0.0).expect("core")
@@ -58,15 +67,21 @@ fn source(r: &Record) -> Ident {
 }
 
 /// Replays the recording; `tamper` may change each autopilot message (at its replay time) first.
-fn replay(mut tamper: impl FnMut(f64, &mut MavMessage)) -> Replay {
+fn replay(tamper: impl FnMut(f64, &mut MavMessage)) -> Replay {
+    replay_on(daemon_core(), tamper)
+}
+
+/// Replays the recording into `core`.
+fn replay_on(core: Core, mut tamper: impl FnMut(f64, &mut MavMessage)) -> Replay {
     let mut reader = Reader::open(TLOG).expect("the recording is in tests/data");
     let mut out = Replay {
-        core: daemon_core(),
+        core,
         outliers_at_rest: 0,
         depth_outliers_s: Vec::new(),
         depth_m: Vec::new(),
         autopilot_frames: 0,
         scaled_pressure3: 0,
+        horizontal_gap_m: Vec::new(),
         end_s: 0.0,
     };
     let (mut t0_us, mut armed) = (None, false);
@@ -96,6 +111,10 @@ fn replay(mut tamper: impl FnMut(f64, &mut MavMessage)) -> Replay {
             _ => {}
         }
         let is_depth = matches!(r.msg, MavMessage::SCALED_PRESSURE2(_));
+        let fix = match &r.msg {
+            MavMessage::LOCAL_POSITION_NED(p) => Some([f64::from(p.x), f64::from(p.y)]),
+            _ => None,
+        };
         let before = core.estimator().rejections().outlier;
         let frame = Frame {
             header: r.header,
@@ -108,6 +127,11 @@ fn replay(mut tamper: impl FnMut(f64, &mut MavMessage)) -> Replay {
         let new_outliers = core.estimator().rejections().outlier - before;
         if !armed {
             out.outliers_at_rest += new_outliers;
+        }
+        if let Some(fix) = fix {
+            let eta = core.estimate(t_s).eta();
+            out.horizontal_gap_m
+                .push((t_s, [eta[0] - fix[0], eta[1] - fix[1]]));
         }
         if is_depth {
             if new_outliers > 0 {
@@ -175,11 +199,15 @@ fn assert_consistent(name: &str, s: &NisStats, dof: usize, min_samples: u64) {
 /// rest and its limit cycles, so the mean lies below the dof while the tail stays within
 /// [`BEYOND_P99_MAX`]. x, y sit lowest: the velocity from the same EKF has already corrected them.
 fn assert_not_overconfident(name: &str, s: &NisStats, dof: usize, min_samples: u64) {
+    assert_not_overconfident_above(name, s, dof, min_samples, dof as f64 / 5.0);
+}
+
+/// [`assert_not_overconfident`] with the lower bound on the mean NIS given.
+fn assert_not_overconfident_above(name: &str, s: &NisStats, dof: usize, min_samples: u64, lo: f64) {
     let line = report(name, s);
     println!("{line}");
     check_common(&line, s, dof, min_samples);
     let (_, hi) = mean_nis_interval(dof, s.samples);
-    let lo = dof as f64 / 5.0;
     assert!(
         (lo..=hi).contains(&s.mean()),
         "{line}: mean outside [{lo:.3}, {hi:.3}]"
@@ -203,7 +231,12 @@ fn station_keeping_replay_is_consistent() {
     // LOCAL_POSITION_NED at 10 Hz, ATTITUDE at 50 Hz over 129 s.
     assert_consistent("depth", &inn.depth, 1, 1200);
     assert_not_overconfident("local velocity", &inn.local_velocity, 3, 1200);
-    assert_not_overconfident("local position", &inn.local_position, 2, 1200);
+    // x, y: with the velocity's offset taken off (local_velocity_bias_time_constant_s) SITL's smooth
+    // fixes (0.4 mm of scatter) innovate at a third of what σ 0.05 m predicts (mean NIS 0.17 of 2).
+    // The shipped figure stays general on purpose: the built-in plant sends 5 cm of white noise on its
+    // fixes, which σ 0.01 m already gates out (tests/bench_grid.rs, the estimator in the loop), and a
+    // USBL-fed EKF is noisier still. So x, y are held only to a tenth of their dof from below.
+    assert_not_overconfident_above("local position", &inn.local_position, 2, 1200, 0.1);
     assert_not_overconfident("attitude", &inn.attitude, 6, 6000);
     assert!(
         (1250..=1300).contains(&est.pressure_repeats()),
@@ -318,4 +351,38 @@ fn a_lasting_one_metre_step_restarts_depth_once() {
         (after - before - 1.0).abs() < 0.3,
         "depth {before:.3} m before, {after:.3} m 1 s after the step"
     );
+}
+
+/// The filter's horizontal position against the LOCAL_POSITION_NED fixes it fuses. ArduSub SITL's
+/// velocity in the recording reads 1-3 cm/s while its position stands still (10 s windows); taken as
+/// it is, the filter reconciles the two by running its position ahead of the fixes, and the controller
+/// holds that estimate, not the vehicle. With the offset taken off (`local_velocity_bias_time_constant_s`)
+/// the filter stays on the fixes: over the last 60 s (station keeping, armed) its mean gap is within
+/// 1 cm, a fifth of the fixes' noise figure (local_position_std_m, 5 cm), and under half the gap with
+/// the velocity fused as it is.
+#[test]
+fn the_horizontal_estimate_stays_on_the_fixes_despite_their_velocity_offset() {
+    let mean_gap = |r: &Replay| {
+        let tail: Vec<_> = r
+            .horizontal_gap_m
+            .iter()
+            .filter(|(t, _)| *t > r.end_s - 60.0)
+            .collect();
+        let n = tail.len() as f64;
+        let mx = tail.iter().map(|(_, g)| g[0]).sum::<f64>() / n;
+        let my = tail.iter().map(|(_, g)| g[1]).sum::<f64>() / n;
+        (mx.hypot(my), tail.len())
+    };
+    let (with, n) = mean_gap(&replay(|_, _| {}));
+    let raw = replay_on(
+        daemon_core_with(|c| c.estimate.local_velocity_bias_time_constant_s = 0.0),
+        |_, _| {},
+    );
+    let (without, _) = mean_gap(&raw);
+    println!(
+        "mean gap over the last 60 s ({n} fixes): {with:.4} m, velocity as it is {without:.4} m"
+    );
+    assert!(n > 500, "{n} fixes");
+    assert!(with < 0.01, "{with} m");
+    assert!(with < 0.5 * without, "{with} m vs {without} m");
 }

@@ -116,7 +116,7 @@ fn load(text: &str) -> Result<(), ConfigError> {
         origin: Origin::Builtin("fuzz.toml"),
         text: text.to_owned(),
     };
-    let raw: RawDaemonFile = doc.parse()?;
+    let raw = RawDaemonFile::parse(&doc)?;
     resolve(raw, &doc.origin, Path::new(""), &Overrides::default()).map(|_| ())
 }
 

@@ -1,6 +1,8 @@
 //! Configuration of the daemon (`config/rovctl.toml`, installed as `/etc/rovctl/rovctl.toml`).
 //!
-//! [`RawDaemonFile`] mirrors the file (every field optional, defaults as in the shipped file); [`resolve`]
+//! [`RawDaemonFile`] mirrors the file (every field optional, defaults as in the shipped file: an
+//! `[estimate]` field a file leaves out takes the shipped file's value, the noise models measured on
+//! ArduSub's telemetry, not the estimator's generic defaults; [`RawDaemonFile::parse`]); [`resolve`]
 //! checks every value and returns the [`DaemonConfig`] the daemon trusts. Command-line addresses are applied
 //! by the caller before resolving, so they are validated the same way.
 
@@ -535,10 +537,41 @@ pub struct Overrides {
     pub telemetry_dir: Option<String>,
 }
 
+impl RawDaemonFile {
+    /// Parses `doc`; the `[estimate]` fields it leaves out take the shipped `rovctl.toml`'s values
+    /// (the estimator's own defaults are generic: σ 0.2 m for LOCAL_POSITION_NED where ArduSub's is
+    /// smooth, no velocity-offset tracking), so a file that sets only, say, the water density keeps
+    /// the measured noise models. Errors name the field and the line of `doc`.
+    pub fn parse(doc: &Document) -> Result<Self, ConfigError> {
+        let mut raw: RawDaemonFile = doc.parse()?;
+        raw.estimate = estimate_over_shipped(doc)?;
+        Ok(raw)
+    }
+}
+
+/// `doc`'s `[estimate]` table over the shipped file's.
+fn estimate_over_shipped(doc: &Document) -> Result<EstimatorSettings, ConfigError> {
+    let table = |text: &str, origin: &Origin| -> Result<toml::Table, ConfigError> {
+        let t: toml::Table = toml::from_str(text)
+            .map_err(|e| ConfigError::new(origin, "estimate", e.message().to_owned()))?;
+        Ok(match t.get("estimate") {
+            Some(toml::Value::Table(e)) => e.clone(),
+            _ => toml::Table::new(),
+        })
+    };
+    let mut merged = table(BUILTIN[0].1, &Origin::Builtin("rovctl.toml"))?;
+    merged.extend(table(&doc.text, &doc.origin)?);
+    toml::Value::Table(merged)
+        .try_into()
+        .map_err(|e: toml::de::Error| {
+            ConfigError::new(&doc.origin, "estimate", e.message().to_owned())
+        })
+}
+
 /// Loads `path` (or the embedded default) and applies `overrides`.
 pub fn load(path: Option<&Path>, overrides: &Overrides) -> Result<DaemonConfig, ConfigError> {
     let doc = Document::load(path, "rovctl.toml")?;
-    let raw: RawDaemonFile = doc.parse()?;
+    let raw = RawDaemonFile::parse(&doc)?;
     let base = path
         .and_then(Path::parent)
         .map(Path::to_owned)
@@ -905,13 +938,14 @@ mod tests {
             origin: Origin::Builtin("test.toml"),
             text: text.to_owned(),
         };
-        let raw: RawDaemonFile = doc.parse()?;
+        let raw = RawDaemonFile::parse(&doc)?;
         resolve(raw, &doc.origin, Path::new(""), &Overrides::default())
     }
 
-    /// The shipped file documents the defaults, except the two vehicle figures of `[estimate]`, which
-    /// it sets to what the built-in plant simulates, and the noise models measured on ArduSub's
-    /// telemetry (the estimator's own defaults differ).
+    /// The shipped file documents the defaults; its `[estimate]` sets the two vehicle figures to what
+    /// the built-in plant simulates and the noise models to what was measured on ArduSub's telemetry,
+    /// and a file that leaves an `[estimate]` field out gets the shipped value, not the estimator's
+    /// generic default (which the estimator's own tests are written for).
     #[test]
     fn shipped_file_equals_the_defaults() {
         let shipped = load(None, &Overrides::default()).unwrap();
@@ -925,24 +959,26 @@ mod tests {
             shipped.estimate.dvl_lever_arm_m,
             [0.0, 0.0, sim.dvl.mount_below_co_m]
         );
-        // The noise models the shipped file measured on ArduSub's telemetry (its [estimate] comments)
-        // replace the estimator's generic defaults, which the estimator's own tests are written for.
-        let estimate = EstimatorSettings {
-            water_density_kg_m3: empty.estimate.water_density_kg_m3,
-            dvl_lever_arm_m: empty.estimate.dvl_lever_arm_m,
-            local_position_std_m: empty.estimate.local_position_std_m,
-            local_velocity_std_m_s: empty.estimate.local_velocity_std_m_s,
-            linear_accel_noise_m_s2: empty.estimate.linear_accel_noise_m_s2,
-            angular_accel_noise_rad_s2: empty.estimate.angular_accel_noise_rad_s2,
-            ..shipped.estimate.clone()
-        };
         assert_eq!(
             DaemonConfig {
                 origin: empty.origin.clone(),
-                estimate,
-                ..shipped
+                ..shipped.clone()
             },
             empty
+        );
+        let one = parse("[estimate]\nwater_density_kg_m3 = 1025.0\n").unwrap();
+        assert_eq!(one.estimate.water_density_kg_m3, 1025.0);
+        let generic = EstimatorSettings::default();
+        assert_ne!(
+            shipped.estimate.local_position_std_m,
+            generic.local_position_std_m
+        );
+        assert_eq!(
+            EstimatorSettings {
+                water_density_kg_m3: shipped.estimate.water_density_kg_m3,
+                ..one.estimate.clone()
+            },
+            shipped.estimate
         );
     }
 

@@ -78,6 +78,7 @@ pub mod ekf;
 pub mod measurement;
 pub mod noise;
 pub mod settings;
+pub mod velocity_bias;
 
 use nalgebra::{SMatrix, SVector, Vector3, Vector6};
 
@@ -237,6 +238,8 @@ pub struct Estimator {
     pressure_repeats: u64,
     /// The depth sensor's noise, measured from its distinct readings.
     pressure_noise: noise::NoiseEstimate,
+    /// LOCAL_POSITION_NED's velocity offset from its own position's rate ([`velocity_bias`]).
+    local_velocity_bias: velocity_bias::VelocityBias,
 }
 
 /// A run of consecutive outliers from one source, and the direction the first one pointed.
@@ -288,6 +291,10 @@ impl Estimator {
         Self {
             surface: SurfacePressure::from_settings(&settings),
             gate_nis: gate_thresholds(settings.innovation_gate),
+            local_velocity_bias: velocity_bias::VelocityBias::new(
+                settings.local_velocity_bias_time_constant_s,
+                settings.local_velocity_bias_max_m_s,
+            ),
             settings,
             ekf: Ekf::unknown(var_max),
             t_s: None,
@@ -373,6 +380,27 @@ impl Estimator {
         let sensor = m.sensor();
         let t_s = m.t_s();
         self.check_timing(sensor, t_s)?;
+        let corrected;
+        let m = match *m {
+            Measurement::LocalPosition {
+                t_s,
+                pos_ned_m,
+                vel_ned_m_s,
+            } => {
+                if !self.is_fresh(sensor, t_s) {
+                    self.local_velocity_bias.restart();
+                }
+                corrected = Measurement::LocalPosition {
+                    t_s,
+                    pos_ned_m,
+                    vel_ned_m_s: self
+                        .local_velocity_bias
+                        .correct(t_s, &pos_ned_m, &vel_ned_m_s),
+                };
+                &corrected
+            }
+            _ => m,
+        };
         // Samples slightly behind the filter (another source advanced it) are fused at filter time.
         self.predict_to(t_s);
         if self.is_pressure_repeat(m) {

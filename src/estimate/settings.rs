@@ -49,6 +49,12 @@ pub struct EstimatorSettings {
     pub local_position_std_m: f64,
     /// LOCAL_POSITION_NED velocity noise, each NED component (m/s).
     pub local_velocity_std_m_s: f64,
+    /// Time constant of the estimate of LOCAL_POSITION_NED's velocity offset from its own position's
+    /// rate of change, taken off before the velocity is fused (s; 0: fused as it is). See
+    /// [`super::velocity_bias`].
+    pub local_velocity_bias_time_constant_s: f64,
+    /// Bound on that offset per NED axis (m/s).
+    pub local_velocity_bias_max_m_s: f64,
     /// DVL body-velocity noise, each component (m/s).
     pub dvl_velocity_std_m_s: f64,
     /// DVL deltas with a lower confidence (0..100) are rejected.
@@ -109,6 +115,8 @@ impl Default for EstimatorSettings {
             pressure_std_max_pa: 3000.0,
             local_position_std_m: 0.2,
             local_velocity_std_m_s: 0.05,
+            local_velocity_bias_time_constant_s: 0.0,
+            local_velocity_bias_max_m_s: 0.1,
             dvl_velocity_std_m_s: 0.02,
             dvl_min_confidence: 50,
             dvl_lever_arm_m: [0.0; 3],
@@ -209,6 +217,20 @@ impl EstimatorSettings {
             0.0,
             10.0,
             false,
+        )?;
+        check(
+            "local_velocity_bias_time_constant_s",
+            self.local_velocity_bias_time_constant_s,
+            0.0,
+            600.0,
+            true,
+        )?;
+        check(
+            "local_velocity_bias_max_m_s",
+            self.local_velocity_bias_max_m_s,
+            0.0,
+            1.0,
+            true,
         )?;
         check(
             "dvl_velocity_std_m_s",
