@@ -232,7 +232,7 @@ fn station_keeping_replay_is_consistent() {
     assert_consistent("depth", &inn.depth, 1, 1200);
     assert_not_overconfident("local velocity", &inn.local_velocity, 3, 1200);
     // x, y: with the velocity's offset taken off (local_velocity_bias_time_constant_s) SITL's smooth
-    // fixes (0.4 mm of scatter) innovate at a third of what σ 0.05 m predicts (mean NIS 0.17 of 2).
+    // fixes (0.4 mm of scatter) innovate far below what σ 0.05 m predicts (mean NIS 0.23 of 2).
     // The shipped figure stays general on purpose: the built-in plant sends 5 cm of white noise on its
     // fixes, which σ 0.01 m already gates out (tests/bench_grid.rs, the estimator in the loop), and a
     // USBL-fed EKF is noisier still. So x, y are held only to a tenth of their dof from below.

@@ -8,20 +8,26 @@
 //! SITL at the shipped noise figures), and a controller holding the estimate holds the vehicle that
 //! far from where ArduSub says it is.
 //!
-//! The offset is what the velocity says beyond the position's own rate of change:
+//! The offset is what the velocity says beyond the position's own displacement, over windows of
+//! W = τ/4 (long enough that the position's noise, √2 σ_p / W, averages out: 5 cm of white noise on
+//! each fix, as the built-in plant sends, is 0.9 cm/s over a 7.5 s window):
 //!
 //! ```text
-//! b ← b + (Δt / τ) ((v_k + v_{k−1})/2 − (p_k − p_{k−1})/Δt − b)       per NED axis, |b| ≤ b_max
+//! g = (∫ v dt − (p_end − p_start)) / W        over each window, the integral by the trapezoid rule
+//! b ← b + (W / τ) (g − b)                     per NED axis, |b| ≤ b_max
 //! ```
 //!
-//! the mean velocity over the interval against the displacement over it (equal for a consistent
-//! source at any motion), low-passed over τ so that the position's noise averages out; the fused
-//! velocity is v − b. z counts too: its differences do not depend on the EKF's depth origin.
+//! zero for a consistent source at any motion; the fused velocity is v − b. z counts too: its
+//! differences do not depend on the EKF's depth origin.
 
 use nalgebra::Vector3;
 
-/// Largest disagreement of one interval that is believed (m/s): beyond it the sample is a glitch.
-const MAX_STEP_M_S: f64 = 0.5;
+/// Largest disagreement of one window that is believed (m/s): beyond it the window is a glitch.
+const MAX_GAP_M_S: f64 = 0.5;
+/// The window over which the velocity is compared with the displacement, as a fraction of τ.
+const WINDOW_FRACTION: f64 = 0.25;
+/// A gap between samples longer than this fraction of τ ends the window without teaching.
+const MAX_INTERVAL_FRACTION: f64 = 0.1;
 
 /// A running estimate of the velocity's offset from the position's rate of change.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,8 +37,17 @@ pub struct VelocityBias {
     /// |b| per axis is kept within this (m/s).
     max_m_s: f64,
     bias_m_s: Vector3<f64>,
-    /// The previous sample (t, position, velocity).
-    last: Option<(f64, Vector3<f64>, Vector3<f64>)>,
+    window: Option<Window>,
+}
+
+/// The window in progress: where and when it started, ∫ v dt so far, the last sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Window {
+    t0_s: f64,
+    p0_m: Vector3<f64>,
+    travel_m: Vector3<f64>,
+    t_last_s: f64,
+    v_last_m_s: Vector3<f64>,
 }
 
 impl VelocityBias {
@@ -41,7 +56,7 @@ impl VelocityBias {
             time_constant_s,
             max_m_s,
             bias_m_s: Vector3::zeros(),
-            last: None,
+            window: None,
         }
     }
 
@@ -50,33 +65,53 @@ impl VelocityBias {
         &self.bias_m_s
     }
 
-    /// The source went silent or re-anchored: the next sample starts a new interval (b is kept).
+    /// The source went silent or re-anchored: the next sample starts a new window (b is kept).
     pub fn restart(&mut self) {
-        self.last = None;
+        self.window = None;
     }
 
-    /// Takes a sample at `t_s` and returns its velocity less the bias. Intervals that are not
-    /// positive, longer than τ, or disagree by more than [`MAX_STEP_M_S`] teach nothing.
+    /// Takes a sample at `t_s` and returns its velocity less the bias. A window with an interval
+    /// that is not positive or longer than τ/10, or a gap beyond [`MAX_GAP_M_S`], teaches nothing.
     pub fn correct(&mut self, t_s: f64, pos_ned_m: &[f64; 3], vel_ned_m_s: &[f64; 3]) -> [f64; 3] {
         let v = Vector3::from(*vel_ned_m_s);
         if self.time_constant_s <= 0.0 {
             return *vel_ned_m_s;
         }
         let p = Vector3::from(*pos_ned_m);
-        if let Some((t0, p0, v0)) = self.last {
-            let dt = t_s - t0;
-            if dt > 0.0 && dt <= self.time_constant_s {
-                let gap = (v + v0) * 0.5 - (p - p0) / dt;
-                if gap.iter().all(|g| g.abs() <= MAX_STEP_M_S) {
-                    let k = dt / self.time_constant_s;
-                    let b = self.bias_m_s + (gap - self.bias_m_s) * k;
-                    self.bias_m_s = b.map(|x| x.clamp(-self.max_m_s, self.max_m_s));
+        let tau = self.time_constant_s;
+        self.window = match self.window {
+            Some(mut w) if t_s > w.t_last_s && t_s - w.t_last_s <= MAX_INTERVAL_FRACTION * tau => {
+                w.travel_m += (v + w.v_last_m_s) * (0.5 * (t_s - w.t_last_s));
+                w.t_last_s = t_s;
+                w.v_last_m_s = v;
+                let span = t_s - w.t0_s;
+                if span >= WINDOW_FRACTION * tau {
+                    let gap = (w.travel_m - (p - w.p0_m)) / span;
+                    if gap.iter().all(|g| g.abs() <= MAX_GAP_M_S) {
+                        let b = self.bias_m_s + (gap - self.bias_m_s) * (span / tau);
+                        self.bias_m_s = b.map(|x| x.clamp(-self.max_m_s, self.max_m_s));
+                    }
+                    Some(Window::start(t_s, p, v))
+                } else {
+                    Some(w)
                 }
             }
-        }
-        self.last = Some((t_s, p, v));
+            _ => Some(Window::start(t_s, p, v)),
+        };
         let out = v - self.bias_m_s;
         [out.x, out.y, out.z]
+    }
+}
+
+impl Window {
+    fn start(t_s: f64, p: Vector3<f64>, v: Vector3<f64>) -> Self {
+        Self {
+            t0_s: t_s,
+            p0_m: p,
+            travel_m: Vector3::zeros(),
+            t_last_s: t_s,
+            v_last_m_s: v,
+        }
     }
 }
 
@@ -85,8 +120,9 @@ mod tests {
     use super::*;
 
     /// A source whose velocity reads 3 cm/s north while its position stands still, at 10 Hz: after
-    /// 5 τ the corrected velocity is within 1 % of the truth (e^{−5} of the offset is left), and a
-    /// consistent moving source (position the integral of its velocity) learns no bias.
+    /// 5 τ the corrected velocity is within 1.5 % of the truth ((3/4)^20 = 0.3 % of the offset is
+    /// left after 20 windows of τ/4), and a consistent moving source (position the integral of its
+    /// velocity) learns no bias.
     #[test]
     fn learns_an_offset_the_position_does_not_show_and_none_from_motion() {
         let tau = 10.0;
@@ -95,14 +131,13 @@ mod tests {
         for k in 0..=500 {
             out = b.correct(k as f64 * 0.1, &[1.0, 2.0, 3.0], &[0.03, 0.0, 0.0]);
         }
-        assert!(out[0].abs() < 0.03 * 0.01, "{out:?}");
-        assert!((b.bias_m_s().x - 0.03).abs() < 0.03 * 0.01);
+        assert!(out[0].abs() < 0.03 * 0.015, "{out:?}");
+        assert!((b.bias_m_s().x - 0.03).abs() < 0.03 * 0.015);
 
         let mut b = VelocityBias::new(tau, 0.1);
         for k in 0..=500 {
             let t = k as f64 * 0.1;
-            // x = sin t, v = cos t: the mean of v over each interval equals the displacement's rate
-            // to O(Δt²).
+            // x = sin t, v = cos t: the trapezoid integral of v equals the displacement to O(Δt²).
             let out = b.correct(t, &[t.sin(), 0.0, 0.0], &[t.cos(), 0.0, 0.0]);
             assert!((out[0] - t.cos()).abs() < 1e-3, "t {t}: {out:?}");
         }
