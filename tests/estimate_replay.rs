@@ -235,7 +235,7 @@ fn station_keeping_replay_is_consistent() {
     // fixes (0.4 mm of scatter) innovate far below what σ 0.05 m predicts (mean NIS 0.23 of 2).
     // The shipped figure stays general on purpose: the built-in plant sends 5 cm of white noise on its
     // fixes, which σ 0.01 m already gates out (tests/bench_grid.rs, the estimator in the loop), and a
-    // USBL-fed EKF is noisier still. So x, y are held only to a tenth of their dof from below.
+    // USBL-fed EKF is noisier still. So x, y are held only to a twentieth of their dof from below.
     assert_not_overconfident_above("local position", &inn.local_position, 2, 1200, 0.1);
     assert_not_overconfident("attitude", &inn.attitude, 6, 6000);
     assert!(
