@@ -14,6 +14,7 @@ use rovctl::bench::scenario::ScenarioName;
 use rovctl::bench::smoothness::smoothness;
 use rovctl::bench::{self, grid, BenchInputs, BenchOptions, ControllerName, PlantCase};
 use rovctl::config;
+use rovctl::control::pid::PidObserver;
 use rovctl::control::Setpoint;
 use rovctl::model::{self, Environment, Integrator, Vehicle};
 use rovctl::sim::thrusters::{PlantThrusters, ThrusterModel};
@@ -31,6 +32,20 @@ fn inputs() -> BenchInputs {
         control: config::control::load(None).unwrap(),
         bench: config::bench::load(None).unwrap(),
         mpc: config::mpc::load(None).unwrap(),
+    }
+}
+
+/// The coupled step at the configured duration, seed 1, with `controller` on `jobs` threads.
+fn coupled_step_options(controller: ControllerName, jobs: usize) -> BenchOptions {
+    BenchOptions {
+        scenarios: vec![ScenarioName::CoupledStep],
+        controllers: vec![controller],
+        current_m_s: None,
+        duration_s: None,
+        seed: 1,
+        jobs,
+        progress: false,
+        extra: Vec::new(),
     }
 }
 
@@ -393,16 +408,7 @@ fn the_effectiveness_estimate_holds_the_half_thrust_step_within_the_overshoot_ta
         let mut inp = inputs();
         inp.mpc.effectiveness.enabled = enabled;
         let cases = grid::cases(&inp, &["effectiveness-0.5".to_owned()]).unwrap();
-        let opts = BenchOptions {
-            scenarios: vec![ScenarioName::CoupledStep],
-            controllers: vec![ControllerName::Mpc],
-            current_m_s: None,
-            duration_s: None,
-            seed: 1,
-            jobs: 1,
-            progress: false,
-            extra: Vec::new(),
-        };
+        let opts = coupled_step_options(ControllerName::Mpc, 1);
         bench::run_cases(&inp, &cases, &opts)
             .unwrap()
             .remove(0)
@@ -430,20 +436,11 @@ fn the_pid_observer_holds_the_strong_plants_step_within_the_overshoot_target() {
     let run = |observer: bool| {
         let mut inp = inputs();
         if !observer {
-            inp.control.pid.observer_bandwidth_rad_s = Vector6::zeros();
+            inp.control.pid.observer = PidObserver::off();
         }
         let points = ["sitl-like", "effectiveness-3", "wu2018"].map(str::to_owned);
         let cases = grid::cases(&inp, &points).unwrap();
-        let opts = BenchOptions {
-            scenarios: vec![ScenarioName::CoupledStep],
-            controllers: vec![ControllerName::Pid],
-            current_m_s: None,
-            duration_s: None,
-            seed: 1,
-            jobs: 2,
-            progress: false,
-            extra: Vec::new(),
-        };
+        let opts = coupled_step_options(ControllerName::Pid, 2);
         bench::run_cases(&inp, &cases, &opts).unwrap()
     };
     let target = inputs().bench.targets.step_overshoot_pct;

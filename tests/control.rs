@@ -8,7 +8,7 @@ use rovctl::config;
 use rovctl::control::gains::{
     closed_loop_poles, dof_plants, munk_stiffness, pole_placement, PidGains,
 };
-use rovctl::control::pid::{AntiWindup, Pid, PidSettings, PresetName, Tuning};
+use rovctl::control::pid::{AntiWindup, Pid, PidObserver, PidSettings, PresetName, Tuning};
 use rovctl::control::reference::{ReferenceGenerator, ReferenceSettings};
 use rovctl::control::{RefPoint, Setpoint};
 use rovctl::model::{self, Environment, Integrator, Vehicle};
@@ -185,9 +185,9 @@ fn unit_p() -> PidSettings {
         inertia_feedforward: false,
         anti_windup: AntiWindup::Conditional,
         integral_while_moving: 1.0,
-        observer_bandwidth_rad_s: Vector6::zeros(),
-        observer_max_wrench: Vector6::zeros(),
-        observer_thruster_lag_s: 0.0,
+        feedforward_accel_limit_m_s2: 0.0,
+        feedforward_yaw_accel_limit_rad_s2: 0.0,
+        observer: PidObserver::off(),
     }
 }
 
@@ -505,7 +505,7 @@ fn fly(
     let cfg = config::control::load(None).unwrap();
     let mut settings = cfg.pid.settings(PresetName::PolePlacement, &v).unwrap();
     if !observer {
-        settings.observer_bandwidth_rad_s = Vector6::zeros();
+        settings.observer = PidObserver::off();
     }
     let mut pid = Pid::new(&v, settings);
     let start = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0);

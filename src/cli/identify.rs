@@ -476,11 +476,11 @@ async fn fly(
                 // A streamed setpoint (pose and velocity): the daemon follows it between messages
                 // instead of planning a stop-and-go move to each.
                 let r = plan.reference(t, start);
-                let (s, c) = start[5].sin_cos();
+                let v_ned = r.velocity_ned();
                 let rates = Rates {
-                    north_m_s: c * r.nu[0] - s * r.nu[1],
-                    east_m_s: s * r.nu[0] + c * r.nu[1],
-                    down_m_s: r.nu[2],
+                    north_m_s: v_ned.x,
+                    east_m_s: v_ned.y,
+                    down_m_s: v_ned.z,
                     yaw_rate_rad_s: r.nu[5],
                 };
                 client.send_setpoint(&Goto {

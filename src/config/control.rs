@@ -11,7 +11,7 @@ use serde::Deserialize;
 
 use super::{check_range, ConfigError, Document, Origin};
 use crate::control::gains::{PidGains, PolePlacement};
-use crate::control::pid::{AntiWindup, PidConfig, PidPreset, PresetName, Tuning};
+use crate::control::pid::{AntiWindup, PidConfig, PidObserver, PidPreset, PresetName, Tuning};
 use crate::control::reference::ReferenceSettings;
 use crate::control::robust::{RobustSpec, SmallSet, MAX_SET};
 
@@ -56,6 +56,8 @@ struct RawPid {
     /// Absent in older files: 1.0, integrate always (the behaviour before the setting existed).
     #[serde(default = "always")]
     integral_while_moving: f64,
+    feedforward_accel_limit_m_s2: f64,
+    feedforward_yaw_accel_limit_rad_s2: f64,
     design_note: RawFixed,
     pole_placement: RawPlaced,
     /// Absent in older files: off (the behaviour before the observer existed).
@@ -249,8 +251,7 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             _ => None,
         },
     };
-    let (observer_bandwidth_rad_s, observer_max_wrench, observer_thruster_lag_s) =
-        resolve_observer(origin, p.disturbance_observer.as_ref())?;
+    let observer = resolve_observer(origin, p.disturbance_observer.as_ref())?;
     Ok(PidConfig {
         preset: p.preset,
         design_note,
@@ -280,22 +281,36 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             1.0,
             "(fraction)",
         )?,
-        observer_bandwidth_rad_s,
-        observer_max_wrench,
-        observer_thruster_lag_s,
+        feedforward_accel_limit_m_s2: check_range(
+            origin,
+            "pid.feedforward_accel_limit_m_s2",
+            p.feedforward_accel_limit_m_s2,
+            0.0,
+            10.0,
+            "m/s²",
+        )?,
+        feedforward_yaw_accel_limit_rad_s2: check_range(
+            origin,
+            "pid.feedforward_yaw_accel_limit_rad_s2",
+            p.feedforward_yaw_accel_limit_rad_s2,
+            0.0,
+            10.0,
+            "rad/s²",
+        )?,
+        observer,
     })
 }
 
-/// `[pid.disturbance_observer]` as (bandwidth, bound, lag); absent: off.
+/// `[pid.disturbance_observer]`; absent or not enabled: off.
 fn resolve_observer(
     origin: &Origin,
     raw: Option<&RawObserver>,
-) -> Result<(Vector6<f64>, Vector6<f64>, f64), ConfigError> {
+) -> Result<PidObserver, ConfigError> {
     let Some(o) = raw else {
-        return Ok((Vector6::zeros(), Vector6::zeros(), 0.0));
+        return Ok(PidObserver::off());
     };
     let f = "pid.disturbance_observer";
-    let bandwidth = vector6(
+    let bandwidth_rad_s = vector6(
         origin,
         &format!("{f}.bandwidth_rad_s"),
         &o.bandwidth_rad_s,
@@ -311,7 +326,7 @@ fn resolve_observer(
         1e4,
         "N or N m",
     )?;
-    let lag_s = check_range(
+    let thruster_lag_s = check_range(
         origin,
         &format!("{f}.thruster_lag_s"),
         o.thruster_lag_s,
@@ -319,12 +334,14 @@ fn resolve_observer(
         2.0,
         "s",
     )?;
-    let bandwidth = if o.enabled {
-        bandwidth
-    } else {
-        Vector6::zeros()
-    };
-    Ok((bandwidth, max_wrench, lag_s))
+    if !o.enabled {
+        return Ok(PidObserver::off());
+    }
+    Ok(PidObserver {
+        bandwidth_rad_s,
+        max_wrench,
+        thruster_lag_s,
+    })
 }
 
 /// A list of 1..=MAX_SET values, each in [lo, hi].
@@ -431,10 +448,7 @@ mod tests {
     #[test]
     fn out_of_range_names_the_field() {
         let text = builtin_text().replace("speed_m_s = 0.5", "speed_m_s = -1.0");
-        let doc = Document {
-            origin: Origin::Builtin("control.toml"),
-            text,
-        };
+        let doc = builtin_doc(text);
         let raw: RawControl = doc.parse().unwrap();
         let err = resolve(&doc.origin, &raw).unwrap_err();
         assert_eq!(err.field, "reference.speed_m_s");
@@ -444,10 +458,7 @@ mod tests {
     #[test]
     fn unknown_field_is_an_error() {
         let text = builtin_text().replace("[pid.design_note]", "[pid.design_note]\nkq = 1.0");
-        let doc = Document {
-            origin: Origin::Builtin("control.toml"),
-            text,
-        };
+        let doc = builtin_doc(text);
         assert!(doc.parse::<RawControl>().is_err());
     }
 
@@ -457,31 +468,33 @@ mod tests {
             "bandwidth_rad_s = [3.0, 3.0, 3.0, 0.0, 0.0, 0.0]",
             "bandwidth_rad_s = [3.0, 3.0, 30.0, 0.0, 0.0, 0.0]",
         );
-        let doc = Document {
-            origin: Origin::Builtin("control.toml"),
-            text,
-        };
+        let doc = builtin_doc(text);
         let raw: RawControl = doc.parse().unwrap();
         let err = resolve(&doc.origin, &raw).unwrap_err();
         assert_eq!(err.field, "pid.disturbance_observer.bandwidth_rad_s[2]");
         assert!(err.message.contains("[0, 10]"), "{err}");
 
         let c = load(None).unwrap();
-        assert!(c.pid.observer_bandwidth_rad_s[0] > 0.0);
+        assert!(c.pid.observer.is_on());
         let start = builtin_text().find("[pid.disturbance_observer]").unwrap();
         let end = builtin_text().find("[pid.design_note]").unwrap();
         let mut text = builtin_text();
         text.replace_range(start..end, "");
-        let doc = Document {
-            origin: Origin::Builtin("control.toml"),
-            text,
-        };
+        let doc = builtin_doc(text);
         let raw: RawControl = doc.parse().unwrap();
         let c = resolve(&doc.origin, &raw).unwrap();
-        assert_eq!(c.pid.observer_bandwidth_rad_s, Vector6::zeros());
+        assert_eq!(c.pid.observer, PidObserver::off());
     }
 
     fn builtin_text() -> String {
         BUILTIN[0].1.to_owned()
+    }
+
+    /// A control.toml document with `text`.
+    fn builtin_doc(text: String) -> Document {
+        Document {
+            origin: Origin::Builtin("control.toml"),
+            text,
+        }
     }
 }

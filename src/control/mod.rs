@@ -18,7 +18,7 @@ pub mod pid;
 pub mod reference;
 pub mod robust;
 
-use nalgebra::Vector6;
+use nalgebra::{Vector3, Vector6};
 
 use crate::actuation::Vector8;
 
@@ -39,6 +39,14 @@ pub struct RefPoint {
     pub eta: Vector6<f64>,
     /// Desired body velocity ν_ref (feed-forward; zero when holding).
     pub nu: Vector6<f64>,
+}
+
+impl RefPoint {
+    /// The reference's linear velocity in NED, R(η_ref) ν_ref (m/s).
+    pub fn velocity_ned(&self) -> Vector3<f64> {
+        let e = &self.eta;
+        crate::model::rotation_zyx(e[3], e[4], e[5]) * self.nu.fixed_rows::<3>(0)
+    }
 }
 
 /// What a controller hands to the actuation chain.

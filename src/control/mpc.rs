@@ -733,9 +733,6 @@ impl Mpc {
     /// lag model's mean, when modelled): [`DisturbanceObserver::update`].
     fn update_observer(&mut self, x_hat: &State, u_prev: &Vector8) {
         let Some(prev) = self.last_x_hat else {
-            if !self.settings.observer.enabled {
-                self.observer.reset();
-            }
             return;
         };
         let applied = self.b_thr * u_prev;

@@ -76,27 +76,46 @@ pub struct PidSettings {
     pub anti_windup: AntiWindup,
     /// Fraction of the error integrated in a DOF whose reference is moving, in [0, 1] (1: always).
     pub integral_while_moving: f64,
-    /// Bandwidth per DOF of the disturbance observer whose estimate the output subtracts (rad/s;
-    /// 0 leaves the DOF out, all 0: off): a double pole ([`ObserverSettings::double_pole`]).
-    pub observer_bandwidth_rad_s: Vector6<f64>,
-    /// Bound on the observer's estimate per DOF (N, N m).
-    pub observer_max_wrench: Vector6<f64>,
+    /// Bounds on the reference acceleration fed forward (m/s², rad/s²): the reference's own limits
+    /// never reach them, a streamed setpoint's velocity step would otherwise be an impulse.
+    pub feedforward_accel_limit_m_s2: f64,
+    pub feedforward_yaw_accel_limit_rad_s2: f64,
+    /// The disturbance observer whose estimate the output subtracts.
+    pub observer: PidObserver,
+}
+
+/// The PID's disturbance observer ([`DisturbanceObserver`]) as configured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PidObserver {
+    /// Bandwidth per DOF (rad/s; 0 leaves the DOF out, all 0: off): a double pole
+    /// ([`ObserverSettings::double_pole`]).
+    pub bandwidth_rad_s: Vector6<f64>,
+    /// Bound on the estimate per DOF (N, N m).
+    pub max_wrench: Vector6<f64>,
     /// First-order lag of the thrust the thrusters deliver behind the allocation's (s; 0: none),
     /// for the wrench the observer's prediction acts with.
-    pub observer_thruster_lag_s: f64,
+    pub thruster_lag_s: f64,
 }
 
-/// The control period the observer's gains start from (s): the daemon's 20 Hz; recomputed for
-/// whatever period [`Pid::advance`] reports.
-const NOMINAL_PERIOD_S: f64 = 0.05;
+impl PidObserver {
+    /// No observer.
+    pub fn off() -> Self {
+        Self {
+            bandwidth_rad_s: Vector6::zeros(),
+            max_wrench: Vector6::zeros(),
+            thruster_lag_s: 0.0,
+        }
+    }
 
-fn observer_settings(s: &PidSettings, dt_s: f64) -> ObserverSettings {
-    ObserverSettings::double_pole(&s.observer_bandwidth_rad_s, dt_s, s.observer_max_wrench)
+    pub fn is_on(&self) -> bool {
+        self.bandwidth_rad_s.iter().any(|w| *w > 0.0)
+    }
+
+    /// The observer's gains for a control period of `dt_s`.
+    fn settings(&self, dt_s: f64) -> ObserverSettings {
+        ObserverSettings::double_pole(&self.bandwidth_rad_s, dt_s, self.max_wrench)
+    }
 }
-
-/// Bounds on the reference acceleration fed forward (m/s², rad/s²).
-const MAX_REFERENCE_ACCEL_M_S2: f64 = 0.5;
-const MAX_REFERENCE_YAW_ACCEL: f64 = 1.0;
 
 /// A reference speed below this (m/s, rad/s) is at rest for the integrators.
 const REFERENCE_AT_REST: f64 = 1e-6;
@@ -138,8 +157,9 @@ pub struct Pid {
     /// R(η) at the last estimate, to report the integral term in the body.
     last_r_nb: Matrix3<f64>,
     observer: DisturbanceObserver,
-    /// The period the observer's gains were computed for (s).
-    observer_dt_s: f64,
+    /// The control period [`Pid::advance`] last reported (s), which the observer's gains are for;
+    /// `None` before the first.
+    period_s: Option<f64>,
     /// The wrench the thrusters deliver now, behind the allocation's by the lag (`None`: unknown).
     delivered_n: Option<Vector6<f64>>,
     last_step: Option<LastStep>,
@@ -166,9 +186,8 @@ pub fn pose_error_body(eta: &Vector6<f64>, eta_ref: &Vector6<f64>) -> Vector6<f6
 /// angular part T(φ, θ)⁻¹ T(φ_ref, θ_ref) ω_ref (the same Euler-angle rates seen from the vehicle).
 pub fn reference_velocity_body(eta: &Vector6<f64>, reference: &RefPoint) -> Vector6<f64> {
     let e = &reference.eta;
-    let r_ref = model::rotation_zyx(e[3], e[4], e[5]);
     let r_nb = model::rotation_zyx(eta[3], eta[4], eta[5]);
-    let v = r_nb.transpose() * (r_ref * reference.nu.fixed_rows::<3>(0));
+    let v = r_nb.transpose() * reference.velocity_ned();
     let euler_rates = model::t_zyx(e[3], e[4]) * reference.nu.fixed_rows::<3>(3);
     let (sphi, cphi) = eta[3].sin_cos();
     let (sth, cth) = eta[4].sin_cos();
@@ -198,8 +217,9 @@ impl Pid {
             integral_rot_nm: Vector3::zeros(),
             pending: None,
             last_r_nb: Matrix3::identity(),
-            observer: DisturbanceObserver::new(observer_settings(&settings, NOMINAL_PERIOD_S)),
-            observer_dt_s: NOMINAL_PERIOD_S,
+            // Gains follow the first period advance() reports; nothing is updated before it.
+            observer: DisturbanceObserver::new(PidObserver::off().settings(1.0)),
+            period_s: None,
             delivered_n: None,
             last_step: None,
             last_reference: None,
@@ -360,23 +380,24 @@ impl Pid {
         reference: &RefPoint,
         r_nb: &Matrix3<f64>,
     ) -> Vector6<f64> {
-        let e = &reference.eta;
-        let v_ned = model::rotation_zyx(e[3], e[4], e[5]) * reference.nu.fixed_rows::<3>(0);
+        let v_ned = reference.velocity_ned();
         let r = reference.nu[5];
-        let dt = self.observer_dt_s;
-        let out = match self.last_reference {
-            Some((v0, r0)) => {
+        let out = match (self.last_reference, self.period_s) {
+            (Some((v0, r0)), Some(dt)) => {
                 let mut a = (v_ned - v0) / dt;
+                let (a_max, r_dot_max) = (
+                    self.settings.feedforward_accel_limit_m_s2,
+                    self.settings.feedforward_yaw_accel_limit_rad_s2,
+                );
                 let n = a.norm();
-                if n > MAX_REFERENCE_ACCEL_M_S2 {
-                    a *= MAX_REFERENCE_ACCEL_M_S2 / n;
+                if n > a_max {
+                    a *= a_max / n;
                 }
                 let a_body = r_nb.transpose() * a;
-                let r_dot =
-                    ((r - r0) / dt).clamp(-MAX_REFERENCE_YAW_ACCEL, MAX_REFERENCE_YAW_ACCEL);
+                let r_dot = ((r - r0) / dt).clamp(-r_dot_max, r_dot_max);
                 Vector6::new(a_body.x, a_body.y, a_body.z, 0.0, 0.0, r_dot)
             }
-            None => Vector6::zeros(),
+            _ => Vector6::zeros(),
         };
         self.last_reference = Some((v_ned, r));
         out
@@ -389,12 +410,12 @@ impl Pid {
             self.skip();
             return;
         }
-        if (dt_s - self.observer_dt_s).abs() > 1e-9 {
+        if !self.period_s.is_some_and(|p| (dt_s - p).abs() <= 1e-9) {
             self.observer
-                .set_settings(observer_settings(&self.settings, dt_s));
-            self.observer_dt_s = dt_s;
+                .set_settings(self.settings.observer.settings(dt_s));
+            self.period_s = Some(dt_s);
         }
-        let lag_s = self.settings.observer_thruster_lag_s;
+        let lag_s = self.settings.observer.thruster_lag_s;
         let (acting_n, next_n) = match self.delivered_n {
             Some(w) if lag_s > 0.0 => {
                 // w → w_next = a w + (1 − a) cmd over the period; its mean there is β w + (1 − β) cmd.
@@ -509,13 +530,12 @@ pub struct PidConfig {
     pub anti_windup: AntiWindup,
     /// See [`PidSettings::integral_while_moving`].
     pub integral_while_moving: f64,
-    /// See [`PidSettings::observer_bandwidth_rad_s`]; the pole-placement preset's (the design note's
-    /// Table 2 flies without it).
-    pub observer_bandwidth_rad_s: Vector6<f64>,
-    /// See [`PidSettings::observer_max_wrench`].
-    pub observer_max_wrench: Vector6<f64>,
-    /// See [`PidSettings::observer_thruster_lag_s`].
-    pub observer_thruster_lag_s: f64,
+    /// See [`PidSettings::feedforward_accel_limit_m_s2`].
+    pub feedforward_accel_limit_m_s2: f64,
+    pub feedforward_yaw_accel_limit_rad_s2: f64,
+    /// See [`PidSettings::observer`]; the pole-placement preset's (the design note's Table 2 flies
+    /// without it).
+    pub observer: PidObserver,
 }
 
 impl PidConfig {
@@ -550,13 +570,13 @@ impl PidConfig {
             inertia_feedforward: preset.inertia_feedforward,
             anti_windup: self.anti_windup,
             integral_while_moving: self.integral_while_moving,
+            feedforward_accel_limit_m_s2: self.feedforward_accel_limit_m_s2,
+            feedforward_yaw_accel_limit_rad_s2: self.feedforward_yaw_accel_limit_rad_s2,
             // The design note's controller is Table 2 as printed: no observer either.
-            observer_bandwidth_rad_s: match name {
-                PresetName::DesignNote => Vector6::zeros(),
-                PresetName::PolePlacement => self.observer_bandwidth_rad_s,
+            observer: match name {
+                PresetName::DesignNote => PidObserver::off(),
+                PresetName::PolePlacement => self.observer,
             },
-            observer_max_wrench: self.observer_max_wrench,
-            observer_thruster_lag_s: self.observer_thruster_lag_s,
         })
     }
 

@@ -135,9 +135,8 @@ impl Controllers {
             Used::Pid | Used::PidFallback => self
                 .pid
                 .settings()
-                .observer_bandwidth_rad_s
-                .iter()
-                .any(|w| *w > 0.0)
+                .observer
+                .is_on()
                 .then(|| *self.pid.disturbance()),
         }
     }

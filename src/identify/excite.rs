@@ -17,7 +17,7 @@ use super::Dof;
 use crate::actuation::{Actuation, N_THRUSTERS};
 use crate::config::identify::ExciteSettings;
 use crate::config::sim::SimConfig;
-use crate::control::pid::{Pid, PidSettings};
+use crate::control::pid::{Pid, PidObserver, PidSettings};
 use crate::control::RefPoint;
 use crate::model::{self, Vehicle};
 use crate::sim::plant::{Knobs, Plant, PlantModel};
@@ -143,7 +143,7 @@ pub fn run_in_process(run: &InProcess<'_>) -> anyhow::Result<Recording> {
     // motion on such a closed loop is biased (the Wu 2018 plant's sway mass came out 21.0 kg for
     // 24.2 with it, tests/identify.rs).
     let mut settings = run.pid;
-    settings.observer_bandwidth_rad_s = nalgebra::Vector6::zeros();
+    settings.observer = PidObserver::off();
     let mut pid = Pid::new(run.controller_vehicle, settings);
     // The run's own bias state (each thruster's side).
     let mut actuation = run.actuation.clone();
