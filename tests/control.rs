@@ -492,8 +492,19 @@ fn the_yaw_placement_covers_the_model_munk_moment_in_the_worst_flow_direction() 
 /// Closed loop of the shipped PID on set A through the real allocation, the plant's thrust per newton
 /// `kappa` times the model's and `tether_n` pulling in +x (NED) from t = 1 s. Returns the NED trajectory
 /// (one sample per 20 Hz cycle) and the PID's final disturbance estimate.
+/// How the PID's disturbance observer flies in [`fly`].
+#[derive(Clone, Copy, PartialEq)]
+enum Observer {
+    /// As control.toml configures it.
+    On,
+    /// Configured off.
+    Off,
+    /// Configured on, suspended for an identification run from the start.
+    Suspended,
+}
+
 fn fly(
-    observer: bool,
+    observer: Observer,
     kappa: f64,
     tether_n: f64,
     goal: Setpoint,
@@ -504,10 +515,11 @@ fn fly(
     let limits = act.curves.limits(16.0);
     let cfg = config::control::load(None).unwrap();
     let mut settings = cfg.pid.settings(PresetName::PolePlacement, &v).unwrap();
-    if !observer {
+    if observer == Observer::Off {
         settings.observer = PidObserver::off();
     }
     let mut pid = Pid::new(&v, settings);
+    pid.suspend_observer(observer == Observer::Suspended);
     let start = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0);
     let mut reference = ReferenceGenerator::new(cfg.reference, &start, 0.0);
     reference.goto(&goal, 0.0).unwrap();
@@ -551,13 +563,31 @@ fn the_disturbance_observer_finds_a_tether_pull_and_holds_station_against_it() {
         yaw_rad: 0.0,
     };
     let peak = |path: &[Vector6<f64>]| path.iter().map(|e| e[0].abs()).fold(0.0, f64::max);
-    let (with, d_hat) = fly(true, 1.0, 20.0, hold, 30.0);
-    let (without, _) = fly(false, 1.0, 20.0, hold, 30.0);
+    let (with, d_hat) = fly(Observer::On, 1.0, 20.0, hold, 30.0);
+    let (without, _) = fly(Observer::Off, 1.0, 20.0, hold, 30.0);
     assert!((d_hat[0] - 20.0).abs() < 0.5, "surge estimate {d_hat}");
     assert!(d_hat[1].abs() < 0.5 && d_hat[2].abs() < 0.5, "{d_hat}");
     let (p_with, p_without) = (peak(&with), peak(&without));
     assert!(p_with < 0.5 * p_without, "{p_with} m vs {p_without} m");
     assert!(with.last().unwrap()[0].abs() < 0.005, "{:?}", with.last());
+}
+
+/// An identification run suspends the observer: the PID then flies exactly as one configured without
+/// it (the same trajectory to the bit, under the same tether pull), and estimates nothing.
+#[test]
+fn a_suspended_observer_flies_as_a_pid_without_one() {
+    let hold = Setpoint {
+        x_m: 0.0,
+        y_m: 0.0,
+        z_m: 2.0,
+        yaw_rad: 0.0,
+    };
+    let (suspended, d_hat) = fly(Observer::Suspended, 1.0, 20.0, hold, 10.0);
+    let (off, _) = fly(Observer::Off, 1.0, 20.0, hold, 10.0);
+    let (on, _) = fly(Observer::On, 1.0, 20.0, hold, 10.0);
+    assert_eq!(suspended, off);
+    assert_ne!(suspended, on, "the observer changes the flight when it is on");
+    assert_eq!(d_hat, Vector6::zeros());
 }
 
 /// The disturbance-observer loop makes a plant whose thrust per newton is 2.5× the model's answer like
@@ -571,7 +601,7 @@ fn the_disturbance_observer_makes_a_stronger_plant_answer_like_its_model() {
         z_m: 3.0,
         yaw_rad: 0.0,
     };
-    let (nominal, _) = fly(true, 1.0, 0.0, down, 30.0);
+    let (nominal, _) = fly(Observer::On, 1.0, 0.0, down, 30.0);
     let deviation = |path: &[Vector6<f64>]| {
         path.iter()
             .zip(&nominal)
@@ -581,8 +611,8 @@ fn the_disturbance_observer_makes_a_stronger_plant_answer_like_its_model() {
     let overshoot_pct = |path: &[Vector6<f64>]| {
         (path.iter().map(|e| e[2]).fold(f64::MIN, f64::max) - 3.0).max(0.0) * 100.0
     };
-    let (strong_with, _) = fly(true, 2.5, 0.0, down, 30.0);
-    let (strong_without, _) = fly(false, 2.5, 0.0, down, 30.0);
+    let (strong_with, _) = fly(Observer::On, 2.5, 0.0, down, 30.0);
+    let (strong_without, _) = fly(Observer::Off, 2.5, 0.0, down, 30.0);
     let (dev_with, dev_without) = (deviation(&strong_with), deviation(&strong_without));
     assert!(
         dev_with < 0.5 * dev_without,

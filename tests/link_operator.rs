@@ -400,7 +400,14 @@ fn commands() {
         Ok(OperatorRequest::SelectController(ControllerKind::Pid))
     );
     let two = command(MavCmd::MAV_CMD_USER_1, [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-    assert_eq!(refusal(&two).field, "param1");
+    assert_eq!(decode(&two), Ok(OperatorRequest::Identification));
+    for p in [3.0, 0.5, -1.0] {
+        let other = command(MavCmd::MAV_CMD_USER_1, [p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let r = refusal(&other);
+        assert_eq!(r.field, "param1");
+        assert_eq!(r.mav_result(), MavResult::MAV_RESULT_UNSUPPORTED);
+        assert!(r.to_string().contains("2 = PID for identification"), "{r}");
+    }
 
     let other = command(MavCmd::MAV_CMD_DO_SET_MODE, [0.0; 7]);
     let input = operator::decode(&other, GCS, US, None).unwrap();

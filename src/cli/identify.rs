@@ -8,11 +8,12 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use rovctl::config::{self, ConfigError};
+use rovctl::daemon::core::param::CONTROLLER as ROV_CONTROLLER;
 use rovctl::identify::excite::{run_in_process, InProcess, Plan, RecordNoise};
 use rovctl::identify::{self, recording, report, Dof, FitInputs, Payload};
 use rovctl::link::client::{daemon_state_name, ClientSettings, OperatorClient};
 use rovctl::link::dialect::MavType;
-use rovctl::link::operator::{Goto, GotoFrame, Rates, TargetNed};
+use rovctl::link::operator::{ControllerKind, Goto, GotoFrame, Rates, TargetNed};
 use rovctl::link::signing::SigningSetup;
 use rovctl::link::status::DaemonState;
 use rovctl::link::{
@@ -373,35 +374,73 @@ fn excite_live(addr: &str, key: Option<&Path>, plan: &Plan) -> Result<(), Failur
         // last heard, and a new one has said nothing yet.
         link.send(me, &rovctl::demo::gcs::heartbeat()).await?;
         client.wait_for_daemon(Duration::from_secs(5)).await?;
-        let ack = client.hold().await?;
-        let start = match ack.target {
-            Some(t) => t,
-            None => wait_target(&link).await?,
+        // The daemon's PID flies the plan without its disturbance observer (a fit on a loop that
+        // feeds the sensors' noise into the thrust is biased); the controller selected before comes
+        // back afterwards, whatever the outcome (a release ends the run on the daemon's side too).
+        let previous = match client.read_param(ROV_CONTROLLER).await? {
+            v if v >= 0.5 => ControllerKind::Mpc,
+            _ => ControllerKind::Pid,
         };
-        let start_eta = nalgebra::Vector6::new(start.north_m, start.east_m, start.down_m, 0.0, 0.0, start.yaw_rad);
-        let outcome = fly(&link, &client, me, plan, &start_eta).await;
-        eprintln!();
-        match outcome {
-            Ok(None) => {
-                client.hold().await?;
-                println!("excitation done ({:.0} s); holding. The daemon's telemetry dir has the recording.", plan.duration_s());
-                Ok(())
-            }
-            Ok(Some(Stop::Interrupted)) => {
-                client.hold().await?;
-                anyhow::bail!("interrupted: holding the present pose")
-            }
-            Ok(Some(Stop::Daemon(state))) => {
-                let _ = client.release().await;
-                anyhow::bail!("the daemon left `engaged` ({state}): released to neutral, excitation aborted")
-            }
-            Err(e) => {
-                let _ = client.hold().await;
-                Err(e)
-            }
+        client.select_for_identification().await?;
+        let flown = fly_plan(&link, &client, me, plan).await;
+        if let Err(e) = client.select_controller(previous).await {
+            eprintln!(
+                "excite: could not select the {} again: {e}",
+                previous.name()
+            );
         }
+        flown
     })
     .map_err(Failure::Runtime)
+}
+
+/// Hold, fly the plan from the hold pose, and end holding (or released, when the daemon left
+/// `engaged`).
+async fn fly_plan(
+    link: &Link,
+    client: &OperatorClient<'_>,
+    me: Ident,
+    plan: &Plan,
+) -> anyhow::Result<()> {
+    let ack = client.hold().await?;
+    let start = match ack.target {
+        Some(t) => t,
+        None => wait_target(link).await?,
+    };
+    let start_eta = nalgebra::Vector6::new(
+        start.north_m,
+        start.east_m,
+        start.down_m,
+        0.0,
+        0.0,
+        start.yaw_rad,
+    );
+    let outcome = fly(link, client, me, plan, &start_eta).await;
+    eprintln!();
+    match outcome {
+        Ok(None) => {
+            client.hold().await?;
+            println!(
+                "excitation done ({:.0} s); holding. The daemon's telemetry dir has the recording.",
+                plan.duration_s()
+            );
+            Ok(())
+        }
+        Ok(Some(Stop::Interrupted)) => {
+            client.hold().await?;
+            anyhow::bail!("interrupted: holding the present pose")
+        }
+        Ok(Some(Stop::Daemon(state))) => {
+            let _ = client.release().await;
+            anyhow::bail!(
+                "the daemon left `engaged` ({state}): released to neutral, excitation aborted"
+            )
+        }
+        Err(e) => {
+            let _ = client.hold().await;
+            Err(e)
+        }
+    }
 }
 
 /// The daemon's present target (its hold pose) from POSITION_TARGET_LOCAL_NED.

@@ -165,6 +165,8 @@ pub struct Pid {
     last_step: Option<LastStep>,
     /// The reference's NED velocity and yaw rate last cycle (for its acceleration).
     last_reference: Option<(Vector3<f64>, f64)>,
+    /// The observer switched off for the present run ([`Pid::suspend_observer`]).
+    observer_suspended: bool,
 }
 
 /// Body-frame pose error [R(η)ᵀ(p_ref − p); φ_ref − φ; θ_ref − θ; ψ_ref − ψ], angles on the circle.
@@ -223,6 +225,7 @@ impl Pid {
             delivered_n: None,
             last_step: None,
             last_reference: None,
+            observer_suspended: false,
         }
     }
 
@@ -246,6 +249,23 @@ impl Pid {
         self.delivered_n = None;
         self.last_step = None;
         self.observer.restart();
+    }
+
+    /// Fly without the disturbance observer (`true`) or with it as configured (`false`). An
+    /// identification run fits thrust against motion, and the observer's feedback (the sensors' noise
+    /// fed into the thrust, the plant made to answer like the model) biases that fit. Either way the
+    /// estimate restarts from zero.
+    pub fn suspend_observer(&mut self, suspended: bool) {
+        if suspended != self.observer_suspended {
+            self.observer_suspended = suspended;
+            self.observer.reset();
+            self.skip();
+        }
+    }
+
+    /// Whether the output subtracts an observer's estimate (configured and not suspended).
+    pub fn observer_active(&self) -> bool {
+        self.settings.observer.is_on() && !self.observer_suspended
     }
 
     /// The disturbance observer's estimate d̂ (N, N m), subtracted from the output.
@@ -272,7 +292,7 @@ impl Pid {
                 forces_n: None,
             };
         }
-        if let Some(last) = self.last_step.take() {
+        if let Some(last) = self.last_step.take().filter(|_| !self.observer_suspended) {
             self.observer.update(
                 &self.vehicle,
                 &last.x_hat,
@@ -308,7 +328,9 @@ impl Pid {
         if self.settings.inertia_feedforward {
             tau += self.vehicle.m * a_ref;
         }
-        tau -= self.observer.estimate();
+        if !self.observer_suspended {
+            tau -= self.observer.estimate();
+        }
         let limit = &self.settings.output_limit;
         let tau_out = tau.zip_map(limit, |t, l| t.clamp(-l, l));
         self.last_r_nb = r_nb;

@@ -74,6 +74,8 @@ pub struct Controllers {
     applied_n: Vector8,
     /// The MPC's thrust-effectiveness estimate (mpc.toml `[effectiveness]`), when on.
     effectiveness: Option<Effectiveness>,
+    /// An identification run: the PID flies without its disturbance observer.
+    identification: bool,
     dt_s: f64,
 }
 
@@ -101,6 +103,7 @@ impl Controllers {
             horizon,
             applied_n: Vector8::zeros(),
             effectiveness,
+            identification: false,
             dt_s,
         }
     }
@@ -132,17 +135,15 @@ impl Controllers {
                 .observer
                 .enabled
                 .then(|| *self.mpc.disturbance_estimate()),
-            Used::Pid | Used::PidFallback => self
-                .pid
-                .settings()
-                .observer
-                .is_on()
-                .then(|| *self.pid.disturbance()),
+            Used::Pid | Used::PidFallback => {
+                self.pid.observer_active().then(|| *self.pid.disturbance())
+            }
         }
     }
 
-    /// Switch the controller live; the one taking over starts fresh.
+    /// Switch the controller live; the one taking over starts fresh. Ends an identification run.
     pub fn select(&mut self, kind: ControllerKind) {
+        self.end_identification();
         if kind != self.active {
             self.active = kind;
             self.interrupt_effectiveness();
@@ -151,9 +152,33 @@ impl Controllers {
         }
     }
 
+    /// An identification run (`rovctl identify --excite`): the PID flies, without its disturbance
+    /// observer, until [`Controllers::select`] or [`Controllers::end_identification`]. A fit of
+    /// thrust against motion on a loop that feeds its sensors' noise back into the thrust, and makes
+    /// the plant answer like the model, is biased (in process, the Wu 2018 plant's sway mass came out
+    /// 21.0 kg for 24.2 with the observer on).
+    pub fn select_for_identification(&mut self) {
+        self.select(ControllerKind::Pid);
+        self.identification = true;
+        self.pid.suspend_observer(true);
+    }
+
+    /// Back to the controllers as configured; whether an identification run was on.
+    pub fn end_identification(&mut self) -> bool {
+        let was = std::mem::take(&mut self.identification);
+        self.pid.suspend_observer(false);
+        was
+    }
+
+    /// Whether an identification run is on.
+    pub fn identification(&self) -> bool {
+        self.identification
+    }
+
     /// New PID settings (gains changed by the operator); the integrators restart.
     pub fn set_pid(&mut self, settings: PidSettings) {
         self.pid = Pid::new(&self.vehicle, settings);
+        self.pid.suspend_observer(self.identification);
     }
 
     pub fn pid_settings(&self) -> &PidSettings {

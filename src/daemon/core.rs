@@ -915,6 +915,16 @@ impl Core {
                 );
                 Ok(None)
             }
+            OperatorRequest::Identification => {
+                self.controllers.select_for_identification();
+                let _ = self
+                    .params
+                    .set(param::CONTROLLER, controller_code(ControllerKind::Pid));
+                let text = "rovctl: identification run: PID without its disturbance observer";
+                tracing::info!("{text}");
+                self.say(MavSeverity::MAV_SEVERITY_INFO, text);
+                Ok(None)
+            }
             OperatorRequest::Hold => {
                 let not_now =
                     |why: Cow<'static, str>| Refusal::new("hold", RefusalReason::NotNow(why));
@@ -1397,6 +1407,11 @@ impl Core {
         self.say(severity, &text);
         if !after.drives_thrusters() {
             self.target = None;
+            if self.controllers.end_identification() {
+                let text = "rovctl: identification run ended: the PID's disturbance observer as configured";
+                tracing::info!("{text}");
+                self.say(MavSeverity::MAV_SEVERITY_INFO, text);
+            }
         }
         if after == Mode::Yielded {
             self.pending = None;
@@ -1858,6 +1873,41 @@ mod tests {
             }
         }
         out.into_iter().map(|(_, t)| t).collect()
+    }
+
+    fn command(cmd: d::MavCmd, p1: f32) -> MavMessage {
+        MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+            command: cmd,
+            param1: p1,
+            target_system: 1,
+            target_component: 191,
+            ..d::COMMAND_LONG_DATA::DEFAULT
+        })
+    }
+
+    #[test]
+    fn identification_run_flies_the_pid_without_its_observer_until_release() {
+        let mut c = core("");
+        c.controllers.select(ControllerKind::Mpc);
+        fly(&mut c, 0.0, 1.0, true, 0.5, 1500);
+        let identify = command(d::MavCmd::MAV_CMD_USER_1, 2.0);
+        c.on_frame(LinkId::Operator, &frame(GCS, identify), 1.0);
+        let t = texts(&mut c).join("|");
+        assert!(t.contains("identification run"), "{t}");
+        assert_eq!(c.controller(), ControllerKind::Pid);
+        assert!(c.controllers.identification());
+        c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 1.0)), 1.0);
+        fly(&mut c, 1.0, 3.0, true, 0.5, 1500);
+        assert_eq!(c.mode(), Mode::Engaged);
+        assert_eq!(c.controllers.disturbance(Used::Pid), None, "observer off");
+
+        let release = command(d::MavCmd::MAV_CMD_NAV_GUIDED_ENABLE, 0.0);
+        c.on_frame(LinkId::Operator, &frame(GCS, release), 3.0);
+        fly(&mut c, 3.0, 4.0, true, 0.5, 1500);
+        let t = texts(&mut c).join("|");
+        assert!(t.contains("identification run ended"), "{t}");
+        assert!(!c.controllers.identification());
+        assert!(c.controllers.disturbance(Used::Pid).is_some(), "observer back");
     }
 
     #[test]

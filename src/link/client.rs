@@ -245,6 +245,17 @@ impl<'a> OperatorClient<'a> {
         .await
     }
 
+    /// Start an identification run: the PID without its disturbance observer, until the next
+    /// selection or release.
+    pub async fn select_for_identification(&self) -> Result<Ack, ClientError> {
+        self.command(
+            "identification",
+            CMD_SELECT_CONTROLLER,
+            operator::IDENTIFICATION_PARAMS,
+        )
+        .await
+    }
+
     /// Send a COMMAND_LONG to rovctl and wait for the COMMAND_ACK (and the STATUSTEXT about it).
     pub async fn command(
         &self,

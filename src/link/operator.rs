@@ -35,6 +35,7 @@
 //! | MAV_CMD_NAV_GUIDED_ENABLE | 92 | p1 = 0 | release: neutral thrust, no setpoint |
 //! | MAV_CMD_NAV_GUIDED_ENABLE | 92 | p1 = 1 | engage: same as hold here |
 //! | MAV_CMD_USER_1 | 31010 | p1 = 0 PID, 1 MPC | select the controller (live) |
+//! | MAV_CMD_USER_1 | 31010 | p1 = 2 | identification run: the PID without its disturbance observer, until the next selection or release (`rovctl identify --excite` sends it) |
 //!
 //! COMMAND_ACK.result: ACCEPTED; DENIED (outside the envelope, or not authenticated);
 //! TEMPORARILY_REJECTED (needs the EKF origin, or not possible in the current state); UNSUPPORTED
@@ -74,7 +75,7 @@ use super::{Frame, Ident, LinkError, MavMessage};
 pub const CMD_HOLD: MavCmd = MavCmd::MAV_CMD_OVERRIDE_GOTO;
 /// Command: release (p1 = 0) or engage (p1 = 1).
 pub const CMD_RELEASE: MavCmd = MavCmd::MAV_CMD_NAV_GUIDED_ENABLE;
-/// Command: select the controller (p1 = 0 PID, 1 MPC).
+/// Command: select the controller (p1 = 0 PID, 1 MPC, 2 the PID for an identification run).
 pub const CMD_SELECT_CONTROLLER: MavCmd = MavCmd::MAV_CMD_USER_1;
 
 /// MAV_GOTO values used in MAV_CMD_OVERRIDE_GOTO.
@@ -200,6 +201,9 @@ pub enum OperatorRequest {
     /// Neutral thrust, no setpoint.
     Release,
     SelectController(ControllerKind),
+    /// An identification run: the PID without its disturbance observer, until the next selection or
+    /// release.
+    Identification,
 }
 
 /// Which message carried a request (decides how it is answered).
@@ -664,12 +668,14 @@ fn decode_command(d: &COMMAND_LONG_DATA) -> Result<OperatorRequest, Refusal> {
                 Ok(OperatorRequest::SelectController(ControllerKind::Pid))
             } else if p == 1.0 {
                 Ok(OperatorRequest::SelectController(ControllerKind::Mpc))
+            } else if p == 2.0 {
+                Ok(OperatorRequest::Identification)
             } else if !p.is_finite() {
                 Err(Refusal::non_finite("param1"))
             } else {
                 Err(Refusal::unsupported(
                     "param1",
-                    "controller 0 = PID, 1 = MPC",
+                    "controller 0 = PID, 1 = MPC, 2 = PID for identification",
                 ))
             }
         }
@@ -888,7 +894,9 @@ fn describe(via: &Via, request: Option<&OperatorRequest>) -> &'static str {
         Some(OperatorRequest::Goto(_)) => "goto",
         Some(OperatorRequest::Hold) => "hold",
         Some(OperatorRequest::Release) => "release",
-        Some(OperatorRequest::SelectController(_)) => "controller",
+        Some(OperatorRequest::SelectController(_) | OperatorRequest::Identification) => {
+            "controller"
+        }
         None => match via {
             Via::SetpointLocal | Via::SetpointGlobal => "goto",
             Via::Command(_) | Via::CommandInt(_) => "command",
@@ -938,6 +946,9 @@ fn accepted_text(
     match (request, target) {
         (Some(OperatorRequest::SelectController(kind)), _) => {
             format!("{TEXT_ACCEPTED} controller {}", kind.name())
+        }
+        (Some(OperatorRequest::Identification), _) => {
+            format!("{TEXT_ACCEPTED} controller pid, identification")
         }
         // One decimal keeps the longest text ("… goto N-123.4 E-123.4 D100.0 Y-180") in one frame.
         (_, Some(t)) => format!(
@@ -1055,3 +1066,6 @@ pub fn select_controller_params(kind: ControllerKind) -> [f32; 7] {
     };
     [p1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 }
+
+/// COMMAND_LONG parameters of MAV_CMD_USER_1 for an identification run.
+pub const IDENTIFICATION_PARAMS: [f32; 7] = [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
