@@ -3,7 +3,7 @@
 #
 #   hil/sitl-dry-run.sh [--autopilot ADDR] [--monitor ADDR] [--wake ADDR|none] [--depth M] [--turn DEG]
 #                       [--timeout S] [--position-timeout S] [--depth-yaw-only] [--config FILE] [--out DIR]
-#                       [--excite DOFS]
+#                       [--excite DOFS] [--fit-args "ARGS"]
 #
 # Starts `rovctl run` against SITL, arms the vehicle, waits until ArduSub has a horizontal position, commands
 # a dive to --depth and a heading change of --turn degrees on the spot through `rovctl goto`, waits until
@@ -24,6 +24,7 @@
 # --excite      once there, fly `rovctl identify --excite --dof DOFS` (identify.toml's plan, e.g.
 #               surge,sway,heave,yaw) through the daemon, then fit the model from the recording:
 #               OUT/identified.toml and OUT/identify/report.md (procedure 6; hil/sitl-identify.sh)
+# --fit-args    extra arguments for that fit, e.g. "--thrusters F --mass-kg M" (word-split)
 # Environment: ROVCTL (the binary; default target/release/rovctl, else rovctl on PATH), PYTHON (python3, with
 # pymavlink).
 set -euo pipefail
@@ -38,11 +39,12 @@ timeout_s=90
 position_timeout_s=180
 depth_yaw_only=0
 excite=""
+fit_args=""
 wake="auto"
 config="$here/rovctl-sitl.toml"
 out="${TMPDIR:-/tmp}/rovctl-sitl-$(date +%Y%m%d-%H%M%S)"
 
-usage() { sed -n '2,27p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,28p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --autopilot) autopilot="$2"; shift 2 ;;
@@ -53,6 +55,7 @@ while [[ $# -gt 0 ]]; do
         --position-timeout) position_timeout_s="$2"; shift 2 ;;
         --depth-yaw-only) depth_yaw_only=1; shift ;;
         --excite) excite="$2"; shift 2 ;;
+        --fit-args) fit_args="$2"; shift 2 ;;
         --wake) wake="$2"; shift 2 ;;
         --config) config="$2"; shift 2 ;;
         --out) out="$2"; shift 2 ;;
@@ -209,7 +212,8 @@ if [[ $reached -eq 0 && -n "$excite" ]]; then
         exit 1
     fi
     echo "-- fitting the model to $out/telemetry/rovctl.csv (prior: the config's vehicle file)"
-    "$rovctl" identify --from "$out/telemetry/rovctl.csv" --dof "$excite" \
+    # shellcheck disable=SC2086 # --fit-args is a list of words
+    "$rovctl" identify --from "$out/telemetry/rovctl.csv" --dof "$excite" $fit_args \
         --out "$out/identified.toml" --report "$out/identify" || { echo "== FAIL: rovctl identify" >&2; exit 1; }
 fi
 

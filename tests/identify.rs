@@ -364,6 +364,32 @@ fn the_written_files_round_trip_through_the_loaders() {
     assert!(files.iter().any(|f| f.ends_with("report.md")));
 }
 
+/// A thruster file named relative to the working directory (`--thrusters thrusters.toml`, whose parent is
+/// ""): the written file names its tables by absolute path, so it loads wherever it is read from (it
+/// used to keep "t.csv", which `rovctl bench --actuation out/identified-thrusters.toml` then looked for in
+/// out/).
+#[test]
+fn a_thruster_file_named_relative_to_the_working_directory_gets_absolute_table_paths() {
+    let shipped = Document::load(None, config::actuation::DEFAULT_FILE).unwrap();
+    let geometry = actuation_of(&shipped.text).geometry;
+    let mut doc: toml::Table = shipped.text.parse().unwrap();
+    doc["t200"]["tables"][0]
+        .as_table_mut()
+        .unwrap()
+        .insert("file".into(), toml::Value::String("t.csv".into()));
+    let relative = Document {
+        origin: Origin::File("thrusters.toml".into()),
+        text: toml::to_string(&doc).unwrap(),
+    };
+    let out: toml::Table = report::thrusters_toml(&relative, &geometry)
+        .unwrap()
+        .parse()
+        .unwrap();
+    let file = out["t200"]["tables"][0]["file"].as_str().unwrap();
+    let want = std::env::current_dir().unwrap().join("t.csv");
+    assert_eq!(std::path::Path::new(file), want);
+}
+
 #[test]
 fn a_non_physical_fit_is_refused_naming_the_parameter() {
     // Thrusters wired backwards in the recording (every PWM mirrored about neutral): the vehicle would

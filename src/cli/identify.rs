@@ -220,7 +220,7 @@ fn fit(a: &Args) -> Result<(), Failure> {
 }
 
 /// Whether the shipped PID placement takes the identified vehicle: the daemon computes its gains at
-/// start and refuses a vehicle it cannot place (e.g. a yaw the water already damps more than asked).
+/// start and refuses a vehicle it cannot place (gains that are not finite).
 fn pid_check(vehicle: &VehicleParams) {
     let placed = Vehicle::new(vehicle.clone())
         .map_err(|e| e.to_string())
@@ -235,8 +235,7 @@ fn pid_check(vehicle: &VehicleParams) {
     if let Err(why) = placed {
         println!(
             "warning: the shipped PID placement (config/control.toml) refuses this vehicle: {why}. \
-             `rovctl run` with it needs a control file that places it (e.g. a lower \
-             linearisation_speed or a higher natural_frequency_rad_s for that DOF)."
+             `rovctl run` would refuse to start with it."
         );
     }
 }

@@ -241,7 +241,15 @@ pub fn thrusters_toml(
                 continue;
             }
             let resolved = match &base {
-                Some(dir) => dir.join(&file).display().to_string(),
+                // A source named relative to the working directory ("thrusters.toml") has the
+                // parent "": absolute() makes the table's path independent of where the output is read.
+                Some(dir) => {
+                    let joined = dir.join(&file);
+                    std::path::absolute(&joined)
+                        .unwrap_or(joined)
+                        .display()
+                        .to_string()
+                }
                 None => format!("builtin:{file}"),
             };
             if let Some(tab) = t.as_table_mut() {
