@@ -6,7 +6,7 @@ use std::f64::consts::{FRAC_PI_2, PI};
 use nalgebra::{Complex, DMatrix, Matrix6, Vector3, Vector6};
 use rovctl::config;
 use rovctl::control::gains::{
-    closed_loop_poles, dof_plants, munk_stiffness, pole_placement, PidGains,
+    closed_loop_poles, dof_plants, munk_stiffness, pole_placement, DofPlant, PidGains,
 };
 use rovctl::control::pid::{AntiWindup, Pid, PidObserver, PidSettings, PresetName, Tuning};
 use rovctl::control::reference::{ReferenceGenerator, ReferenceSettings};
@@ -81,6 +81,46 @@ fn pole_placement_roots_of_the_characteristic_polynomial() {
         assert!(
             worst_match(&want, &shown) < 1e-9,
             "dof {i}: {got:?} vs {want:?}"
+        );
+    }
+}
+
+/// A vehicle the water brakes hard while turning (ArduSub SITL's yaw as `rovctl identify` found it:
+/// 0.257 kg m², linear 0.063 N m s/rad, quadratic 7.38 N m s²/rad², so 2 d₂ v* = 1.48 at 0.1 rad/s against
+/// the 1.03 the shipped yaw loop asks) is placed with a positive K_d, and its loop at rest, where only the
+/// linear damping acts, keeps the damping ratio control.toml asks there (`rest_damping_ratio`, set on the
+/// dominant pair's coefficient; all three roots of the characteristic polynomial within 0.05 of it, the
+/// integral pole shifting the pair a little): crediting the whole tangent would need K_d = −0.45.
+#[test]
+fn quadratic_drag_is_credited_only_in_part_so_the_hold_at_rest_stays_damped() {
+    let spec = placed_spec();
+    let (omega, zeta, alpha) = (
+        spec.natural_frequency_rad_s[5],
+        spec.damping_ratio[5],
+        spec.integral_pole_fraction[5],
+    );
+    let (m, d_lin, d_quad, v) = (0.257, 0.063, 7.38, spec.linearisation_speed[5]);
+    let tangent = DofPlant {
+        m,
+        d: d_lin + 2.0 * d_quad * v,
+        k: 0.0,
+        d_rest: d_lin,
+    };
+    let asked = m * (2.0 * zeta * omega + alpha * omega);
+    assert!(tangent.d > asked, "the case: {} vs {asked}", tangent.d);
+    let mut plants = [tangent; 6];
+    plants[0..5].copy_from_slice(&dof_plants(&set_a(), &spec.linearisation_speed, 0.0, true)[0..5]);
+    let g = pole_placement(&plants, &spec).unwrap();
+    assert!(g.kd[5] > 0.0, "K_d {}", g.kd[5]);
+    let at_rest = DofPlant {
+        d: d_lin,
+        ..tangent
+    };
+    for s in closed_loop_poles(&at_rest, g.kp[5], g.ki[5], g.kd[5]) {
+        let zeta_s = -s.re / s.norm();
+        assert!(
+            zeta_s >= spec.rest_damping_ratio - 0.05,
+            "pole {s} at rest: ζ {zeta_s:.3}"
         );
     }
 }
@@ -586,7 +626,10 @@ fn a_suspended_observer_flies_as_a_pid_without_one() {
     let (off, _) = fly(Observer::Off, 1.0, 20.0, hold, 10.0);
     let (on, _) = fly(Observer::On, 1.0, 20.0, hold, 10.0);
     assert_eq!(suspended, off);
-    assert_ne!(suspended, on, "the observer changes the flight when it is on");
+    assert_ne!(
+        suspended, on,
+        "the observer changes the flight when it is on"
+    );
     assert_eq!(d_hat, Vector6::zeros());
 }
 

@@ -27,11 +27,13 @@ const HEAVE: DofPlant = DofPlant {
     m: 32.18,
     d: 52.0,
     k: 0.0,
+    d_rest: 33.0,
 };
 const ROLL: DofPlant = DofPlant {
     m: 0.449,
     d: 0.0,
     k: 1.3145,
+    d_rest: 0.0,
 };
 
 #[test]

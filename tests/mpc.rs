@@ -716,6 +716,78 @@ fn station_keeping_in_a_current() {
     );
 }
 
+/// The MPC's force weights follow the model's inertia (mpc.toml `inertia_reference_kg`): on a vehicle
+/// twice as heavy in everything (mass, inertia, added mass, damping, weight and buoyancy, so
+/// ν̇ = M⁻¹(τ − C ν − D ν − g) is the same for twice the thrust) the same coupled step is flown with
+/// exactly twice the forces, the same loop in accelerations. Without the scaling the heavier vehicle's
+/// forces are not twice (the same force weights buy a slower loop).
+#[test]
+fn force_weights_follow_the_model_inertia_so_a_heavier_twin_flies_the_same_loop() {
+    let rig = rig();
+    let mut p2 = rig.vehicle.params.clone();
+    p2.mass_kg *= 2.0;
+    p2.inertia_kg_m2 *= 2.0;
+    p2.added_mass *= 2.0;
+    p2.d_lin *= 2.0;
+    p2.d_quad *= 2.0;
+    p2.weight_n *= 2.0;
+    p2.buoyancy_n *= 2.0;
+    let heavy = Vehicle::new(p2).expect("twin");
+    let limits = rig.curves.limits(16.0);
+    let limits2 = ThrustLimits {
+        max_forward_n: 2.0 * limits.max_forward_n,
+        max_reverse_n: 2.0 * limits.max_reverse_n,
+    };
+    let fly = |vehicle: &Vehicle, s: MpcSettings, limits: &ThrustLimits| {
+        let n = s.horizon;
+        let dt = s.dt_s;
+        let mut mpc = Mpc::new(vehicle, &rig.b, s).expect("mpc");
+        let r = hold(n, 0.5, -0.3, 2.4, 0.4);
+        let mut x0 = State::zeros();
+        x0[8] = 2.0;
+        let mut plant = Plant::new(vehicle, rig.b, mpc.settings().thruster_lag_s, x0);
+        let mut u = Vector8::zeros();
+        let mut forces = Vec::new();
+        for _ in 0..40 {
+            let o = mpc.step(&plant.x, &r, limits, &u);
+            u = o.output().and_then(|o| o.forces_n).expect("fresh");
+            plant.step(&u, &Environment::default(), dt);
+            forces.push(u);
+        }
+        forces
+    };
+    let base = settings();
+    assert!(base.inertia_reference_kg > 0.0, "shipped: scaled");
+    let mut twin = base.clone();
+    twin.thrust_rate_limit_n_per_s = base.thrust_rate_limit_n_per_s.map(|r| 2.0 * r);
+    twin.observer.max_wrench = base.observer.max_wrench * 2.0;
+    let f1 = fly(&rig.vehicle, base.clone(), &limits);
+    let f2 = fly(&heavy, twin.clone(), &limits2);
+    let peak = f1.iter().map(|f| f.amax()).fold(0.0, f64::max);
+    assert!(peak > 5.0, "the step asks for thrust: {peak} N");
+    let worst = f1
+        .iter()
+        .zip(&f2)
+        .map(|(a, b)| (b - 2.0 * a).amax())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-3 * peak, "twice the forces: off by {worst} N");
+    let mut unscaled = twin;
+    unscaled.inertia_reference_kg = 0.0;
+    let mut base_unscaled = base;
+    base_unscaled.inertia_reference_kg = 0.0;
+    let g1 = fly(&rig.vehicle, base_unscaled, &limits);
+    let g2 = fly(&heavy, unscaled, &limits2);
+    let off = g1
+        .iter()
+        .zip(&g2)
+        .map(|(a, b)| (b - 2.0 * a).amax())
+        .fold(0.0, f64::max);
+    assert!(
+        off > 0.05 * peak,
+        "without the scaling: off by {off} N only"
+    );
+}
+
 #[test]
 fn reaches_the_setpoint_on_a_plant_with_the_other_parameter_set() {
     // Controller designed on set A (von Benzon 2022), plant integrating set B (Wu 2018): mass,

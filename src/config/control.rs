@@ -98,6 +98,7 @@ struct RawPlaced {
     damping_ratio: [f64; 6],
     integral_pole_fraction: [f64; 6],
     linearisation_speed: [f64; 6],
+    rest_damping_ratio: f64,
     munk_flow_speed_m_s: f64,
     restoring_feedforward: bool,
     damping_feedforward: bool,
@@ -232,6 +233,14 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
                 0.0,
                 3.0,
                 "m/s or rad/s",
+            )?,
+            rest_damping_ratio: check_range(
+                origin,
+                &format!("{pp}.rest_damping_ratio"),
+                q.rest_damping_ratio,
+                0.0,
+                2.0,
+                "",
             )?,
             munk_flow_speed_m_s: check_range(
                 origin,

@@ -35,8 +35,13 @@
 //! K_i = m ω_n² p                      (= m ω_n³ α)
 //! ```
 //!
-//! A placement that would need a negative gain (the vehicle is already faster or stiffer than asked) is a
-//! configuration error, not something to paper over.
+//! d is the linear damping plus the quadratic damping's tangent at the linearisation speed v*,
+//! 2 d₂ |v*|. Quadratic drag damps only while the vehicle moves: at rest only the linear term acts, so
+//! K_d is at least what keeps the dominant pair's damping ratio at `rest_damping_ratio` ζ_r there,
+//! K_d ≥ m (2ζ_r ω_n + p) − d_lin. Without that floor a vehicle the water brakes hard (ArduSub SITL's yaw:
+//! 2 d₂ v* = 1.5 N m s/rad against the 1.0 its loop asks) gets a negative K_d, positive velocity feedback
+//! that leaves its hold at rest undamped. K_d and K_p are never negative: where the vehicle's own damping
+//! or righting stiffness exceeds what is asked, the gain is 0 and those poles sit deeper than asked.
 
 use nalgebra::{Complex, Matrix3, Vector6};
 
@@ -65,6 +70,8 @@ pub struct PolePlacement {
     pub integral_pole_fraction: Vector6<f64>,
     /// Speed v* at which the quadratic damping is linearised (m/s, rad/s).
     pub linearisation_speed: Vector6<f64>,
+    /// ζ_r: the damping ratio the dominant pair keeps at rest, where only the linear damping acts.
+    pub rest_damping_ratio: f64,
     /// Relative water speed U (current plus the vehicle's own) at which yaw must keep the requested poles
     /// against the Munk moment's negative stiffness (m/s; 0 leaves it out).
     pub munk_flow_speed_m_s: f64,
@@ -76,20 +83,16 @@ pub struct DofPlant {
     pub m: f64,
     pub d: f64,
     pub k: f64,
+    /// The part of d that acts at rest (the linear damping).
+    pub d_rest: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GainError {
-    #[error(
-        "{dof}: {gain} would be {value:.4}: the vehicle is already faster/stiffer than \
-         ω_n = {omega} rad/s, ζ = {zeta} ask; raise natural_frequency_rad_s or damping_ratio"
-    )]
-    Negative {
+    #[error("{dof}: {gain} is not finite: check the vehicle file's mass and damping")]
+    NotFinite {
         dof: &'static str,
         gain: &'static str,
-        value: f64,
-        omega: f64,
-        zeta: f64,
     },
 }
 
@@ -113,6 +116,7 @@ pub fn dof_plants(
             5 => -munk_stiffness(p, munk_flow_speed_m_s),
             _ => 0.0,
         },
+        d_rest: p.d_lin[i],
     })
 }
 
@@ -134,16 +138,15 @@ pub fn pole_placement(plants: &[DofPlant; 6], spec: &PolePlacement) -> Result<Pi
         let p = spec.integral_pole_fraction[i] * omega;
         // The righting stiffness k alone may already be stiffer than asked: no spring is then added.
         let kp = (plant.m * (omega * omega + 2.0 * zeta * omega * p) - plant.k).max(0.0);
-        let kd = plant.m * (2.0 * zeta * omega + p) - plant.d;
+        let on_tangent = plant.m * (2.0 * zeta * omega + p) - plant.d;
+        let at_rest = plant.m * (2.0 * spec.rest_damping_ratio * omega + p) - plant.d_rest;
+        let kd = on_tangent.max(at_rest).max(0.0);
         let ki = plant.m * omega * omega * p;
         for (gain, value) in [("K_p", kp), ("K_d", kd)] {
-            if value < 0.0 {
-                return Err(GainError::Negative {
+            if !value.is_finite() {
+                return Err(GainError::NotFinite {
                     dof: DOF_NAMES[i],
                     gain,
-                    value,
-                    omega,
-                    zeta,
                 });
             }
         }

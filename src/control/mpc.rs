@@ -297,15 +297,22 @@ impl Mpc {
         if !finite {
             return Err(MpcError::NonFiniteModel);
         }
+        // R and R_Δ as stated for the reference inertia: a lighter vehicle is moved by less force,
+        // so its force weights grow to keep the loop's speed (and its noise gain) in accelerations.
+        let weight_scale = settings.thrust_weight_scale(vehicle);
+        let (r_thrust, r_thrust_rate) = (
+            settings.r_thrust * weight_scale,
+            settings.r_thrust_rate * weight_scale,
+        );
         let (r, r_delta) = match settings.variant {
             settings::Variant::Thrusters => (
-                DMatrix::identity(8, 8) * settings.r_thrust,
-                DMatrix::identity(8, 8) * settings.r_thrust_rate,
+                DMatrix::identity(8, 8) * r_thrust,
+                DMatrix::identity(8, 8) * r_thrust_rate,
             ),
             settings::Variant::Wrench => {
                 // power proxy of the minimum-norm allocation: ‖B⁺τ‖²_R = τᵀ r (BBᵀ)⁻¹ τ
                 let w = DMatrix::from_column_slice(6, 6, bbt_inv.as_slice());
-                (&w * settings.r_thrust, &w * settings.r_thrust_rate)
+                (&w * r_thrust, &w * r_thrust_rate)
             }
         };
         // Q on [ν; η]; none on the lag state (its cost is the inputs' R)

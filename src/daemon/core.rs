@@ -1907,7 +1907,10 @@ mod tests {
         let t = texts(&mut c).join("|");
         assert!(t.contains("identification run ended"), "{t}");
         assert!(!c.controllers.identification());
-        assert!(c.controllers.disturbance(Used::Pid).is_some(), "observer back");
+        assert!(
+            c.controllers.disturbance(Used::Pid).is_some(),
+            "observer back"
+        );
     }
 
     #[test]

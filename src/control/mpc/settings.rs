@@ -113,6 +113,11 @@ pub struct MpcSettings {
     pub r_thrust: f64,
     /// R_Δ on each thruster's change per step (1/N²).
     pub r_thrust_rate: f64,
+    /// M̄_ref: the mean translational inertia (mass + added mass over surge, sway, heave; kg) of the
+    /// vehicle `r_thrust` and `r_thrust_rate` are stated for. Both are scaled by (M̄_ref / M̄)² for a
+    /// model of mean translational inertia M̄, so the loop's speed in accelerations stays what was tuned
+    /// whatever the vehicle file's mass; 0 uses them as they are.
+    pub inertia_reference_kg: f64,
     /// Scale on the DARE terminal weight P (1 = the infinite-horizon LQR cost-to-go).
     pub terminal_scale: f64,
     /// Largest distance of the position reference from the nominal prediction (m); a reference
@@ -155,6 +160,18 @@ impl Default for SolverSettings {
     }
 }
 
+impl MpcSettings {
+    /// The factor on R and R_Δ for the model `vehicle` (see [`MpcSettings::inertia_reference_kg`]).
+    pub fn thrust_weight_scale(&self, vehicle: &crate::model::Vehicle) -> f64 {
+        let mean_kg = (vehicle.m[(0, 0)] + vehicle.m[(1, 1)] + vehicle.m[(2, 2)]) / 3.0;
+        if self.inertia_reference_kg > 0.0 && mean_kg > 0.0 {
+            (self.inertia_reference_kg / mean_kg).powi(2)
+        } else {
+            1.0
+        }
+    }
+}
+
 impl Default for MpcSettings {
     fn default() -> Self {
         Self {
@@ -170,6 +187,9 @@ impl Default for MpcSettings {
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-2,
             r_thrust_rate: 0.2,
+            // Set A's mean translational inertia, (19.86 + 20.62 + 32.18) / 3 kg: the weights above
+            // were tuned on it.
+            inertia_reference_kg: 24.22,
             terminal_scale: 1.0,
             reference_leash_m: 1.0,
             reference_leash_yaw_rad: 0.5,
@@ -315,6 +335,13 @@ impl MpcSettings {
         }
         check("weights.thrust", self.r_thrust, 1e-9, 1e6, "1/N^2")?;
         check("weights.thrust_rate", self.r_thrust_rate, 0.0, 1e6, "1/N^2")?;
+        check(
+            "weights.inertia_reference_kg",
+            self.inertia_reference_kg,
+            0.0,
+            1e4,
+            "kg",
+        )?;
         check("weights.terminal_scale", self.terminal_scale, 0.0, 1e4, "")?;
         check("reference.leash_m", self.reference_leash_m, 0.0, 1e3, "m")?;
         check(
