@@ -71,6 +71,7 @@ fn metric_inputs(start: Setpoint, goal: Setpoint, is_step: bool, dt_s: f64) -> M
         settle_position_m: 0.1,
         settle_yaw_rad: 0.05,
         limit_cycle: limit_cycle_inputs(),
+        judged_samples: usize::MAX,
     }
 }
 

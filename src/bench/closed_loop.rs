@@ -93,6 +93,11 @@ pub struct RunInputs<'a> {
 
 /// Number of control cycles in a scenario.
 pub fn cycles(scenario: &Scenario, plant: &PlantSettings) -> usize {
+    ((scenario.duration_s + scenario.limit_cycle_hold_s) * plant.control_rate_hz).round() as usize
+}
+
+/// Control cycles every figure but the limit-cycle flag is judged over (the run less its hold).
+pub fn judged_cycles(scenario: &Scenario, plant: &PlantSettings) -> usize {
     (scenario.duration_s * plant.control_rate_hz).round() as usize
 }
 

@@ -52,6 +52,23 @@ pub struct Trace {
 }
 
 impl Trace {
+    /// The first `n` samples (all of them when there are fewer).
+    pub fn head(&self, n: usize) -> Trace {
+        let k = n.min(self.t_s.len());
+        Trace {
+            t_s: self.t_s[..k].to_vec(),
+            eta: self.eta[..k.min(self.eta.len())].to_vec(),
+            eta_ref: self.eta_ref[..k.min(self.eta_ref.len())].to_vec(),
+            forces_n: self.forces_n[..k.min(self.forces_n.len())].to_vec(),
+            pwm_us: self.pwm_us[..k.min(self.pwm_us.len())].to_vec(),
+            power_w: self.power_w[..k.min(self.power_w.len())].to_vec(),
+            saturated: self.saturated[..k.min(self.saturated.len())].to_vec(),
+            solve_ms: self.solve_ms[..k.min(self.solve_ms.len())].to_vec(),
+            fallbacks: self.fallbacks,
+            diverged: self.diverged,
+        }
+    }
+
     pub fn with_capacity(n: usize) -> Self {
         Self {
             t_s: Vec::with_capacity(n),
@@ -119,6 +136,9 @@ pub struct MetricInputs {
     pub settle_position_m: f64,
     pub settle_yaw_rad: f64,
     pub limit_cycle: LimitCycleInputs,
+    /// Samples every figure but the limit-cycle flag is computed over (the first ones; the rest is a
+    /// hold for the detector, which looks at the last half of the whole trace).
+    pub judged_samples: usize,
 }
 
 /// The limit-cycle detector's settings and each signal's noise floor (amplitude).
@@ -142,7 +162,9 @@ pub struct DofStep {
 }
 
 /// Computes the metrics of `trace` (see the module doc).
-pub fn metrics(trace: &Trace, m: &MetricInputs) -> Metrics {
+pub fn metrics(full: &Trace, m: &MetricInputs) -> Metrics {
+    let judged = full.head(m.judged_samples);
+    let trace = &judged;
     let n = trace.t_s.len();
     let dt = m.dt_s;
     let (mut sum_p2, mut max_p, mut sum_y2, mut iae) = (0.0, 0.0_f64, 0.0, 0.0);
@@ -175,7 +197,7 @@ pub fn metrics(trace: &Trace, m: &MetricInputs) -> Metrics {
     let (median, p99, max) = percentiles(&trace.solve_ms);
     let step_dofs = (m.is_step && n > 0).then(|| step_dofs(trace, m));
     let smooth = smoothness(&trace.t_s, &trace.pwm_us);
-    let cycle = limit_cycle(trace, m);
+    let cycle = limit_cycle(full, m);
     Metrics {
         rms_pos_m: (sum_p2 / count).sqrt(),
         max_pos_m: max_p,
@@ -369,6 +391,7 @@ mod tests {
                 settle_position_m: 0.1,
                 settle_yaw_rad: 0.1,
                 limit_cycle: LIMIT_CYCLE,
+                judged_samples: usize::MAX,
             },
         );
         assert!((m.overshoot_pct.unwrap() - 20.0).abs() < 1e-9);
@@ -378,6 +401,45 @@ mod tests {
         assert_eq!(m.saturated_s, 2.0);
         // IAE: 1 + 0.5 + 0.2 + 0.05 = 1.75 m s.
         assert!((m.iae - 1.75).abs() < 1e-12);
+    }
+
+    /// A run judged over its first 40 s and held 40 s more: the figures come from the first part only
+    /// (a constant 0.1 m error there: RMS 0.1 m, IAE 4 m s), the limit-cycle flag from the last half of
+    /// the whole run, where x swings ±2 cm with a 4 s period.
+    #[test]
+    fn a_hold_feeds_the_limit_cycle_detector_only() {
+        let dt = 0.05;
+        let mut t = Trace::default();
+        for k in 0..1600 {
+            let time = k as f64 * dt;
+            let x = if k < 800 {
+                0.9
+            } else {
+                1.0 + 0.02 * (2.0 * std::f64::consts::PI * time / 4.0).sin()
+            };
+            t.t_s.push(time);
+            t.eta.push(Vector6::new(x, 0.0, 0.0, 0.0, 0.0, 0.0));
+            t.eta_ref.push(Vector6::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0));
+            t.power_w.push(0.0);
+            t.saturated.push(false);
+        }
+        let inputs = |judged_samples| MetricInputs {
+            dt_s: dt,
+            start: sp(1.0, 0.0),
+            goal: sp(1.0, 0.0),
+            is_step: false,
+            settle_position_m: 0.05,
+            settle_yaw_rad: 0.1,
+            limit_cycle: LIMIT_CYCLE,
+            judged_samples,
+        };
+        let m = metrics(&t, &inputs(800));
+        assert!((m.rms_pos_m - 0.1).abs() < 1e-9, "{}", m.rms_pos_m);
+        assert!((m.iae - 4.0).abs() < 1e-9, "{}", m.iae);
+        assert!(m.limit_cycle, "the hold's 4 s swing");
+        assert!((m.limit_cycle_period_s.unwrap() - 4.0).abs() < 0.2);
+        let whole = metrics(&t, &inputs(usize::MAX));
+        assert!(whole.rms_pos_m < 0.08, "{}", whole.rms_pos_m);
     }
 
     #[test]

@@ -371,6 +371,7 @@ fn run_one(
             settle_position_m: inputs.bench.metrics.settle_position_m,
             settle_yaw_rad: inputs.bench.metrics.settle_yaw_rad,
             limit_cycle: inputs.bench.metrics.limit_cycle,
+            judged_samples: closed_loop::judged_cycles(sc, plant),
         },
     );
     Ok(Run {

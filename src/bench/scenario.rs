@@ -52,6 +52,8 @@ pub struct Scenario {
     pub current: Current,
     /// Step scenarios report overshoot of the single move start → goal.
     pub is_step: bool,
+    /// Held after `duration_s` for the limit-cycle detector only (s).
+    pub limit_cycle_hold_s: f64,
 }
 
 impl Scenario {
@@ -75,6 +77,7 @@ impl Scenario {
                     reference: *reference,
                     current: c.current,
                     is_step: false,
+                    limit_cycle_hold_s: 0.0,
                 }
             }
             ScenarioName::CoupledStep => step(name, &bench.coupled_step, reference),
@@ -99,6 +102,7 @@ impl Scenario {
                     reference: r,
                     current: c.current,
                     is_step: false,
+                    limit_cycle_hold_s: 0.0,
                 }
             }
         };
@@ -158,6 +162,7 @@ fn step(name: ScenarioName, c: &Step, reference: &ReferenceSettings) -> Scenario
         reference: r,
         current: c.current,
         is_step: true,
+        limit_cycle_hold_s: c.limit_cycle_hold_s,
     }
 }
 

@@ -124,6 +124,9 @@ pub struct Step {
     pub current: Current,
     /// Multiplies every speed and acceleration limit of the reference (1 = as configured).
     pub reference_scale: f64,
+    /// The goal is held this much longer (s) for the limit-cycle detector alone; every other figure
+    /// is over `duration_s`.
+    pub limit_cycle_hold_s: f64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -272,6 +275,8 @@ struct RawStep {
     current_toward_deg: f64,
     #[serde(default = "one")]
     reference_scale: f64,
+    #[serde(default)]
+    limit_cycle_hold_s: f64,
 }
 
 fn one() -> f64 {
@@ -642,6 +647,14 @@ fn step(o: &Origin, name: &str, s: &RawStep) -> Result<Step, ConfigError> {
         start: pose(o, &format!("{name}.start"), &s.start)?,
         goal: pose(o, &format!("{name}.goal"), &s.goal)?,
         current: current(o, name, s.current_m_s, s.current_toward_deg)?,
+        limit_cycle_hold_s: check_range(
+            o,
+            &format!("{name}.limit_cycle_hold_s"),
+            s.limit_cycle_hold_s,
+            0.0,
+            3600.0,
+            "s",
+        )?,
         reference_scale: check_range(
             o,
             &format!("{name}.reference_scale"),
