@@ -6,7 +6,7 @@ mod alloc_support;
 mod common;
 
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, ATTITUDE_DATA, HEARTBEAT_DATA,
@@ -16,7 +16,7 @@ use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader};
 use rovctl::telemetry::{CsvRecorder, RecorderSettings, TlogReader, TlogRecorder};
 
 /// A fresh, empty directory under the system temp dir for one test.
-fn test_dir(name: &str) -> PathBuf {
+fn test_dir(name: &str) -> common::TestDir {
     common::test_dir("rovctl-telemetry", name)
 }
 
@@ -378,7 +378,9 @@ fn csv_column_names_are_checked() {
 #[cfg(unix)]
 #[test]
 fn full_queue_drops_instead_of_blocking() {
-    let Some(fifo) = common::StalledFifo::create(&test_dir("fifo"), "stuck.tlog") else {
+    // The directory must outlive the FIFO in it.
+    let dir = test_dir("fifo");
+    let Some(fifo) = common::StalledFifo::create(&dir, "stuck.tlog") else {
         return;
     };
 
@@ -416,7 +418,9 @@ fn full_queue_drops_instead_of_blocking() {
 #[cfg(unix)]
 #[test]
 fn stuck_writer_does_not_hold_up_finish() {
-    let Some(fifo) = common::StalledFifo::create(&test_dir("stuckclose"), "stuck.tlog") else {
+    // The directory must outlive the FIFO in it.
+    let dir = test_dir("stuckclose");
+    let Some(fifo) = common::StalledFifo::create(&dir, "stuck.tlog") else {
         return;
     };
     let settings = RecorderSettings {

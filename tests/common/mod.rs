@@ -4,7 +4,7 @@
 
 use std::fs;
 use std::io::Read;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 
@@ -33,12 +33,37 @@ pub fn shipped_chain() -> Actuation {
         .expect("shipped actuation builds")
 }
 
-/// A fresh, empty directory under the system temp dir, `<prefix>-<pid>-<name>`.
-pub fn test_dir(prefix: &str, name: &str) -> PathBuf {
+/// A fresh, empty directory under the system temp dir, `<prefix>-<pid>-<name>`, removed when the guard
+/// drops (kept when the test panics, for its files).
+pub fn test_dir(prefix: &str, name: &str) -> TestDir {
     let dir = std::env::temp_dir().join(format!("{prefix}-{}-{name}", std::process::id()));
     let _ = fs::remove_dir_all(&dir);
     fs::create_dir_all(&dir).unwrap();
-    dir
+    TestDir(dir)
+}
+
+/// A scratch directory that removes itself (see [`test_dir`]).
+pub struct TestDir(PathBuf);
+
+impl std::ops::Deref for TestDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TestDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TestDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 /// A FIFO whose reader opens it at once and then reads nothing until [`StalledFifo::release`]: a
