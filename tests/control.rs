@@ -227,6 +227,7 @@ fn unit_p() -> PidSettings {
         integral_while_moving: 1.0,
         feedforward_accel_limit_m_s2: 0.0,
         feedforward_yaw_accel_limit_rad_s2: 0.0,
+        position_error_filter_hz: 0.0,
         observer: PidObserver::off(),
     }
 }
@@ -258,6 +259,59 @@ fn north_error_becomes_a_body_force_by_heading() {
         let f = tau.fixed_rows::<3>(0).into_owned();
         assert!((f - want).norm() < 1e-12, "ψ = {psi}: {f:?}");
     }
+}
+
+/// The horizontal position-error filter is the first-order low-pass it says: white noise of σ on the
+/// north fix, P-only unit gains, gives a surge force whose sample-to-sample change has the standard
+/// deviation (1 − a)/√(1 + a) of the unfiltered one, a = e^{−2π f Δt} (0.377 at 2 Hz and 20 Hz:
+/// y_k = a y_{k−1} + (1 − a) x_k has Var(Δy) = 2 (1 − a)² σ² / (1 + a)); depth noise passes unfiltered.
+#[test]
+fn the_position_error_filter_cuts_the_noise_reaching_the_thrust_as_a_first_order_low_pass() {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let v = set_a();
+    let act = config::actuation::load(None).unwrap().build().unwrap();
+    let limits = act.curves.limits(16.0);
+    let (f_hz, dt) = (2.0, 0.05);
+    let run = |filter_hz: f64| {
+        let mut settings = unit_p();
+        settings.position_error_filter_hz = filter_hz;
+        let mut pid = Pid::new(&v, settings);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let noise = Normal::new(0.0, 0.02).unwrap();
+        let (mut surge, mut heave) = (Vec::new(), Vec::new());
+        for _ in 0..20_000 {
+            let eta = Vector6::new(
+                noise.sample(&mut rng),
+                0.0,
+                2.0 + noise.sample(&mut rng),
+                0.0,
+                0.0,
+                0.0,
+            );
+            let x = model::state(&Vector6::zeros(), &eta);
+            let out = pid.output(&x, &hold_at(0.0, 0.0, 2.0, 0.0));
+            pid.advance(&act.allocator.allocate(&out.tau, &limits), dt);
+            surge.push(out.tau[0]);
+            heave.push(out.tau[2]);
+        }
+        let step_std = |v: &[f64]| {
+            let d: Vec<f64> = v.windows(2).skip(100).map(|w| w[1] - w[0]).collect();
+            let m = d.iter().sum::<f64>() / d.len() as f64;
+            (d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / d.len() as f64).sqrt()
+        };
+        (step_std(&surge), step_std(&heave))
+    };
+    let (raw_surge, raw_heave) = run(0.0);
+    let (surge, heave) = run(f_hz);
+    let a = (-2.0 * PI * f_hz * dt).exp();
+    let want = (1.0 - a) / (1.0 + a).sqrt();
+    let got = surge / raw_surge;
+    assert!(
+        (got - want).abs() < 0.03 * want,
+        "ratio {got:.4}, first order {want:.4}"
+    );
+    assert!((heave / raw_heave - 1.0).abs() < 1e-9, "depth unfiltered");
 }
 
 #[test]

@@ -58,6 +58,7 @@ struct RawPid {
     integral_while_moving: f64,
     feedforward_accel_limit_m_s2: f64,
     feedforward_yaw_accel_limit_rad_s2: f64,
+    position_error_filter_hz: f64,
     design_note: RawFixed,
     pole_placement: RawPlaced,
     /// Absent in older files: off (the behaviour before the observer existed).
@@ -305,6 +306,14 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             0.0,
             10.0,
             "rad/s²",
+        )?,
+        position_error_filter_hz: check_range(
+            origin,
+            "pid.position_error_filter_hz",
+            p.position_error_filter_hz,
+            0.0,
+            8.0,
+            "Hz (below the 20 Hz loop's 10 Hz Nyquist rate)",
         )?,
         observer,
     })

@@ -80,6 +80,9 @@ pub struct PidSettings {
     /// never reach them, a streamed setpoint's velocity step would otherwise be an impulse.
     pub feedforward_accel_limit_m_s2: f64,
     pub feedforward_yaw_accel_limit_rad_s2: f64,
+    /// Corner of the first-order low-pass on the horizontal position error (Hz; 0: none). The
+    /// proportional and integral terms see it; depth and the angles are taken as measured.
+    pub position_error_filter_hz: f64,
     /// The disturbance observer whose estimate the output subtracts.
     pub observer: PidObserver,
 }
@@ -167,6 +170,8 @@ pub struct Pid {
     last_reference: Option<(Vector3<f64>, f64)>,
     /// The observer switched off for the present run ([`Pid::suspend_observer`]).
     observer_suspended: bool,
+    /// The low-passed NED position error (m), `None` until the first cycle with a known period.
+    error_ned_filtered: Option<Vector3<f64>>,
 }
 
 /// Body-frame pose error [R(η)ᵀ(p_ref − p); φ_ref − φ; θ_ref − θ; ψ_ref − ψ], angles on the circle.
@@ -226,6 +231,7 @@ impl Pid {
             last_step: None,
             last_reference: None,
             observer_suspended: false,
+            error_ned_filtered: None,
         }
     }
 
@@ -245,6 +251,7 @@ impl Pid {
     /// Another controller drove the thrusters this cycle (or nothing did): the observer forgets the
     /// last step and what the thrusters deliver, and keeps its estimate.
     pub fn skip(&mut self) {
+        self.error_ned_filtered = None;
         self.last_reference = None;
         self.delivered_n = None;
         self.last_step = None;
@@ -305,9 +312,11 @@ impl Pid {
         let nu = model::nu(x_hat);
         let eta = model::eta(x_hat);
         let r_nb = model::rotation_zyx(eta[3], eta[4], eta[5]);
+        let mut error = pose_error_body(&eta, &reference.eta);
+        if let Some(e) = self.filtered_position_error(&eta, &reference.eta, &r_nb) {
+            error.fixed_rows_mut::<3>(0).copy_from(&e);
+        }
         let g = &self.settings.gains;
-
-        let error = pose_error_body(&eta, &reference.eta);
         let nu_ref = reference_velocity_body(&eta, reference);
         let mut tau = g.kp.component_mul(&error) + g.kd.component_mul(&(nu_ref - nu));
         tau += self.integral_body(&r_nb);
@@ -423,6 +432,33 @@ impl Pid {
         };
         self.last_reference = Some((v_ned, r));
         out
+    }
+
+    /// The position error p_ref − p with its north and east parts low-passed
+    /// (`position_error_filter_hz`), in the body frame; `None` when the filter is off or the period is
+    /// not known yet (the raw error is used). The error is filtered, not the position, so a moving
+    /// reference is followed without the filter's lag behind the vehicle's own motion; depth is left
+    /// out (its loop is the one whose phase matters at 2× mass, and its sensor noise is small).
+    fn filtered_position_error(
+        &mut self,
+        eta: &Vector6<f64>,
+        eta_ref: &Vector6<f64>,
+        r_nb: &Matrix3<f64>,
+    ) -> Option<Vector3<f64>> {
+        let f_hz = self.settings.position_error_filter_hz;
+        let dt = self.period_s?;
+        if f_hz <= 0.0 {
+            return None;
+        }
+        let raw = eta_ref.fixed_rows::<3>(0) - eta.fixed_rows::<3>(0);
+        let a = (-2.0 * std::f64::consts::PI * f_hz * dt).exp();
+        let mut e = match self.error_ned_filtered {
+            Some(prev) => a * prev + (1.0 - a) * raw,
+            None => raw,
+        };
+        e.z = raw.z;
+        self.error_ned_filtered = Some(e);
+        Some(r_nb.transpose() * e)
     }
 
     /// What the observer's next update needs: this cycle's estimate and the mean wrench the thrusters
@@ -555,6 +591,8 @@ pub struct PidConfig {
     /// See [`PidSettings::feedforward_accel_limit_m_s2`].
     pub feedforward_accel_limit_m_s2: f64,
     pub feedforward_yaw_accel_limit_rad_s2: f64,
+    /// See [`PidSettings::position_error_filter_hz`]; the pole-placement preset's.
+    pub position_error_filter_hz: f64,
     /// See [`PidSettings::observer`]; the pole-placement preset's (the design note's Table 2 flies
     /// without it).
     pub observer: PidObserver,
@@ -594,6 +632,10 @@ impl PidConfig {
             integral_while_moving: self.integral_while_moving,
             feedforward_accel_limit_m_s2: self.feedforward_accel_limit_m_s2,
             feedforward_yaw_accel_limit_rad_s2: self.feedforward_yaw_accel_limit_rad_s2,
+            position_error_filter_hz: match name {
+                PresetName::DesignNote => 0.0,
+                PresetName::PolePlacement => self.position_error_filter_hz,
+            },
             // The design note's controller is Table 2 as printed: no observer either.
             observer: match name {
                 PresetName::DesignNote => PidObserver::off(),
