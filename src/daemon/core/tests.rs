@@ -214,6 +214,11 @@ fn identification_run_flies_the_pid_without_its_observer_until_release() {
     fly(&mut c, 1.0, 3.0, true, 0.5, 1500);
     assert_eq!(c.mode(), Mode::Engaged);
     assert_eq!(c.controllers.disturbance(Used::Pid), None, "observer off");
+    assert!(
+        c.describe(3.0).contains("| pid (identification) |"),
+        "{}",
+        c.describe(3.0)
+    );
 
     let release = command(d::MavCmd::MAV_CMD_NAV_GUIDED_ENABLE, 0.0);
     c.on_frame(LinkId::Operator, &frame(GCS, release), 3.0);

@@ -359,6 +359,7 @@ impl Core {
             Some(Used::Mpc) => "mpc",
             Some(Used::MpcShifted) => "mpc (shifted)",
             Some(Used::PidFallback) => "pid (mpc fallback)",
+            Some(Used::Pid) if self.controllers.identification() => "pid (identification)",
             Some(Used::Pid) => "pid",
             None => controller_name(self.controllers.active()),
         };
