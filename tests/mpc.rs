@@ -757,7 +757,10 @@ fn force_weights_follow_the_model_inertia_so_a_heavier_twin_flies_the_same_loop(
         forces
     };
     let base = settings();
-    assert!(base.inertia_reference_kg > 0.0, "shipped: scaled");
+    assert!(
+        base.inertia_reference_kg.iter().all(|m| *m > 0.0),
+        "shipped: scaled"
+    );
     let mut twin = base.clone();
     twin.thrust_rate_limit_n_per_s = base.thrust_rate_limit_n_per_s.map(|r| 2.0 * r);
     twin.observer.max_wrench = base.observer.max_wrench * 2.0;
@@ -772,9 +775,9 @@ fn force_weights_follow_the_model_inertia_so_a_heavier_twin_flies_the_same_loop(
         .fold(0.0, f64::max);
     assert!(worst < 1e-3 * peak, "twice the forces: off by {worst} N");
     let mut unscaled = twin;
-    unscaled.inertia_reference_kg = 0.0;
+    unscaled.inertia_reference_kg = Vector3::zeros();
     let mut base_unscaled = base;
-    base_unscaled.inertia_reference_kg = 0.0;
+    base_unscaled.inertia_reference_kg = Vector3::zeros();
     let g1 = fly(&rig.vehicle, base_unscaled, &limits);
     let g2 = fly(&heavy, unscaled, &limits2);
     let off = g1

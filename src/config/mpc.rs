@@ -44,7 +44,7 @@ struct RawWeights {
     velocity: [f64; 6],
     thrust: f64,
     thrust_rate: f64,
-    inertia_reference_kg: f64,
+    inertia_reference_kg: [f64; 3],
     terminal_scale: f64,
 }
 
@@ -166,7 +166,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         q_velocity: Vector6::from(raw.weights.velocity),
         r_thrust: raw.weights.thrust,
         r_thrust_rate: raw.weights.thrust_rate,
-        inertia_reference_kg: raw.weights.inertia_reference_kg,
+        inertia_reference_kg: nalgebra::Vector3::from(raw.weights.inertia_reference_kg),
         terminal_scale: raw.weights.terminal_scale,
         reference_leash_m: raw.reference.leash_m,
         reference_leash_yaw_rad: raw.reference.leash_yaw_rad,

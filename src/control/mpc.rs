@@ -298,21 +298,27 @@ impl Mpc {
             return Err(MpcError::NonFiniteModel);
         }
         // R and R_Δ as stated for the reference inertia: a lighter vehicle is moved by less force,
-        // so its force weights grow to keep the loop's speed (and its noise gain) in accelerations.
-        let weight_scale = settings.thrust_weight_scale(vehicle);
-        let (r_thrust, r_thrust_rate) = (
-            settings.r_thrust * weight_scale,
-            settings.r_thrust_rate * weight_scale,
-        );
+        // so its force weights grow to keep the loop's speed (and its noise gain) in accelerations,
+        // per thruster (a heave thruster answers to the heave inertia, a horizontal one to surge's
+        // and sway's).
+        let scales = settings.thrust_weight_scales(vehicle, b_thr);
         let (r, r_delta) = match settings.variant {
-            settings::Variant::Thrusters => (
-                DMatrix::identity(8, 8) * r_thrust,
-                DMatrix::identity(8, 8) * r_thrust_rate,
-            ),
+            settings::Variant::Thrusters => {
+                let s = nalgebra::DVector::from_column_slice(&scales);
+                (
+                    DMatrix::from_diagonal(&(&s * settings.r_thrust)),
+                    DMatrix::from_diagonal(&(&s * settings.r_thrust_rate)),
+                )
+            }
             settings::Variant::Wrench => {
-                // power proxy of the minimum-norm allocation: ‖B⁺τ‖²_R = τᵀ r (BBᵀ)⁻¹ τ
+                // power proxy of the minimum-norm allocation: ‖B⁺τ‖²_R = τᵀ r (BBᵀ)⁻¹ τ, with the
+                // thrusters' mean scale
+                let mean = scales.iter().sum::<f64>() / scales.len() as f64;
                 let w = DMatrix::from_column_slice(6, 6, bbt_inv.as_slice());
-                (&w * r_thrust, &w * r_thrust_rate)
+                (
+                    &w * (settings.r_thrust * mean),
+                    &w * (settings.r_thrust_rate * mean),
+                )
             }
         };
         // Q on [ν; η]; none on the lag state (its cost is the inputs' R)

@@ -3,7 +3,7 @@
 //! the shipped file agree (a test checks it), so code that builds an `MpcSettings` by hand gets the
 //! shipped tuning.
 
-use nalgebra::Vector6;
+use nalgebra::{Vector3, Vector6};
 
 use crate::control::effectiveness::EffectivenessSettings;
 use crate::model::Integrator;
@@ -113,11 +113,12 @@ pub struct MpcSettings {
     pub r_thrust: f64,
     /// R_Δ on each thruster's change per step (1/N²).
     pub r_thrust_rate: f64,
-    /// M̄_ref: the mean translational inertia (mass + added mass over surge, sway, heave; kg) of the
-    /// vehicle `r_thrust` and `r_thrust_rate` are stated for. Both are scaled by (M̄_ref / M̄)² for a
-    /// model of mean translational inertia M̄, so the loop's speed in accelerations stays what was tuned
-    /// whatever the vehicle file's mass; 0 uses them as they are.
-    pub inertia_reference_kg: f64,
+    /// The translational inertias (mass + added mass in surge, sway, heave; kg) of the vehicle
+    /// `r_thrust` and `r_thrust_rate` are stated for. Each thruster's weights are scaled by
+    /// (a / a_ref)², a and a_ref the acceleration its unit force gives the model and that vehicle, so
+    /// the loop's speed in accelerations stays what was tuned whatever the vehicle file's masses; all 0
+    /// uses them as they are.
+    pub inertia_reference_kg: Vector3<f64>,
     /// Scale on the DARE terminal weight P (1 = the infinite-horizon LQR cost-to-go).
     pub terminal_scale: f64,
     /// Largest distance of the position reference from the nominal prediction (m); a reference
@@ -161,14 +162,29 @@ impl Default for SolverSettings {
 }
 
 impl MpcSettings {
-    /// The factor on R and R_Δ for the model `vehicle` (see [`MpcSettings::inertia_reference_kg`]).
-    pub fn thrust_weight_scale(&self, vehicle: &crate::model::Vehicle) -> f64 {
-        let mean_kg = (vehicle.m[(0, 0)] + vehicle.m[(1, 1)] + vehicle.m[(2, 2)]) / 3.0;
-        if self.inertia_reference_kg > 0.0 && mean_kg > 0.0 {
-            (self.inertia_reference_kg / mean_kg).powi(2)
-        } else {
-            1.0
-        }
+    /// The factor on each thruster's R and R_Δ for the model `vehicle` with thrusters `b_thr` (see
+    /// [`MpcSettings::inertia_reference_kg`]); 1 for a thruster that pushes no force (a pure moment).
+    pub fn thrust_weight_scales(
+        &self,
+        vehicle: &crate::model::Vehicle,
+        b_thr: &crate::actuation::Matrix6x8,
+    ) -> [f64; 8] {
+        let m_ref = &self.inertia_reference_kg;
+        std::array::from_fn(|i| {
+            let (mut a2, mut a2_ref) = (0.0, 0.0);
+            for j in 0..3 {
+                let f = b_thr[(j, i)];
+                a2 += (f / vehicle.m[(j, j)]).powi(2);
+                if m_ref[j] > 0.0 {
+                    a2_ref += (f / m_ref[j]).powi(2);
+                }
+            }
+            if a2 > 0.0 && a2_ref > 0.0 && a2.is_finite() {
+                a2 / a2_ref
+            } else {
+                1.0
+            }
+        })
     }
 }
 
@@ -189,7 +205,7 @@ impl Default for MpcSettings {
             r_thrust_rate: 0.2,
             // Set A's mean translational inertia, (19.86 + 20.62 + 32.18) / 3 kg: the weights above
             // were tuned on it.
-            inertia_reference_kg: 24.22,
+            inertia_reference_kg: Vector3::new(19.86, 20.62, 32.18),
             terminal_scale: 1.0,
             reference_leash_m: 1.0,
             reference_leash_yaw_rad: 0.5,
@@ -335,13 +351,20 @@ impl MpcSettings {
         }
         check("weights.thrust", self.r_thrust, 1e-9, 1e6, "1/N^2")?;
         check("weights.thrust_rate", self.r_thrust_rate, 0.0, 1e6, "1/N^2")?;
-        check(
-            "weights.inertia_reference_kg",
-            self.inertia_reference_kg,
-            0.0,
-            1e4,
-            "kg",
-        )?;
+        for &m in self.inertia_reference_kg.iter() {
+            check("weights.inertia_reference_kg", m, 0.0, 1e4, "kg")?;
+        }
+        let zeros = self
+            .inertia_reference_kg
+            .iter()
+            .filter(|m| **m == 0.0)
+            .count();
+        if zeros != 0 && zeros != 3 {
+            return Err(SettingsError {
+                field: "weights.inertia_reference_kg",
+                message: "surge, sway and heave all > 0, or all 0 (no scaling)".into(),
+            });
+        }
         check("weights.terminal_scale", self.terminal_scale, 0.0, 1e4, "")?;
         check("reference.leash_m", self.reference_leash_m, 0.0, 1e3, "m")?;
         check(
