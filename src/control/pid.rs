@@ -29,7 +29,11 @@
 //!   and of the inertia M a_ref at the reference's acceleration (nor to accelerate the vehicle).
 //! - A disturbance observer ([`DisturbanceObserver`]) estimates the wrench the model does not explain and
 //!   the output subtracts it: within its bandwidth the plant answers like the model (a current, a tether,
-//!   a thrust per newton or damping unlike the vehicle file's).
+//!   a thrust per newton or damping unlike the vehicle file's). An identification run suspends it
+//!   ([`Pid::suspend_observer`]): a fit of thrust against motion on a loop that hides the plant is biased.
+//! - The north and east parts of the position error pass a first-order low-pass
+//!   (`position_error_filter_hz`, a decade above the translational loops) before K_p and the integrator
+//!   see them: a position fix's white noise otherwise reaches the thrusters at every sample.
 //!
 //! Use per cycle: [`Pid::output`] (τ_des from the estimate and the reference), allocate it, then
 //! [`Pid::advance`] with the allocation (integrator update). No allocation on the heap in either.
