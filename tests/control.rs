@@ -645,17 +645,22 @@ fn fly(
     (path, *pid.disturbance())
 }
 
+/// Hold the origin at `z_m` of depth, facing north.
+fn at_depth(z_m: f64) -> Setpoint {
+    Setpoint {
+        x_m: 0.0,
+        y_m: 0.0,
+        z_m,
+        yaw_rad: 0.0,
+    }
+}
+
 /// A tether pulling 20 N in surge from t = 1 s, holding station: the observer finds the pull (the
 /// force injected, not a figure of the code) and holds the vehicle within half the excursion of the integrator
 /// alone, whose error must grow until K_p e + τ_I balances the pull.
 #[test]
 fn the_disturbance_observer_finds_a_tether_pull_and_holds_station_against_it() {
-    let hold = Setpoint {
-        x_m: 0.0,
-        y_m: 0.0,
-        z_m: 2.0,
-        yaw_rad: 0.0,
-    };
+    let hold = at_depth(2.0);
     let peak = |path: &[Vector6<f64>]| path.iter().map(|e| e[0].abs()).fold(0.0, f64::max);
     let (with, d_hat) = fly(Observer::On, 1.0, 20.0, hold, 30.0);
     let (without, _) = fly(Observer::Off, 1.0, 20.0, hold, 30.0);
@@ -670,12 +675,7 @@ fn the_disturbance_observer_finds_a_tether_pull_and_holds_station_against_it() {
 /// it (the same trajectory to the bit, under the same tether pull), and estimates nothing.
 #[test]
 fn a_suspended_observer_flies_as_a_pid_without_one() {
-    let hold = Setpoint {
-        x_m: 0.0,
-        y_m: 0.0,
-        z_m: 2.0,
-        yaw_rad: 0.0,
-    };
+    let hold = at_depth(2.0);
     let (suspended, d_hat) = fly(Observer::Suspended, 1.0, 20.0, hold, 10.0);
     let (off, _) = fly(Observer::Off, 1.0, 20.0, hold, 10.0);
     let (on, _) = fly(Observer::On, 1.0, 20.0, hold, 10.0);
@@ -692,12 +692,7 @@ fn a_suspended_observer_flies_as_a_pid_without_one() {
 /// response far more closely than without the observer, and overshoots within issue 10's 10 %.
 #[test]
 fn the_disturbance_observer_makes_a_stronger_plant_answer_like_its_model() {
-    let down = Setpoint {
-        x_m: 0.0,
-        y_m: 0.0,
-        z_m: 3.0,
-        yaw_rad: 0.0,
-    };
+    let down = at_depth(3.0);
     let (nominal, _) = fly(Observer::On, 1.0, 0.0, down, 30.0);
     let deviation = |path: &[Vector6<f64>]| {
         path.iter()

@@ -274,6 +274,11 @@ impl Pid {
         }
     }
 
+    /// Whether the observer is suspended ([`Pid::suspend_observer`]).
+    pub fn observer_suspended(&self) -> bool {
+        self.observer_suspended
+    }
+
     /// Whether the output subtracts an observer's estimate (configured and not suspended).
     pub fn observer_active(&self) -> bool {
         self.settings.observer.is_on() && !self.observer_suspended

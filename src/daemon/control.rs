@@ -74,8 +74,6 @@ pub struct Controllers {
     applied_n: Vector8,
     /// The MPC's thrust-effectiveness estimate (mpc.toml `[effectiveness]`), when on.
     effectiveness: Option<Effectiveness>,
-    /// An identification run: the PID flies without its disturbance observer.
-    identification: bool,
     dt_s: f64,
 }
 
@@ -103,7 +101,6 @@ impl Controllers {
             horizon,
             applied_n: Vector8::zeros(),
             effectiveness,
-            identification: false,
             dt_s,
         }
     }
@@ -159,26 +156,26 @@ impl Controllers {
     /// 21.0 kg for 24.2 with the observer on).
     pub fn select_for_identification(&mut self) {
         self.select(ControllerKind::Pid);
-        self.identification = true;
         self.pid.suspend_observer(true);
     }
 
     /// Back to the controllers as configured; whether an identification run was on.
     pub fn end_identification(&mut self) -> bool {
-        let was = std::mem::take(&mut self.identification);
+        let was = self.identification();
         self.pid.suspend_observer(false);
         was
     }
 
-    /// Whether an identification run is on.
+    /// Whether an identification run is on (the PID's observer suspended).
     pub fn identification(&self) -> bool {
-        self.identification
+        self.pid.observer_suspended()
     }
 
     /// New PID settings (gains changed by the operator); the integrators restart.
     pub fn set_pid(&mut self, settings: PidSettings) {
+        let identification = self.identification();
         self.pid = Pid::new(&self.vehicle, settings);
-        self.pid.suspend_observer(self.identification);
+        self.pid.suspend_observer(identification);
     }
 
     pub fn pid_settings(&self) -> &PidSettings {

@@ -17,7 +17,7 @@ use super::Dof;
 use crate::actuation::{Actuation, N_THRUSTERS};
 use crate::config::identify::ExciteSettings;
 use crate::config::sim::SimConfig;
-use crate::control::pid::{Pid, PidObserver, PidSettings};
+use crate::control::pid::{Pid, PidSettings};
 use crate::control::RefPoint;
 use crate::model::{self, Vehicle};
 use crate::sim::plant::{Knobs, Plant, PlantModel};
@@ -138,13 +138,12 @@ pub fn run_in_process(run: &InProcess<'_>) -> anyhow::Result<Recording> {
     cfg.environment.tether_force_ned_n = [0.0; 3];
     let mut plant = Plant::new(&cfg, run.plant.clone(), run.seed);
     let knobs = Knobs::from_config(&cfg);
-    // The excitation flies without the disturbance observer: the observer feeds the sensors' noise
-    // back into the thrust and makes the plant answer like the model, and a fit of thrust against
-    // motion on such a closed loop is biased (the Wu 2018 plant's sway mass came out 21.0 kg for
-    // 24.2 with it, tests/identify.rs).
-    let mut settings = run.pid;
-    settings.observer = PidObserver::off();
-    let mut pid = Pid::new(run.controller_vehicle, settings);
+    // The excitation flies as the daemon's identification run does, the disturbance observer
+    // suspended: it feeds the sensors' noise back into the thrust and makes the plant answer like
+    // the model, and a fit of thrust against motion on such a closed loop is biased (the Wu 2018
+    // plant's sway mass came out 21.0 kg for 24.2 with it, tests/identify.rs).
+    let mut pid = Pid::new(run.controller_vehicle, run.pid);
+    pid.suspend_observer(true);
     // The run's own bias state (each thruster's side).
     let mut actuation = run.actuation.clone();
     let mut rng = StdRng::seed_from_u64(run.seed);
