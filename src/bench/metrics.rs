@@ -54,16 +54,18 @@ pub struct Trace {
 impl Trace {
     /// The first `n` samples (all of them when there are fewer).
     pub fn head(&self, n: usize) -> Trace {
-        let k = n.min(self.t_s.len());
+        fn first<T: Clone>(v: &[T], n: usize) -> Vec<T> {
+            v[..n.min(v.len())].to_vec()
+        }
         Trace {
-            t_s: self.t_s[..k].to_vec(),
-            eta: self.eta[..k.min(self.eta.len())].to_vec(),
-            eta_ref: self.eta_ref[..k.min(self.eta_ref.len())].to_vec(),
-            forces_n: self.forces_n[..k.min(self.forces_n.len())].to_vec(),
-            pwm_us: self.pwm_us[..k.min(self.pwm_us.len())].to_vec(),
-            power_w: self.power_w[..k.min(self.power_w.len())].to_vec(),
-            saturated: self.saturated[..k.min(self.saturated.len())].to_vec(),
-            solve_ms: self.solve_ms[..k.min(self.solve_ms.len())].to_vec(),
+            t_s: first(&self.t_s, n),
+            eta: first(&self.eta, n),
+            eta_ref: first(&self.eta_ref, n),
+            forces_n: first(&self.forces_n, n),
+            pwm_us: first(&self.pwm_us, n),
+            power_w: first(&self.power_w, n),
+            saturated: first(&self.saturated, n),
+            solve_ms: first(&self.solve_ms, n),
             fallbacks: self.fallbacks,
             diverged: self.diverged,
         }
