@@ -77,6 +77,8 @@ pub const CMD_HOLD: MavCmd = MavCmd::MAV_CMD_OVERRIDE_GOTO;
 pub const CMD_RELEASE: MavCmd = MavCmd::MAV_CMD_NAV_GUIDED_ENABLE;
 /// Command: select the controller (p1 = 0 PID, 1 MPC, 2 the PID for an identification run).
 pub const CMD_SELECT_CONTROLLER: MavCmd = MavCmd::MAV_CMD_USER_1;
+/// p1 of [`CMD_SELECT_CONTROLLER`] that starts an identification run.
+const IDENTIFICATION_P1: f32 = 2.0;
 
 /// MAV_GOTO values used in MAV_CMD_OVERRIDE_GOTO.
 const GOTO_DO_HOLD: f32 = 0.0;
@@ -668,7 +670,7 @@ fn decode_command(d: &COMMAND_LONG_DATA) -> Result<OperatorRequest, Refusal> {
                 Ok(OperatorRequest::SelectController(ControllerKind::Pid))
             } else if p == 1.0 {
                 Ok(OperatorRequest::SelectController(ControllerKind::Mpc))
-            } else if p == 2.0 {
+            } else if p == IDENTIFICATION_P1 {
                 Ok(OperatorRequest::Identification)
             } else if !p.is_finite() {
                 Err(Refusal::non_finite("param1"))
@@ -1068,4 +1070,4 @@ pub fn select_controller_params(kind: ControllerKind) -> [f32; 7] {
 }
 
 /// COMMAND_LONG parameters of MAV_CMD_USER_1 for an identification run.
-pub const IDENTIFICATION_PARAMS: [f32; 7] = [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+pub const IDENTIFICATION_PARAMS: [f32; 7] = [IDENTIFICATION_P1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];

@@ -203,8 +203,8 @@ impl Default for MpcSettings {
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-2,
             r_thrust_rate: 0.2,
-            // Set A's mean translational inertia, (19.86 + 20.62 + 32.18) / 3 kg: the weights above
-            // were tuned on it.
+            // Set A's surge, sway and heave inertias (mass + added mass): the weights above were
+            // tuned on it.
             inertia_reference_kg: Vector3::new(19.86, 20.62, 32.18),
             terminal_scale: 1.0,
             reference_leash_m: 1.0,
