@@ -25,9 +25,11 @@ pub fn init_logging(filter: &str) {
         .init();
 }
 
-/// Prints a bad-input error (naming the field and the allowed range) and returns exit code 2.
+/// Prints a bad-input error (naming the field and the allowed range) and returns exit code 2. The
+/// alternate form prints an error's whole chain ("--plant-actuation: thrusters[3].effectiveness: ..."),
+/// not only its outermost context.
 pub fn bad_input(err: impl std::fmt::Display) -> ExitCode {
-    eprintln!("error: {err}");
+    eprintln!("error: {err:#}");
     ExitCode::from(EXIT_BAD_INPUT)
 }
 
