@@ -278,8 +278,23 @@ fn off_means_unchanged() {
 
 #[test]
 fn bias_settings_out_of_range_name_the_field() {
-    let text =
-        include_str!("../config/thrusters.toml").replace("min_force_n = 0.8", "min_force_n = 12.0");
+    let shipped = include_str!("../config/thrusters.toml");
+    let text: String = shipped
+        .lines()
+        .map(|l| {
+            if l.starts_with("min_force_n = ") {
+                "min_force_n = 12.0"
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(
+        text.trim_end(),
+        shipped.trim_end(),
+        "the shipped file sets min_force_n"
+    );
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/variant.toml");
     let err = actuation::resolve(&Document {
         origin: Origin::File(path),
