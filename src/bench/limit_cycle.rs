@@ -10,12 +10,20 @@
 //! 3. its normalised autocorrelation ρ(τ) = Σ x_t x_{t+τ} / √(Σ x_t² · Σ x_{t+τ}²) (over the
 //!    overlapping samples) has a local maximum above `min_correlation` (0.5) at a lag τ within
 //!    [`min_lag_s`, `max_lag_s`] (0.3 … 10 s) that comes after ρ first fell below zero; the first such
-//!    peak is the oscillation's period (its multiples peak as high).
+//!    peak is the oscillation's period, and
+//! 4. it repeats: ρ peaks above `min_correlation` again at twice that lag (within a quarter period;
+//!    a lag the window cannot hold with a quarter of its samples overlapping does not count).
 //!
 //! The zero crossing before the peak is what tells an oscillation from a slow drift (a drift keeps
-//! ρ > 0 at every short lag, without a peak); white noise has |ρ| ≈ 1/√N at every lag. A chatter faster
-//! than `min_lag_s` (e.g. at the sampling rate) is
-//! not a limit cycle by this definition; it shows up in the PWM variation instead.
+//! ρ > 0 at every short lag, without a peak); white noise has |ρ| ≈ 1/√N at every lag. The second
+//! peak is what tells a cycle from a lightly damped mode that coloured noise keeps ringing: a
+//! periodic signal's autocorrelation peaks as high at every multiple of its period, a noise-driven
+//! resonance's decays (ρ(2τ) ≈ ρ(τ)² for a second-order one), and over a window of three or four
+//! periods one peak above 0.5 happens by chance. On the robustness grid the estimator's coloured
+//! position error (ArduSub's 5 cm LOCAL_POSITION_NED fused with the DVL) made such a peak in sway at
+//! 8.5 s in one noise seed of four, with both controllers, and in none of the others. A chatter faster
+//! than `min_lag_s` (e.g. at the sampling rate) is not a limit cycle by this definition; it shows up in
+//! the PWM variation instead.
 
 /// A limit cycle's amplitude over the second half of the window is at least this × the first half's.
 const PERSISTENCE: f64 = 0.5;
@@ -96,17 +104,20 @@ pub fn detect(x: &[f64], dt_s: f64, floor: f64, s: &LimitCycleSettings) -> Optio
     if lag_hi <= lag_lo {
         return None;
     }
-    let rho: Vec<f64> = (0..=lag_hi + 1)
+    // The second multiple of a period up to lag_hi must fit too (its last quarter period included).
+    let rho_hi = (2 * lag_hi + lag_hi / 4 + 1).min(y.len() * 3 / 4);
+    let rho: Vec<f64> = (0..=rho_hi + 1)
         .map(|l| if l < y.len() { correlation(&y, l) } else { 0.0 })
         .collect();
     let first_negative = rho.iter().position(|r| *r < 0.0)?;
+    let is_peak =
+        |l: usize| rho[l] >= rho[l - 1] && rho[l] >= rho[l + 1] && rho[l] > s.min_correlation;
     // The first peak above the threshold is the fundamental (its multiples peak as high).
-    let best = (lag_lo.max(first_negative + 1)..=lag_hi)
-        .find(|&l| rho[l] >= rho[l - 1] && rho[l] >= rho[l + 1] && rho[l] > s.min_correlation)
-        .map(|l| (l, rho[l]));
-    best.map(|(l, r)| Oscillation {
+    let l = (lag_lo.max(first_negative + 1)..=lag_hi).find(|&l| is_peak(l))?;
+    let repeats = (2 * l - l / 4..=(2 * l + l / 4).min(rho_hi)).any(is_peak);
+    repeats.then(|| Oscillation {
         period_s: l as f64 * dt_s,
-        correlation: r,
+        correlation: rho[l],
         amplitude: amp,
     })
 }
@@ -146,5 +157,44 @@ mod tests {
         // A slow drift: no zero crossing before a peak.
         let ramp: Vec<f64> = (0..600).map(|k| k as f64 * 1e-3).collect();
         assert!(detect(&ramp, dt, 0.01, &s).is_none());
+    }
+
+    /// White noise through a resonance of period 4 s and damping ratio 0.1 (an AR(2) process with
+    /// the poles e^{(−ζ ± j√(1−ζ²)) ω Δt}) over a 60 s window: its autocorrelation is
+    /// e^{−ζωτ} cos(ωτ), 0.53 at one period, so one peak above 0.5 comes and goes with the noise; at
+    /// two periods it is 0.28. The same noise riding on a sinusoid of that period is a cycle in every
+    /// seed. (Without the second-peak test the resonance counted in 20 seeds of 40.)
+    #[test]
+    fn a_resonance_rung_by_noise_is_not_a_limit_cycle_and_a_sinusoid_in_that_noise_is() {
+        let dt = 0.05;
+        let s = LimitCycleSettings::default();
+        let (period_s, zeta, n) = (4.0, 0.1, 1200);
+        let w = 2.0 * std::f64::consts::PI / period_s;
+        let r = (-zeta * w * dt).exp();
+        let a1 = 2.0 * r * (w * dt * (1.0 - zeta * zeta).sqrt()).cos();
+        let a2 = -r * r;
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        let seeds = 40;
+        let (mut resonance_flagged, mut sine_flagged) = (0, 0);
+        for seed in 0..seeds {
+            let mut rng = StdRng::seed_from_u64(seed);
+            let mut x = vec![0.0; n + 2000];
+            for k in 2..x.len() {
+                x[k] = a1 * x[k - 1] + a2 * x[k - 2] + normal.sample(&mut rng);
+            }
+            let x = &x[2000..];
+            let rms = (x.iter().map(|v| v * v).sum::<f64>() / n as f64).sqrt();
+            resonance_flagged += detect(x, dt, 0.0, &s).is_some() as usize;
+            let sine: Vec<f64> = (0..n)
+                .map(|k| 2.0 * rms * (w * k as f64 * dt).sin() + 0.5 * x[k])
+                .collect();
+            let o = detect(&sine, dt, 0.0, &s);
+            sine_flagged += o.is_some_and(|o| (o.period_s - period_s).abs() < 0.2) as usize;
+        }
+        assert!(
+            resonance_flagged <= seeds as usize / 4,
+            "{resonance_flagged} of {seeds}"
+        );
+        assert_eq!(sine_flagged, seeds as usize);
     }
 }

@@ -77,7 +77,7 @@ impl Scenario {
                     reference: *reference,
                     current: c.current,
                     is_step: false,
-                    limit_cycle_hold_s: 0.0,
+                    limit_cycle_hold_s: c.limit_cycle_hold_s,
                 }
             }
             ScenarioName::CoupledStep => step(name, &bench.coupled_step, reference),

@@ -114,6 +114,9 @@ pub struct StationKeeping {
     pub duration_s: f64,
     pub start: Setpoint,
     pub current: Current,
+    /// The hold goes on this much longer (s) for the limit-cycle detector alone; every other figure
+    /// is over `duration_s`.
+    pub limit_cycle_hold_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -263,6 +266,8 @@ struct RawStation {
     start: [f64; 4],
     current_m_s: f64,
     current_toward_deg: f64,
+    #[serde(default)]
+    limit_cycle_hold_s: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -401,6 +406,14 @@ fn resolve(o: &Origin, raw: &RawBench) -> Result<BenchConfig, ConfigError> {
         duration_s: duration(o, "station_keeping", s.duration_s)?,
         start: pose(o, "station_keeping.start", &s.start)?,
         current: current(o, "station_keeping", s.current_m_s, s.current_toward_deg)?,
+        limit_cycle_hold_s: check_range(
+            o,
+            "station_keeping.limit_cycle_hold_s",
+            s.limit_cycle_hold_s,
+            0.0,
+            3600.0,
+            "s",
+        )?,
     };
     let v = &raw.survey;
     if !(1..=50).contains(&v.legs) {
