@@ -140,6 +140,7 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
 
     let n = cycles(sc, ps);
     let mut trace = Trace::with_capacity(n);
+    let mut delayed = CommandDelay::new(ps.command_delay_s, h, substeps);
     let mut f_delivered = Vector8::zeros();
     let mut u_prev = Vector8::zeros();
     for k in 0..n {
@@ -221,8 +222,9 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
         trace
             .saturated
             .push(at_limit(&forces, &limits, inp.saturation_margin_n));
+        delayed.push(f_target);
         for j in 0..substeps {
-            f_delivered += (f_target - f_delivered) * lag;
+            f_delivered += (delayed.at_substep(j) - f_delivered) * lag;
             let tau = b * f_delivered;
             let env = Environment {
                 nu_c: model::current_body(&model::eta(&x), &v_c_ned),
@@ -240,6 +242,40 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
         }
     }
     Ok(trace)
+}
+
+/// The plant's transport delay: the thrust target a substep acts on is the one commanded `delay`
+/// substeps earlier (zero before the first command), at the plant's substep resolution.
+struct CommandDelay {
+    /// Targets of the last control steps, newest last.
+    history: std::collections::VecDeque<Vector8>,
+    delay_substeps: usize,
+    substeps: usize,
+}
+
+impl CommandDelay {
+    fn new(delay_s: f64, substep_s: f64, substeps: usize) -> Self {
+        let delay_substeps = (delay_s / substep_s).round() as usize;
+        let depth = delay_substeps.div_ceil(substeps) + 1;
+        Self {
+            history: std::iter::repeat(Vector8::zeros()).take(depth).collect(),
+            delay_substeps,
+            substeps,
+        }
+    }
+
+    /// This control step's target.
+    fn push(&mut self, target: Vector8) {
+        self.history.pop_front();
+        self.history.push_back(target);
+    }
+
+    /// The target acting during substep `j` (0-based) of this control step.
+    fn at_substep(&self, j: usize) -> Vector8 {
+        // Substeps back from this step's start to the command acting at j, in whole control steps.
+        let back = (self.delay_substeps + self.substeps - 1 - j) / self.substeps;
+        self.history[self.history.len() - 1 - back]
+    }
 }
 
 /// Forces within the limits and finite: what any controller hands the chain is checked once more here.
@@ -323,5 +359,34 @@ impl Sensor {
         }
         y[11] = model::wrap_pi(y[11]);
         y
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Control step k commands k + 1 N on every thruster; with 10 substeps of 5 ms per step, substep
+    /// m acts on the command of step ⌊(m − D) / 10⌋ (none, 0 N, before the first), D the delay in
+    /// substeps: no delay, less than a step, exactly one, and more than two.
+    #[test]
+    fn a_command_delay_shifts_what_the_thrusters_get_by_whole_substeps() {
+        let (h, substeps) = (0.005, 10);
+        for (delay_s, d) in [(0.0, 0), (0.025, 5), (0.05, 10), (0.123, 25)] {
+            let mut delayed = CommandDelay::new(delay_s, h, substeps);
+            for k in 0..8usize {
+                delayed.push(Vector8::repeat(k as f64 + 1.0));
+                for j in 0..substeps {
+                    let m = (k * substeps + j) as i64;
+                    let source = (m - d).div_euclid(substeps as i64);
+                    let want = if source < 0 { 0.0 } else { source as f64 + 1.0 };
+                    assert_eq!(
+                        delayed.at_substep(j)[3],
+                        want,
+                        "delay {delay_s} s, step {k}, substep {j}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -12,12 +12,18 @@ use crate::control::Setpoint;
 /// Shipped `config/` documents of this area, embedded in the binary.
 pub const BUILTIN: &[(&str, &str)] = &[("bench.toml", include_str!("../../config/bench.toml"))];
 
+/// The longest command delay a plant may have (s).
+pub const COMMAND_DELAY_MAX_S: f64 = 0.5;
+
 /// The plant side of the benchmark.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantSettings {
     pub rate_hz: f64,
     pub control_rate_hz: f64,
     pub thruster_time_constant_s: f64,
+    /// Transport delay from the controller's command to the thrusters (s): ArduSub's output path,
+    /// a serial link, an ESC's own frame. Applied at the plant's substep resolution.
+    pub command_delay_s: f64,
     pub battery_voltage_v: f64,
     /// The plant's thruster curve and effectiveness (the controller keeps inverting the T200 tables).
     pub thrusters: PlantThrusters,
@@ -179,6 +185,8 @@ struct RawPlant {
     rate_hz: f64,
     control_rate_hz: f64,
     thruster_time_constant_s: f64,
+    #[serde(default)]
+    command_delay_s: f64,
     battery_voltage_v: f64,
     #[serde(default)]
     sensors: Option<String>,
@@ -212,6 +220,7 @@ struct RawGridPoint {
     added_mass: Option<bool>,
     thruster_matrix: Option<String>,
     thruster_time_constant_s: Option<f64>,
+    command_delay_s: Option<f64>,
     battery_voltage_v: Option<f64>,
     sensors: Option<String>,
     thruster_model: Option<String>,
@@ -327,6 +336,14 @@ fn resolve(o: &Origin, raw: &RawBench) -> Result<BenchConfig, ConfigError> {
             p.thruster_time_constant_s,
             0.0,
             2.0,
+            "s",
+        )?,
+        command_delay_s: check_range(
+            o,
+            "plant.command_delay_s",
+            p.command_delay_s,
+            0.0,
+            COMMAND_DELAY_MAX_S,
             "s",
         )?,
         battery_voltage_v: check_range(
@@ -577,6 +594,10 @@ fn grid_point(
     if let Some(t) = p.thruster_time_constant_s {
         plant.thruster_time_constant_s =
             check_range(o, &f("thruster_time_constant_s"), t, 0.0, 2.0, "s")?;
+    }
+    if let Some(d) = p.command_delay_s {
+        plant.command_delay_s =
+            check_range(o, &f("command_delay_s"), d, 0.0, COMMAND_DELAY_MAX_S, "s")?;
     }
     if let Some(v) = p.battery_voltage_v {
         plant.battery_voltage_v = check_range(o, &f("battery_voltage_v"), v, 10.0, 20.0, "V")?;
