@@ -66,7 +66,8 @@ impl ObserverSettings {
 }
 
 impl Default for ObserverSettings {
-    /// The MPC's shipped observer (config/mpc.toml `[observer]`).
+    /// A one-step observer of gain 0.1 in every DOF (the MPC's shipped one, `MpcSettings::default`,
+    /// takes yaw's slower: config/mpc.toml `[observer]`).
     fn default() -> Self {
         Self {
             enabled: true,

@@ -202,7 +202,9 @@ impl Default for MpcSettings {
             q_pose: Vector6::new(100.0, 100.0, 100.0, 300.0, 300.0, 300.0),
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-2,
-            r_thrust_rate: 0.2,
+            // 0.4 with the slower yaw observer below: the delay margin ArduSub SITL needs
+            // (config/mpc.toml).
+            r_thrust_rate: 0.4,
             // Set A's surge, sway and heave inertias (mass + added mass): the weights above were
             // tuned on it.
             inertia_reference_kg: Vector3::new(19.86, 20.62, 32.18),
@@ -213,7 +215,10 @@ impl Default for MpcSettings {
             rate_stages: 5,
             dare_max_iter: 20_000,
             dare_tol: 1e-10,
-            observer: ObserverSettings::default(),
+            observer: ObserverSettings {
+                gain: Vector6::new(0.1, 0.1, 0.1, 0.1, 0.1, 0.03),
+                ..ObserverSettings::default()
+            },
             // Heave does not learn in the MPC: on ArduSub SITL a learnt heave factor preceded a
             // yaw-then-surge oscillation in the hold after a step (config/mpc.toml, README).
             effectiveness: EffectivenessSettings {
