@@ -1,6 +1,7 @@
 //! Issue 10's measurement infrastructure: the smoothness, step and limit-cycle metrics against numbers
 //! worked out by hand on synthetic traces, the plant-side variations against physics, the
-//! estimator-in-the-loop sensor mode, and the robustness grid's plumbing. No controller targets here.
+//! estimator-in-the-loop sensor mode, and the robustness grid's plumbing; at the end, the controller
+//! changes that grid points motivated, each against the configuration it replaced.
 
 use nalgebra::{Vector3, Vector6};
 use rand::rngs::StdRng;
@@ -455,4 +456,45 @@ fn the_pid_observer_holds_the_strong_plants_step_within_the_overshoot_target() {
         assert!(o_on.is_some_and(|o| o <= target), "{point} with: {o_on:?}");
         assert!(on.metrics.iae < off.metrics.iae, "{point}");
     }
+}
+
+/// ArduSub SITL takes 25-40 ms from rovctl's command to its outputs (hil/command-latency.py), and the
+/// MPC with R_Δ 0.2 and a yaw observer of gain 0.1 cycled in yaw there in three fresh runs of three
+/// (200-404 µs/s). The sitl-like grid point carries 25 ms of that delay: it reproduces the cycle with
+/// those weights, and the shipped ones (R_Δ 0.4, yaw observer 0.03) hold the point without one.
+#[test]
+fn the_shipped_mpc_holds_station_on_the_sitl_like_plant_with_its_command_delay() {
+    let run = |earlier_weights: bool| {
+        let mut inp = inputs();
+        // Wall-clock deadline off: a loaded test machine would otherwise fall back to the PID.
+        inp.mpc.time_budget_s = 1.0;
+        if earlier_weights {
+            inp.mpc.r_thrust_rate = 0.2;
+            inp.mpc.observer.gain[5] = 0.1;
+        }
+        let cases = grid::cases(&inp, &["sitl-like".to_owned()]).unwrap();
+        assert!(
+            cases[0].settings.command_delay_s > 0.02,
+            "sitl-like carries the delay"
+        );
+        let opts = BenchOptions {
+            scenarios: vec![ScenarioName::StationKeeping],
+            controllers: vec![ControllerName::Mpc],
+            current_m_s: None,
+            duration_s: None,
+            seed: 1,
+            jobs: 1,
+            progress: false,
+            extra: Vec::new(),
+        };
+        bench::run_cases(&inp, &cases, &opts)
+            .unwrap()
+            .remove(0)
+            .metrics
+    };
+    let (earlier, shipped) = (run(true), run(false));
+    assert!(earlier.limit_cycle, "{earlier:?}");
+    assert!(earlier.pwm_variation_us_s > 300.0, "{earlier:?}");
+    assert!(!shipped.limit_cycle, "{shipped:?}");
+    assert!(shipped.pwm_variation_us_s < 150.0, "{shipped:?}");
 }
