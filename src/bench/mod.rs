@@ -25,6 +25,7 @@ pub mod ardusub_sensors;
 pub mod closed_loop;
 pub mod grid;
 pub mod limit_cycle;
+pub mod margins;
 pub mod metrics;
 pub mod mpc;
 #[cfg(feature = "plots")]

@@ -3,6 +3,7 @@
 //! `rovctl bench` runs every scenario × controller (or those named with `--scenario`/`--controller`),
 //! prints the metrics table (or `--json`) and writes PNG plots to `--out` (default `out/bench`).
 //! `rovctl bench --grid [--grid-points NAMES]` runs the robustness grid (see `bench::grid`).
+//! `rovctl bench --margins [--grid-points BASE]` measures gain and delay margins (see `bench::margins`).
 //! `rovctl bench mpc` times the MPC cycle alone (see `bench::mpc`).
 
 use std::path::{Path, PathBuf};
@@ -107,6 +108,11 @@ struct RunArgs {
     /// Grid points or sets to run (comma-separated, e.g. `nominal,sitl-like` or `ci`); implies --grid.
     #[arg(long, value_name = "NAMES", value_delimiter = ',')]
     grid_points: Vec<String>,
+    /// Measure stability margins in closed loop (bench.toml [margins]): station keeping with the plant's
+    /// thrust effectiveness walked up and down and a command delay added, rung by rung, until a limit
+    /// cycle. The base plant is the grid point --grid-points names (default: nominal).
+    #[arg(long, conflicts_with = "grid")]
+    margins: bool,
 }
 
 #[derive(clap::Args)]
@@ -287,6 +293,9 @@ fn run_bench(a: &RunArgs) -> ExitCode {
     if let Some(b) = a.mpc_time_budget {
         inputs.mpc.time_budget_s = b;
     }
+    if a.margins {
+        return run_margins(a, &inputs);
+    }
     let grid = a.grid || !a.grid_points.is_empty();
     let opts = options(a, grid);
     let started = std::time::Instant::now();
@@ -339,6 +348,46 @@ fn run_bench(a: &RunArgs) -> ExitCode {
         if let Err(e) = plots(&a.out, &runs) {
             return super::failure(e);
         }
+    }
+    ExitCode::SUCCESS
+}
+
+/// `--margins`: every base point's margins per controller (the grid's controllers by default).
+fn run_margins(a: &RunArgs, inputs: &BenchInputs) -> ExitCode {
+    if !a.scenario.is_empty() {
+        return super::bad_input("--scenario: --margins runs station keeping only");
+    }
+    let names = if a.grid_points.is_empty() {
+        vec!["nominal".to_string()]
+    } else {
+        a.grid_points.clone()
+    };
+    let bases = match bench::grid::cases(inputs, &names) {
+        Ok(c) => c,
+        Err(e) => return super::bad_input(e),
+    };
+    let opts = options(a, true);
+    let started = std::time::Instant::now();
+    let mut all = Vec::new();
+    for base in &bases {
+        match bench::margins::measure(inputs, base, &opts) {
+            Ok(m) => all.extend(m),
+            Err(e) => return super::failure(e),
+        }
+    }
+    eprintln!(
+        "bench: margins on {} base point(s) in {:.1} s ({} jobs)",
+        bases.len(),
+        started.elapsed().as_secs_f64(),
+        opts.jobs
+    );
+    if a.json {
+        match serde_json::to_string_pretty(&serde_json::json!({ "margins": all })) {
+            Ok(text) => println!("{text}"),
+            Err(e) => return super::failure(e),
+        }
+    } else {
+        print!("{}", bench::margins::table(&all));
     }
     ExitCode::SUCCESS
 }

@@ -162,6 +162,21 @@ pub struct BenchConfig {
     pub saturation: Step,
     pub grid: Grid,
     pub targets: Targets,
+    pub margins: Margins,
+}
+
+/// The ladders of `rovctl bench --margins` (`[margins]`): how far from the design model the plant is
+/// walked, rung by rung, until station keeping limit-cycles.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Margins {
+    /// Plant thrust effectiveness above 1, ascending.
+    pub gain_up: Vec<f64>,
+    /// Plant thrust effectiveness below 1, descending.
+    pub gain_down: Vec<f64>,
+    /// Command transport delays (s), ascending.
+    pub delay_s: Vec<f64>,
+    /// A rung whose station keeping varies the PWMs more than this (µs/s per thruster) fails.
+    pub max_pwm_variation_us_s: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -177,6 +192,16 @@ struct RawBench {
     #[serde(default)]
     grid: RawGrid,
     targets: RawTargets,
+    margins: RawMargins,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMargins {
+    gain_up: Vec<f64>,
+    gain_down: Vec<f64>,
+    delay_s: Vec<f64>,
+    max_pwm_variation_us_s: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -478,6 +503,46 @@ fn resolve(o: &Origin, raw: &RawBench) -> Result<BenchConfig, ConfigError> {
         saturation: step(o, "saturation", &raw.saturation)?,
         grid: grid(o, &raw.grid, &plant)?,
         targets: targets(o, &raw.targets)?,
+        margins: margins(o, &raw.margins)?,
+    })
+}
+
+/// Each ladder non-empty, monotonic away from the design model, within what the plant takes
+/// (`thrust_effectiveness` 0.2..5, `command_delay_s` 0..0.5).
+fn margins(o: &Origin, m: &RawMargins) -> Result<Margins, ConfigError> {
+    let ladder = |key: &str, v: &[f64], lo: f64, hi: f64, up: bool, unit: &str| {
+        let field = format!("margins.{key}");
+        if v.is_empty() || v.len() > 32 {
+            return Err(ConfigError::new(o, &field, "1 to 32 rungs"));
+        }
+        for (i, &x) in v.iter().enumerate() {
+            check_range(o, &field, x, lo, hi, unit)?;
+            if i > 0 && (x > v[i - 1]) != up {
+                let order = if up { "ascending" } else { "descending" };
+                return Err(ConfigError::new(
+                    o,
+                    &field,
+                    format!("rungs must be strictly {order}"),
+                ));
+            }
+            if i > 0 && x == v[i - 1] {
+                return Err(ConfigError::new(o, &field, "rungs must be distinct"));
+            }
+        }
+        Ok(v.to_vec())
+    };
+    Ok(Margins {
+        gain_up: ladder("gain_up", &m.gain_up, 1.0 + 1e-9, 5.0, true, "")?,
+        gain_down: ladder("gain_down", &m.gain_down, 0.2, 1.0 - 1e-9, false, "")?,
+        delay_s: ladder("delay_s", &m.delay_s, 1e-3, 0.5, true, "s")?,
+        max_pwm_variation_us_s: check_range(
+            o,
+            "margins.max_pwm_variation_us_s",
+            m.max_pwm_variation_us_s,
+            1.0,
+            1e5,
+            "us/s",
+        )?,
     })
 }
 
@@ -757,5 +822,40 @@ mod tests {
         };
         let err = resolve(&doc.origin, &doc.parse().unwrap()).unwrap_err();
         assert_eq!(err.field, "plant.rate_hz");
+    }
+
+    fn resolve_edited(from: &str, to: &str) -> Result<BenchConfig, ConfigError> {
+        assert!(BUILTIN[0].1.contains(from), "{from}");
+        let doc = Document {
+            origin: Origin::Builtin("bench.toml"),
+            text: BUILTIN[0].1.replace(from, to),
+        };
+        resolve(&doc.origin, &doc.parse().unwrap())
+    }
+
+    #[test]
+    fn margin_ladders_walk_away_from_the_model_within_the_plant_range() {
+        let gain_up = "gain_up = [1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0]";
+        for (to, field) in [
+            ("gain_up = [2.0, 1.5]", "margins.gain_up"),
+            ("gain_up = [1.5, 6.0]", "margins.gain_up"),
+            ("gain_up = [0.9]", "margins.gain_up"),
+            ("gain_up = []", "margins.gain_up"),
+        ] {
+            let err = resolve_edited(gain_up, to).unwrap_err();
+            assert_eq!(err.field, field, "{to}: {err}");
+        }
+        let down = "gain_down = [0.75, 0.5, 0.35, 0.25, 0.2]";
+        let err = resolve_edited(down, "gain_down = [0.5, 0.5]").unwrap_err();
+        assert_eq!(err.field, "margins.gain_down");
+        let delay = "delay_s = [0.025, 0.05, 0.075, 0.1, 0.15, 0.2]";
+        let err = resolve_edited(delay, "delay_s = [0.1, 0.6]").unwrap_err();
+        assert_eq!(err.field, "margins.delay_s");
+        assert!(err.message.contains("0.5"), "{err}");
+        let m = load(None).unwrap().margins;
+        assert_eq!(
+            (m.gain_up.len(), m.gain_down.len(), m.delay_s.len()),
+            (8, 5, 6)
+        );
     }
 }
