@@ -13,7 +13,7 @@ use rovctl::bench::ardusub_sensors::{ArdusubSensors, ArdusubSetup};
 use rovctl::bench::metrics::{metrics, LimitCycleInputs, MetricInputs, Trace};
 use rovctl::bench::scenario::ScenarioName;
 use rovctl::bench::smoothness::smoothness;
-use rovctl::bench::{self, grid, BenchInputs, BenchOptions, ControllerName, PlantCase};
+use rovctl::bench::{self, grid, margins, BenchInputs, BenchOptions, ControllerName, PlantCase};
 use rovctl::config;
 use rovctl::control::pid::PidObserver;
 use rovctl::control::Setpoint;
@@ -471,6 +471,8 @@ fn the_shipped_mpc_holds_station_on_the_sitl_like_plant_with_its_command_delay()
         if earlier_weights {
             inp.mpc.r_thrust_rate = 0.2;
             inp.mpc.observer.gain[5] = 0.1;
+            inp.mpc.r_acceleration = Vector6::zeros();
+            inp.mpc.effectiveness.learn = [true, false, true];
         }
         let cases = grid::cases(&inp, &["sitl-like".to_owned()]).unwrap();
         assert!(
@@ -497,4 +499,55 @@ fn the_shipped_mpc_holds_station_on_the_sitl_like_plant_with_its_command_delay()
     assert!(earlier.pwm_variation_us_s > 300.0, "{earlier:?}");
     assert!(!shipped.limit_cycle, "{shipped:?}");
     assert!(shipped.pwm_variation_us_s < 150.0, "{shipped:?}");
+}
+
+/// Gain and delay margins measured in closed loop (bench::margins). Priced per newton alone, a yaw
+/// or roll acceleration costs the MPC 80x less than a surge acceleration (the Heavy's inertia is
+/// 20 kg against 0.6 kg m², its moment arms 0.19-0.22 m), so its rotation loops were its fastest and
+/// on a plant answering 3.5x the model's thrust it limit-cycled in yaw at 0.5 s; a delay of 100 ms
+/// made it cycle too. With the weight on the acceleration the thrusters give the model (mpc.toml
+/// `weights.acceleration`) both rungs hold.
+#[test]
+fn the_acceleration_weight_gives_the_mpc_gain_and_delay_margin() {
+    let run = |weighted: bool| {
+        let mut inp = inputs();
+        inp.mpc.time_budget_s = 1.0;
+        if !weighted {
+            inp.mpc.r_acceleration = Vector6::zeros();
+        }
+        inp.bench.margins.gain_up = vec![3.5];
+        inp.bench.margins.gain_down = vec![0.5];
+        inp.bench.margins.delay_s = vec![0.1];
+        let base = grid::cases(&inp, &["nominal".to_owned()])
+            .unwrap()
+            .remove(0);
+        let opts = BenchOptions {
+            scenarios: vec![ScenarioName::StationKeeping],
+            controllers: vec![ControllerName::Mpc],
+            current_m_s: None,
+            duration_s: None,
+            seed: 1,
+            jobs: 2,
+            progress: false,
+            extra: Vec::new(),
+        };
+        margins::measure(&inp, &base, &opts).unwrap()
+    };
+    let held = |m: &[margins::Margin], axis: margins::Axis| {
+        m.iter().find(|x| x.axis == axis).unwrap().whole_ladder
+    };
+    let (unweighted, shipped) = (run(false), run(true));
+    for axis in [margins::Axis::GainUp, margins::Axis::Delay] {
+        assert!(!held(&unweighted, axis), "{axis:?} {unweighted:?}");
+        assert!(held(&shipped, axis), "{axis:?} {shipped:?}");
+    }
+    let gain_up = &unweighted[0].rungs[0];
+    assert_eq!(
+        gain_up.limit_cycle_signal.as_deref(),
+        Some("yaw"),
+        "{gain_up:?}"
+    );
+    // both hold half the thrust
+    assert!(held(&unweighted, margins::Axis::GainDown));
+    assert!(held(&shipped, margins::Axis::GainDown));
 }

@@ -841,6 +841,7 @@ fn modelling_the_thrust_lag_removes_the_sampling_rate_chatter() {
                 s.q_pose[i] = 1000.0;
             }
             s.r_thrust_rate = 0.1;
+            s.r_acceleration = Vector6::zeros();
         }
         let n = s.horizon;
         let dt = s.dt_s;

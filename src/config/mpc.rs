@@ -44,6 +44,7 @@ struct RawWeights {
     velocity: [f64; 6],
     thrust: f64,
     thrust_rate: f64,
+    acceleration: [f64; 6],
     inertia_reference_kg: [f64; 3],
     terminal_scale: f64,
 }
@@ -166,6 +167,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         q_velocity: Vector6::from(raw.weights.velocity),
         r_thrust: raw.weights.thrust,
         r_thrust_rate: raw.weights.thrust_rate,
+        r_acceleration: Vector6::from(raw.weights.acceleration),
         inertia_reference_kg: nalgebra::Vector3::from(raw.weights.inertia_reference_kg),
         terminal_scale: raw.weights.terminal_scale,
         reference_leash_m: raw.reference.leash_m,
@@ -261,6 +263,19 @@ mod tests {
         .expect_err("no damping at all in sway");
         assert_eq!(err.field, "model.damping_scale");
         assert!(err.message.contains("[0.05, 2]"), "{}", err.message);
+    }
+
+    #[test]
+    fn a_negative_acceleration_weight_names_its_field_and_range() {
+        let err = load_edited("accel", |t| {
+            t.replace(
+                "acceleration = [0.0, 0.0, 1.0, 1.0, 1.0, 1.0]",
+                "acceleration = [0.0, 0.0, 1.0, -1.0, 1.0, 1.0]",
+            )
+        })
+        .expect_err("a negative weight");
+        assert_eq!(err.field, "weights.acceleration");
+        assert!(err.message.contains("[0, 1000000]"), "{}", err.message);
     }
 
     #[test]

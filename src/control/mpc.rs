@@ -57,7 +57,7 @@ mod structure;
 
 use std::path::Path;
 
-use nalgebra::{DMatrix, Vector6};
+use nalgebra::{DMatrix, Matrix6, Vector6};
 
 use crate::actuation::{Matrix6x8, Matrix8x6, ThrustLimits, Vector8};
 use crate::control::disturbance::DisturbanceObserver;
@@ -302,11 +302,17 @@ impl Mpc {
         // per thruster (a heave thruster answers to the heave inertia, a horizontal one to surge's
         // and sway's).
         let scales = settings.thrust_weight_scales(vehicle, b_thr);
+        // The acceleration weight on the wrench: M⁻ᵀ diag(r_a) M⁻¹ (N⁻², (N m)⁻²), M the model's
+        // (rigid body + added mass), so it prices what a wrench does to the vehicle.
+        let m_inv = vehicle.m.try_inverse().ok_or(MpcError::NonFiniteModel)?;
+        let r_wrench = m_inv.transpose() * Matrix6::from_diagonal(&settings.r_acceleration) * m_inv;
         let (r, r_delta) = match settings.variant {
             settings::Variant::Thrusters => {
                 let s = nalgebra::DVector::from_column_slice(&scales);
+                let r_acc = b_thr.transpose() * r_wrench * b_thr;
                 (
-                    DMatrix::from_diagonal(&(&s * settings.r_thrust)),
+                    DMatrix::from_diagonal(&(&s * settings.r_thrust))
+                        + DMatrix::from_column_slice(8, 8, r_acc.as_slice()),
                     DMatrix::from_diagonal(&(&s * settings.r_thrust_rate)),
                 )
             }
@@ -316,7 +322,8 @@ impl Mpc {
                 let mean = scales.iter().sum::<f64>() / scales.len() as f64;
                 let w = DMatrix::from_column_slice(6, 6, bbt_inv.as_slice());
                 (
-                    &w * (settings.r_thrust * mean),
+                    &w * (settings.r_thrust * mean)
+                        + DMatrix::from_column_slice(6, 6, r_wrench.as_slice()),
                     &w * (settings.r_thrust_rate * mean),
                 )
             }

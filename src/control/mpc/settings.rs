@@ -113,6 +113,13 @@ pub struct MpcSettings {
     pub r_thrust: f64,
     /// R_Δ on each thruster's change per step (1/N²).
     pub r_thrust_rate: f64,
+    /// R on the acceleration the thrusters above the holding force give the model, per DOF
+    /// [u̇ v̇ ẇ ṗ q̇ ṙ] (s⁴/m², s⁴/rad²): the cost (M⁻¹B Δf)ᵀ diag(·) (M⁻¹B Δf) added to the thrusters'
+    /// own R. The per-thruster R prices a newton alike in every DOF, but a newton turns the Heavy
+    /// 30-80x harder (in accelerations) than it pushes it, so with R alone the rotation loops are the
+    /// fastest of the six and have the least gain margin for a plant that answers harder
+    /// (see mpc.toml). Stated in accelerations, it means the same on any vehicle file.
+    pub r_acceleration: Vector6<f64>,
     /// The translational inertias (mass + added mass in surge, sway, heave; kg) of the vehicle
     /// `r_thrust` and `r_thrust_rate` are stated for. Each thruster's weights are scaled by
     /// (a / a_ref)², a and a_ref the acceleration its unit force gives the model and that vehicle, so
@@ -205,6 +212,8 @@ impl Default for MpcSettings {
             // 0.4 with the slower yaw observer below: the delay margin ArduSub SITL needs
             // (config/mpc.toml).
             r_thrust_rate: 0.4,
+            // The rotations' and heave's gain margin (config/mpc.toml).
+            r_acceleration: Vector6::new(0.0, 0.0, 1.0, 1.0, 1.0, 1.0),
             // Set A's surge, sway and heave inertias (mass + added mass): the weights above were
             // tuned on it.
             inertia_reference_kg: Vector3::new(19.86, 20.62, 32.18),
@@ -219,10 +228,10 @@ impl Default for MpcSettings {
                 gain: Vector6::new(0.1, 0.1, 0.1, 0.1, 0.1, 0.03),
                 ..ObserverSettings::default()
             },
-            // Heave does not learn in the MPC: on ArduSub SITL a learnt heave factor preceded a
-            // yaw-then-surge oscillation in the hold after a step (config/mpc.toml, README).
+            // Yaw does not learn: with the acceleration weight its loop has the margin, and a learnt
+            // yaw factor slowed the turn's settling (config/mpc.toml).
             effectiveness: EffectivenessSettings {
-                learn: [true, false, true],
+                learn: [true, true, false],
                 ..EffectivenessSettings::default()
             },
             time_budget_s: 0.010,
@@ -356,6 +365,13 @@ impl MpcSettings {
         }
         check("weights.thrust", self.r_thrust, 1e-9, 1e6, "1/N^2")?;
         check("weights.thrust_rate", self.r_thrust_rate, 0.0, 1e6, "1/N^2")?;
+        check6(
+            "weights.acceleration",
+            &self.r_acceleration,
+            0.0,
+            1e6,
+            "s^4/m^2, s^4/rad^2",
+        )?;
         for &m in self.inertia_reference_kg.iter() {
             check("weights.inertia_reference_kg", m, 0.0, 1e4, "kg")?;
         }
