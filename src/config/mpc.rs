@@ -269,8 +269,8 @@ mod tests {
     fn a_negative_acceleration_weight_names_its_field_and_range() {
         let err = load_edited("accel", |t| {
             t.replace(
-                "acceleration = [0.0, 0.0, 1.0, 1.0, 1.0, 1.0]",
-                "acceleration = [0.0, 0.0, 1.0, -1.0, 1.0, 1.0]",
+                "acceleration = [0.0, 0.0, 2.0, 1.5, 1.5, 1.5]",
+                "acceleration = [0.0, 0.0, 2.0, -1.0, 1.5, 1.5]",
             )
         })
         .expect_err("a negative weight");

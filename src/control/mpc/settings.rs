@@ -213,7 +213,7 @@ impl Default for MpcSettings {
             // (config/mpc.toml).
             r_thrust_rate: 0.4,
             // The rotations' and heave's gain margin (config/mpc.toml).
-            r_acceleration: Vector6::new(0.0, 0.0, 1.0, 1.0, 1.0, 1.0),
+            r_acceleration: Vector6::new(0.0, 0.0, 2.0, 1.5, 1.5, 1.5),
             // Set A's surge, sway and heave inertias (mass + added mass): the weights above were
             // tuned on it.
             inertia_reference_kg: Vector3::new(19.86, 20.62, 32.18),
