@@ -193,6 +193,30 @@ fn plots_are_png_files() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `--margins` takes its base points from `--grid-points` and runs station keeping only: another
+/// scenario, an unknown point or `--grid` beside it is bad input (exit 2) naming the flag, and nothing runs.
+#[test]
+fn margins_flags_are_checked_before_anything_runs() {
+    for (args, names) in [
+        (&["--margins", "--scenario", "survey"][..], "--scenario"),
+        (
+            &["--margins", "--grid-points", "no-such-point"][..],
+            "no-such-point",
+        ),
+        (&["--margins", "--grid"][..], "--grid"),
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_rovctl"))
+            .args(["bench", "--quiet", "--no-plots"])
+            .args(args)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(names), "{args:?}: {stderr}");
+        assert!(out.stdout.is_empty(), "{args:?}: nothing runs");
+    }
+}
+
 /// The two lag flags are checked like every other: out of range is bad input (exit 2) naming the flag
 /// and the range, before anything runs.
 #[test]
