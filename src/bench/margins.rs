@@ -114,40 +114,41 @@ pub fn measure(
         ..opts.clone()
     };
     let runs = super::run_cases(inputs, &cases, &opts)?;
-    let base_name = base.name.clone().unwrap_or_else(|| "bench".into());
+    let base_name = base.name.as_deref().unwrap_or("bench");
     let max_pwm = inputs.bench.margins.max_pwm_variation_us_s;
-    Ok(opts
-        .controllers
-        .iter()
-        .flat_map(|&c| {
-            let runs = &runs;
-            let index = &index;
-            let cases = &cases;
-            let base_name = base_name.clone();
-            Axis::ALL.into_iter().map(move |axis| {
-                let rungs: Vec<Rung> = index
-                    .iter()
-                    .zip(cases)
-                    .filter(|((a, _), _)| *a == axis)
-                    .filter_map(|((_, v), case)| {
-                        find(runs, case, c).map(|r| Rung {
-                            value: *v,
-                            holds: !r.metrics.limit_cycle
-                                && !r.metrics.diverged
-                                && r.metrics.pwm_variation_us_s <= max_pwm,
-                            limit_cycle: r.metrics.limit_cycle,
-                            diverged: r.metrics.diverged,
-                            pwm_variation_us_s: r.metrics.pwm_variation_us_s,
-                            rms_pos_m: r.metrics.rms_pos_m,
-                            rms_yaw_deg: r.metrics.rms_yaw_deg,
-                            limit_cycle_signal: r.metrics.limit_cycle_signal.clone(),
-                        })
-                    })
-                    .collect();
-                margin(c, &base_name, axis, rungs)
-            })
-        })
-        .collect())
+    let mut margins = Vec::new();
+    for &controller in &opts.controllers {
+        for axis in Axis::ALL {
+            let rungs = index
+                .iter()
+                .zip(&cases)
+                .filter(|((a, _), _)| *a == axis)
+                .filter_map(|(&(_, value), case)| {
+                    let run = find(&runs, case, controller)?;
+                    Some(Rung::from_metrics(value, &run.metrics, max_pwm))
+                })
+                .collect();
+            margins.push(margin(controller, base_name, axis, rungs));
+        }
+    }
+    Ok(margins)
+}
+
+impl Rung {
+    /// A rung's outcome from its run: it holds without a limit cycle, without divergence and with
+    /// the PWM variation at most `max_pwm_us_s`.
+    fn from_metrics(value: f64, m: &super::metrics::Metrics, max_pwm_us_s: f64) -> Self {
+        Self {
+            value,
+            holds: !m.limit_cycle && !m.diverged && m.pwm_variation_us_s <= max_pwm_us_s,
+            limit_cycle: m.limit_cycle,
+            diverged: m.diverged,
+            pwm_variation_us_s: m.pwm_variation_us_s,
+            rms_pos_m: m.rms_pos_m,
+            rms_yaw_deg: m.rms_yaw_deg,
+            limit_cycle_signal: m.limit_cycle_signal.clone(),
+        }
+    }
 }
 
 fn find<'a>(runs: &'a [Run], case: &PlantCase, c: ControllerName) -> Option<&'a Run> {
