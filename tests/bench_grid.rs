@@ -38,8 +38,17 @@ fn inputs() -> BenchInputs {
 
 /// The coupled step at the configured duration, seed 1, with `controller` on `jobs` threads.
 fn coupled_step_options(controller: ControllerName, jobs: usize) -> BenchOptions {
+    scenario_options(ScenarioName::CoupledStep, controller, jobs)
+}
+
+/// One scenario at its configured duration, seed 1, with `controller` on `jobs` threads.
+fn scenario_options(
+    scenario: ScenarioName,
+    controller: ControllerName,
+    jobs: usize,
+) -> BenchOptions {
     BenchOptions {
-        scenarios: vec![ScenarioName::CoupledStep],
+        scenarios: vec![scenario],
         controllers: vec![controller],
         current_m_s: None,
         duration_s: None,
@@ -479,16 +488,7 @@ fn the_shipped_mpc_holds_station_on_the_sitl_like_plant_with_its_command_delay()
             cases[0].settings.command_delay_s > 0.02,
             "sitl-like carries the delay"
         );
-        let opts = BenchOptions {
-            scenarios: vec![ScenarioName::StationKeeping],
-            controllers: vec![ControllerName::Mpc],
-            current_m_s: None,
-            duration_s: None,
-            seed: 1,
-            jobs: 1,
-            progress: false,
-            extra: Vec::new(),
-        };
+        let opts = scenario_options(ScenarioName::StationKeeping, ControllerName::Mpc, 1);
         bench::run_cases(&inp, &cases, &opts)
             .unwrap()
             .remove(0)
@@ -521,16 +521,7 @@ fn the_acceleration_weight_gives_the_mpc_gain_and_delay_margin() {
         let base = grid::cases(&inp, &["nominal".to_owned()])
             .unwrap()
             .remove(0);
-        let opts = BenchOptions {
-            scenarios: vec![ScenarioName::StationKeeping],
-            controllers: vec![ControllerName::Mpc],
-            current_m_s: None,
-            duration_s: None,
-            seed: 1,
-            jobs: 2,
-            progress: false,
-            extra: Vec::new(),
-        };
+        let opts = scenario_options(ScenarioName::StationKeeping, ControllerName::Mpc, 2);
         margins::measure(&inp, &base, &opts).unwrap()
     };
     let held = |m: &[margins::Margin], axis: margins::Axis| {

@@ -304,7 +304,7 @@ impl Mpc {
         let scales = settings.thrust_weight_scales(vehicle, b_thr);
         // The acceleration weight on the wrench: M⁻ᵀ diag(r_a) M⁻¹ (N⁻², (N m)⁻²), M the model's
         // (rigid body + added mass), so it prices what a wrench does to the vehicle.
-        let m_inv = vehicle.m.try_inverse().ok_or(MpcError::NonFiniteModel)?;
+        let m_inv = &vehicle.m_inv;
         let r_wrench = m_inv.transpose() * Matrix6::from_diagonal(&settings.r_acceleration) * m_inv;
         let (r, r_delta) = match settings.variant {
             settings::Variant::Thrusters => {
