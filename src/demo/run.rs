@@ -25,9 +25,12 @@ use super::soak::{self, SoakMonitor, RSS_PERIOD_S};
 use super::summary::{Event, FinalCheck, LegRecord, LegResult, Severity, Source, Summary};
 use crate::actuation::NEUTRAL_PWM_US;
 use crate::link::client::{ClientError, ClientSettings, OperatorClient};
+use crate::link::dialect::MANUAL_CONTROL_DATA;
 use crate::link::operator::GotoFrame;
 use crate::link::status::DaemonState;
-use crate::link::{ConnectOptions, Frame, Ident, Link, LinkAddress, LinkError, Subscription};
+use crate::link::{
+    ConnectOptions, Frame, Ident, Link, LinkAddress, LinkError, MavMessage, Subscription,
+};
 use anyhow::{anyhow, Context};
 use std::future::Future;
 use std::net::SocketAddr;
@@ -44,6 +47,9 @@ const DAEMON: Ident = Ident::new(1, crate::link::COMPONENT_ID);
 const AUTOPILOT: Ident = Ident::new(1, crate::link::AUTOPILOT_COMPONENT_ID);
 /// Ground-station heartbeat period (MAVLink's 1 Hz).
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+/// MANUAL_CONTROL at rest while the demo holds the sticks (before the daemon's overrides flow): fast
+/// enough that even at `--speed 4` the plant sees pilot input well inside FS_PILOT_TIMEOUT (3 s).
+const PILOT_AT_REST_PERIOD: Duration = Duration::from_millis(100);
 /// How long the plant may take to print its address, and to answer its first heartbeat.
 const PLANT_START: Duration = Duration::from_secs(15);
 /// How long the daemon's start-up may take (heartbeat, parameters, deadman check).
@@ -137,6 +143,8 @@ struct Demo {
     plant_sub: Option<Subscription>,
     operator_sub: Option<Subscription>,
     heartbeats: Vec<JoinHandle<()>>,
+    /// The topside's joystick at rest, from the plant's first heartbeat until the daemon is idle.
+    pilot_at_rest: Option<JoinHandle<()>>,
     setup: Option<DaemonSetup>,
     operator_port: u16,
     obs: Observer,
@@ -210,6 +218,29 @@ fn spawn_heartbeat(link: Arc<Link>) -> JoinHandle<()> {
     })
 }
 
+/// MANUAL_CONTROL with the sticks centred (throttle 500 is neutral), as a topside with a joystick
+/// sends it. ArduSub's pilot-input failsafe ("Lost manual control" after FS_PILOT_TIMEOUT without
+/// pilot input) watches it; the daemon's overrides take its place once the daemon runs.
+fn spawn_pilot_at_rest(link: Arc<Link>, autopilot: Ident) -> JoinHandle<()> {
+    let at_rest = MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+        target: autopilot.system_id,
+        x: 0,
+        y: 0,
+        z: 500,
+        r: 0,
+        ..MANUAL_CONTROL_DATA::DEFAULT
+    });
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(PILOT_AT_REST_PERIOD);
+        loop {
+            tick.tick().await;
+            if let Err(e) = link.send(gcs::GCS, &at_rest).await {
+                tracing::debug!("MANUAL_CONTROL at rest on {}: {e}", link.address());
+            }
+        }
+    })
+}
+
 impl Demo {
     fn new(opts: DemoOptions, out: PathBuf, stop: StopSignal) -> anyhow::Result<Self> {
         let tmp = std::env::temp_dir().join(format!(
@@ -244,6 +275,7 @@ impl Demo {
             plant_sub: None,
             operator_sub: None,
             heartbeats: Vec::new(),
+            pilot_at_rest: None,
             setup: None,
             operator_port: 0,
             obs: Observer::new(AUTOPILOT, DAEMON),
@@ -549,6 +581,11 @@ impl Demo {
             d.obs.daemon_state == Some(DaemonState::Idle)
         })
         .await?;
+        // The daemon's neutral overrides are the plant's pilot input from here on; two sources of
+        // overrides would fight in PASSTHROUGH output mode.
+        if let Some(h) = self.pilot_at_rest.take() {
+            h.abort();
+        }
         self.progress.note("daemon ready (idle)");
         self.pump(
             Duration::from_secs(5),
@@ -688,6 +725,7 @@ impl Demo {
             d.obs.plant_armed.is_some()
         })
         .await?;
+        self.pilot_at_rest = Some(spawn_pilot_at_rest(link.clone(), self.obs.autopilot));
         Ok(link)
     }
 
@@ -924,7 +962,7 @@ impl Demo {
                 }
             }
         }
-        for h in self.heartbeats.drain(..) {
+        for h in self.heartbeats.drain(..).chain(self.pilot_at_rest.take()) {
             h.abort();
         }
         if let Some(sim) = self.sim.as_mut() {
