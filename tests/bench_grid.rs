@@ -15,7 +15,7 @@ use rovctl::bench::scenario::ScenarioName;
 use rovctl::bench::smoothness::smoothness;
 use rovctl::bench::{self, grid, margins, BenchInputs, BenchOptions, ControllerName, PlantCase};
 use rovctl::config;
-use rovctl::control::pid::PidObserver;
+use rovctl::control::pid::{PidObserver, Tuning};
 use rovctl::control::Setpoint;
 use rovctl::model::{self, Environment, Integrator, Vehicle};
 use rovctl::sim::thrusters::{PlantThrusters, ThrusterModel};
@@ -465,6 +465,39 @@ fn the_pid_observer_holds_the_strong_plants_step_within_the_overshoot_target() {
         assert!(o_on.is_some_and(|o| o <= target), "{point} with: {o_on:?}");
         assert!(on.metrics.iae < off.metrics.iae, "{point}");
     }
+}
+
+/// The plants that answer the thrust more weakly than the model (half the thrust per newton, twice the
+/// mass, SITL's quadratic thrust curve with its dead zone): placed on the quadratic drag's tangent at
+/// 0.05 m/s, the PID's translation loops kept little damping at rest (set A's sway has no linear
+/// damping) and the coupled step ended in slow cycles of 6-7 s at all three, the twice-as-heavy
+/// vehicle taking 25 s to settle. Placed at rest, with the derivative term's velocity low-passed
+/// (control.toml `velocity_filter_hz`), none cycles and the heavy one settles in well under 20 s.
+#[test]
+fn the_pid_placed_at_rest_steps_on_the_weak_plants_without_a_limit_cycle() {
+    let run = |earlier: bool| {
+        let mut inp = inputs();
+        if earlier {
+            inp.control.pid.velocity_filter_hz = 0.0;
+            if let Tuning::PolePlacement(spec) = &mut inp.control.pid.pole_placement.tuning {
+                spec.linearisation_speed = Vector6::new(0.05, 0.05, 0.05, 0.0, 0.0, 0.1);
+            }
+        }
+        let points = ["effectiveness-0.5", "mass-2", "quadratic-deadzone"].map(str::to_owned);
+        let cases = grid::cases(&inp, &points).unwrap();
+        let opts = coupled_step_options(ControllerName::Pid, 2);
+        bench::run_cases(&inp, &cases, &opts).unwrap()
+    };
+    let (earlier, shipped) = (run(true), run(false));
+    for (e, s) in earlier.iter().zip(&shipped) {
+        let point = s.grid_point.as_deref().unwrap_or("?");
+        assert!(e.metrics.limit_cycle, "{point} earlier: {:?}", e.metrics);
+        assert!(!s.metrics.limit_cycle, "{point} shipped: {:?}", s.metrics);
+        assert!(s.metrics.iae < e.metrics.iae, "{point}");
+    }
+    let settle = |r: &bench::Run| r.metrics.settle_2pct_s.unwrap_or(f64::INFINITY);
+    assert!(settle(&earlier[1]) > 20.0, "{:?}", earlier[1].metrics);
+    assert!(settle(&shipped[1]) < 15.0, "{:?}", shipped[1].metrics);
 }
 
 /// ArduSub SITL takes 25-40 ms from rovctl's command to its outputs (hil/command-latency.py), and the

@@ -59,6 +59,9 @@ struct RawPid {
     feedforward_accel_limit_m_s2: f64,
     feedforward_yaw_accel_limit_rad_s2: f64,
     position_error_filter_hz: f64,
+    /// Absent in older files: 0, no filter (the behaviour before the setting existed).
+    #[serde(default)]
+    velocity_filter_hz: f64,
     design_note: RawFixed,
     pole_placement: RawPlaced,
     /// Absent in older files: off (the behaviour before the observer existed).
@@ -311,6 +314,14 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             origin,
             "pid.position_error_filter_hz",
             p.position_error_filter_hz,
+            0.0,
+            8.0,
+            "Hz (below the 20 Hz loop's 10 Hz Nyquist rate)",
+        )?,
+        velocity_filter_hz: check_range(
+            origin,
+            "pid.velocity_filter_hz",
+            p.velocity_filter_hz,
             0.0,
             8.0,
             "Hz (below the 20 Hz loop's 10 Hz Nyquist rate)",

@@ -87,6 +87,9 @@ pub struct PidSettings {
     /// Corner of the first-order low-pass on the horizontal position error (Hz; 0: none). The
     /// proportional and integral terms see it; depth and the angles are taken as measured.
     pub position_error_filter_hz: f64,
+    /// Corner of the first-order low-pass on the surge, sway and heave velocity the derivative term
+    /// sees (Hz; 0: none). The reference's velocity and the angular rates are taken as they are.
+    pub velocity_filter_hz: f64,
     /// The disturbance observer whose estimate the output subtracts.
     pub observer: PidObserver,
 }
@@ -176,6 +179,9 @@ pub struct Pid {
     observer_suspended: bool,
     /// The low-passed NED position error (m), `None` until the first cycle with a known period.
     error_ned_filtered: Option<Vector3<f64>>,
+    /// The low-passed body translational velocity (m/s), `None` until the first cycle with a known
+    /// period.
+    velocity_filtered: Option<Vector3<f64>>,
 }
 
 /// Body-frame pose error [R(η)ᵀ(p_ref − p); φ_ref − φ; θ_ref − θ; ψ_ref − ψ], angles on the circle.
@@ -236,6 +242,7 @@ impl Pid {
             last_reference: None,
             observer_suspended: false,
             error_ned_filtered: None,
+            velocity_filtered: None,
         }
     }
 
@@ -256,6 +263,7 @@ impl Pid {
     /// last step and what the thrusters deliver, and keeps its estimate.
     pub fn skip(&mut self) {
         self.error_ned_filtered = None;
+        self.velocity_filtered = None;
         self.last_reference = None;
         self.delivered_n = None;
         self.last_step = None;
@@ -325,9 +333,10 @@ impl Pid {
         if let Some(e) = self.filtered_position_error(&eta, &reference.eta, &r_nb) {
             error.fixed_rows_mut::<3>(0).copy_from(&e);
         }
+        let nu_d = self.filtered_velocity(&nu);
         let g = &self.settings.gains;
         let nu_ref = reference_velocity_body(&eta, reference);
-        let mut tau = g.kp.component_mul(&error) + g.kd.component_mul(&(nu_ref - nu));
+        let mut tau = g.kp.component_mul(&error) + g.kd.component_mul(&(nu_ref - nu_d));
         tau += self.integral_body(&r_nb);
         if self.settings.restoring_feedforward {
             tau += self.vehicle.g(&eta);
@@ -470,6 +479,27 @@ impl Pid {
         Some(r_nb.transpose() * e)
     }
 
+    /// The measured velocity with surge, sway and heave low-passed (`velocity_filter_hz`), for the
+    /// derivative term: K_d multiplies the velocity's noise at every sample, and a damped loop at rest
+    /// needs a K_d the quadratic drag does not share. The filter sits a decade and more above the
+    /// translational loops (2 Hz is 12.6 rad/s against their 1 rad/s: 4.5° of phase there).
+    fn filtered_velocity(&mut self, nu: &Vector6<f64>) -> Vector6<f64> {
+        let f_hz = self.settings.velocity_filter_hz;
+        let Some(dt) = self.period_s.filter(|_| f_hz > 0.0) else {
+            return *nu;
+        };
+        let raw = nu.fixed_rows::<3>(0).into_owned();
+        let a = (-2.0 * std::f64::consts::PI * f_hz * dt).exp();
+        let v = match self.velocity_filtered {
+            Some(prev) => a * prev + (1.0 - a) * raw,
+            None => raw,
+        };
+        self.velocity_filtered = Some(v);
+        let mut out = *nu;
+        out.fixed_rows_mut::<3>(0).copy_from(&v);
+        out
+    }
+
     /// What the observer's next update needs: this cycle's estimate and the mean wrench the thrusters
     /// deliver over the period when they are asked for `achieved_n` (the lag's mean, as the MPC's).
     fn remember_step(&mut self, x_hat: &State, achieved_n: &Vector6<f64>, dt_s: f64) {
@@ -602,6 +632,8 @@ pub struct PidConfig {
     pub feedforward_yaw_accel_limit_rad_s2: f64,
     /// See [`PidSettings::position_error_filter_hz`]; the pole-placement preset's.
     pub position_error_filter_hz: f64,
+    /// See [`PidSettings::velocity_filter_hz`]; the pole-placement preset's.
+    pub velocity_filter_hz: f64,
     /// See [`PidSettings::observer`]; the pole-placement preset's (the design note's Table 2 flies
     /// without it).
     pub observer: PidObserver,
@@ -644,6 +676,10 @@ impl PidConfig {
             position_error_filter_hz: match name {
                 PresetName::DesignNote => 0.0,
                 PresetName::PolePlacement => self.position_error_filter_hz,
+            },
+            velocity_filter_hz: match name {
+                PresetName::DesignNote => 0.0,
+                PresetName::PolePlacement => self.velocity_filter_hz,
             },
             // The design note's controller is Table 2 as printed: no observer either.
             observer: match name {
