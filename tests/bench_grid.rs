@@ -441,11 +441,13 @@ fn the_effectiveness_estimate_holds_the_half_thrust_step_within_the_overshoot_ta
 /// The PID's disturbance observer on the plants that answer harder than the model (SITL's physics, the
 /// ×3 thrust plant, the Wu 2018 set with a third of set A's damping): the coupled step overshoots beyond
 /// issue 10's 10 % with the pole-placement gains alone and within it with the observer, which makes the
-/// plant look like its model.
+/// plant look like its model. Both with the tables as they are (no effectiveness estimate, which also
+/// takes the strong plants' step within the target: the next tests).
 #[test]
 fn the_pid_observer_holds_the_strong_plants_step_within_the_overshoot_target() {
     let run = |observer: bool| {
         let mut inp = inputs();
+        inp.control.pid.effectiveness = false;
         if !observer {
             inp.control.pid.observer = PidObserver::off();
         }
@@ -473,10 +475,12 @@ fn the_pid_observer_holds_the_strong_plants_step_within_the_overshoot_target() {
 /// damping) and the coupled step ended in slow cycles of 6-7 s at all three, the twice-as-heavy
 /// vehicle taking 25 s to settle. Placed at rest, with the derivative term's velocity low-passed
 /// (control.toml `velocity_filter_hz`), none cycles and the heavy one settles in well under 20 s.
+/// Both with the tables as they are (no effectiveness estimate), the placement alone.
 #[test]
 fn the_pid_placed_at_rest_steps_on_the_weak_plants_without_a_limit_cycle() {
     let run = |earlier: bool| {
         let mut inp = inputs();
+        inp.control.pid.effectiveness = false;
         if earlier {
             inp.control.pid.velocity_filter_hz = 0.0;
             if let Tuning::PolePlacement(spec) = &mut inp.control.pid.pole_placement.tuning {
@@ -498,6 +502,53 @@ fn the_pid_placed_at_rest_steps_on_the_weak_plants_without_a_limit_cycle() {
     let settle = |r: &bench::Run| r.metrics.settle_2pct_s.unwrap_or(f64::INFINITY);
     assert!(settle(&earlier[1]) > 20.0, "{:?}", earlier[1].metrics);
     assert!(settle(&shipped[1]) < 15.0, "{:?}", shipped[1].metrics);
+}
+
+/// The PID's forces through the thrust-effectiveness estimate (control.toml `[pid] effectiveness`):
+/// a plant answering half or three times the thrust the tables promise, or SITL's physics, flies the
+/// coupled step like the model once the move has taught the factor. With the tables as they are the
+/// half-thrust plant's step overshoots beyond issue 10's 10 % and takes over 15 s to settle; through the
+/// estimate it settles within the 12 s target with a few per cent, and every point tracks better.
+#[test]
+fn the_pid_through_the_effectiveness_estimate_steps_on_mismatched_thrust_like_the_model() {
+    let run = |scaled: bool| {
+        let mut inp = inputs();
+        assert!(inp.mpc.effectiveness.enabled, "the shipped estimate is on");
+        inp.control.pid.effectiveness = scaled;
+        let points = ["effectiveness-0.5", "effectiveness-3", "sitl-like"].map(str::to_owned);
+        let cases = grid::cases(&inp, &points).unwrap();
+        let opts = coupled_step_options(ControllerName::Pid, 2);
+        bench::run_cases(&inp, &cases, &opts).unwrap()
+    };
+    let target = inputs().bench.targets.step_overshoot_pct;
+    let (tables, scaled) = (run(false), run(true));
+    for (t, s) in tables.iter().zip(&scaled) {
+        let point = s.grid_point.as_deref().unwrap_or("?");
+        let o = s.metrics.overshoot_max_pct;
+        assert!(o.is_some_and(|o| o <= target), "{point} scaled: {o:?}");
+        assert!(
+            s.metrics.iae < 0.8 * t.metrics.iae,
+            "{point}: IAE {} scaled against {} with the tables",
+            s.metrics.iae,
+            t.metrics.iae
+        );
+    }
+    let half = (&tables[0].metrics, &scaled[0].metrics);
+    assert!(
+        half.0.overshoot_max_pct.is_some_and(|o| o > target),
+        "{:?}",
+        half.0
+    );
+    assert!(
+        half.0.settle_2pct_s.is_some_and(|t| t > 15.0),
+        "{:?}",
+        half.0
+    );
+    assert!(
+        half.1.settle_2pct_s.is_some_and(|t| t <= 12.0),
+        "{:?}",
+        half.1
+    );
 }
 
 /// ArduSub SITL takes 25-40 ms from rovctl's command to its outputs (hil/command-latency.py), and the

@@ -229,6 +229,7 @@ fn unit_p() -> PidSettings {
         feedforward_yaw_accel_limit_rad_s2: 0.0,
         position_error_filter_hz: 0.0,
         velocity_filter_hz: 0.0,
+        effectiveness: false,
         observer: PidObserver::off(),
     }
 }

@@ -28,7 +28,7 @@ use super::metrics::Trace;
 use super::scenario::Scenario;
 use crate::actuation::{Actuation, Matrix6x8, ThrustLimits, Vector8, N_THRUSTERS};
 use crate::config::bench::{NoiseSettings, PlantSettings, SensorMode};
-use crate::control::effectiveness::Effectiveness;
+use crate::control::effectiveness::{Effectiveness, EffectivenessSettings};
 use crate::control::mpc::Mpc;
 use crate::control::pid::Pid;
 use crate::control::RefPoint;
@@ -85,8 +85,12 @@ pub struct RunInputs<'a> {
     pub ardusub: Option<&'a ArdusubSetup>,
     pub saturation_margin_n: f64,
     pub seed: u64,
-    /// The controllers' design model (for the MPC's effectiveness estimate).
+    /// The controllers' design model (for the effectiveness estimate).
     pub model: &'a Vehicle,
+    /// The chain's thrust-effectiveness estimate and the thruster lag it models (mpc.toml
+    /// `[effectiveness]` and `thruster_lag_s`), `None` when it is off. The MPC's forces go through
+    /// it, and the PID's when its settings say so, as in the daemon.
+    pub effectiveness: Option<(EffectivenessSettings, f64)>,
     /// Incremented once per control cycle (progress display).
     pub progress: &'a AtomicUsize,
 }
@@ -117,19 +121,19 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
     let table_limits = inp.actuation.curves.limits(v_batt);
     // This run's own bias state (each thruster's side).
     let mut actuation = inp.actuation.clone();
-    // The MPC's forces go through its effectiveness estimate, as in the daemon (not the PID's).
-    let mut effectiveness = match controller {
-        Controller::Mpc { mpc, .. } if mpc.settings().effectiveness.enabled => {
-            Some(Effectiveness::new(
-                mpc.settings().effectiveness,
-                inp.model,
-                &inp.actuation.allocator,
-                mpc.settings().thruster_lag_s,
-                dt_c,
-            ))
-        }
-        _ => None,
+    // The MPC's forces go through the effectiveness estimate, as in the daemon, and the PID's (as
+    // itself or as the MPC's fallback) when its settings say so.
+    let pid_scaled = match controller {
+        Controller::Pid(pid) => pid.settings().effectiveness,
+        Controller::Mpc { fallback, .. } => fallback.settings().effectiveness,
     };
+    let mut effectiveness = inp
+        .effectiveness
+        .filter(|_| pid_scaled || matches!(controller, Controller::Mpc { .. }))
+        .map(|(settings, lag_s)| {
+            Effectiveness::new(settings, inp.model, &inp.actuation.allocator, lag_s, dt_c)
+        });
+    let pid_limits = |limits: &ThrustLimits| if pid_scaled { *limits } else { table_limits };
     let b = *inp.plant_b;
     let reference = sc
         .reference_generator()
@@ -150,11 +154,11 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
         let limits = effectiveness
             .as_ref()
             .map_or(table_limits, |e| e.model_limits(&table_limits));
-        // `planned`: the MPC's own forces (the only ones its effectiveness estimate scales).
+        // `planned`: forces in the model's newtons, the ones the effectiveness estimate scales.
         let (forces, planned) = match controller {
             Controller::Pid(pid) => (
-                pid_forces(pid, &x_hat, &r, inp.actuation, &table_limits, dt_c),
-                false,
+                pid_forces(pid, &x_hat, &r, inp.actuation, &pid_limits(&limits), dt_c),
+                pid_scaled,
             ),
             Controller::Mpc {
                 mpc,
@@ -184,9 +188,9 @@ pub fn run(controller: &mut Controller, inp: &RunInputs<'_>) -> anyhow::Result<T
                     },
                     None => {
                         trace.fallbacks += 1;
-                        let f =
-                            pid_forces(fallback, &x_hat, &r, inp.actuation, &table_limits, dt_c);
-                        (f, false)
+                        let lim = pid_limits(&limits);
+                        let f = pid_forces(fallback, &x_hat, &r, inp.actuation, &lim, dt_c);
+                        (f, pid_scaled)
                     }
                 }
             }

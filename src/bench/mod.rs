@@ -347,6 +347,11 @@ fn run_one(
             saturation_margin_n: inputs.bench.metrics.saturation_margin_n,
             seed,
             model: &inputs.controller_vehicle,
+            effectiveness: inputs
+                .mpc
+                .effectiveness
+                .enabled
+                .then_some((inputs.mpc.effectiveness, inputs.mpc.thruster_lag_s)),
             progress,
         },
     )

@@ -62,6 +62,9 @@ struct RawPid {
     /// Absent in older files: 0, no filter (the behaviour before the setting existed).
     #[serde(default)]
     velocity_filter_hz: f64,
+    /// Absent in older files: false, the tables as they are (the behaviour before the setting existed).
+    #[serde(default)]
+    effectiveness: bool,
     design_note: RawFixed,
     pole_placement: RawPlaced,
     /// Absent in older files: off (the behaviour before the observer existed).
@@ -326,6 +329,7 @@ fn resolve_pid(origin: &Origin, p: &RawPid) -> Result<PidConfig, ConfigError> {
             8.0,
             "Hz (below the 20 Hz loop's 10 Hz Nyquist rate)",
         )?,
+        effectiveness: p.effectiveness,
         observer,
     })
 }

@@ -1,9 +1,10 @@
 //! Online estimate of thrust effectiveness κ: the acceleration the vehicle shows per unit of what the
 //! T200 tables and the design model promise, one factor for surge and sway together, one for heave
-//! and one for yaw (roll and pitch keep 1: their restoring moment holds them). The MPC uses it
-//! (mpc.toml `[effectiveness]`); the PID does not: on the plants where yaw answers harder its trouble
-//! is the Munk moment, not the gain, and scaling made its yaw worse (Wu 2018 coupled step 13 → 19°
-//! RMS, sitl-like 1.7 → 4.1°).
+//! and one for yaw (roll and pitch keep 1: their restoring moment holds them). Its settings are
+//! mpc.toml `[effectiveness]`; the MPC's forces go through it, and the PID's (control.toml `[pid]
+//! effectiveness`). Yaw does not learn as shipped: on the plants where yaw answers harder the PID's
+//! trouble is the Munk moment, not the gain, and scaling made its yaw worse (Wu 2018 coupled step
+//! 13 → 19° RMS, sitl-like 1.7 → 4.1°, when all three groups scaled the PID).
 //!
 //! A payload, a tether, other propellers, a 3S battery or ArduSub SITL's physics change the loop gain
 //! of both controllers by factors; no fixed gain set spans ×0.5 … ×3 of thrust per newton (the

@@ -90,6 +90,10 @@ pub struct PidSettings {
     /// Corner of the first-order low-pass on the surge, sway and heave velocity the derivative term
     /// sees (Hz; 0: none). The reference's velocity and the angular rates are taken as they are.
     pub velocity_filter_hz: f64,
+    /// The PID's forces go through the chain's online thrust-effectiveness estimate
+    /// ([`crate::control::effectiveness`], configured in mpc.toml `[effectiveness]`), as the MPC's
+    /// do: the allocation works in the model's newtons and the tables are asked for κ̂⁻¹ of them.
+    pub effectiveness: bool,
     /// The disturbance observer whose estimate the output subtracts.
     pub observer: PidObserver,
 }
@@ -634,6 +638,8 @@ pub struct PidConfig {
     pub position_error_filter_hz: f64,
     /// See [`PidSettings::velocity_filter_hz`]; the pole-placement preset's.
     pub velocity_filter_hz: f64,
+    /// See [`PidSettings::effectiveness`]; the pole-placement preset's.
+    pub effectiveness: bool,
     /// See [`PidSettings::observer`]; the pole-placement preset's (the design note's Table 2 flies
     /// without it).
     pub observer: PidObserver,
@@ -681,6 +687,7 @@ impl PidConfig {
                 PresetName::DesignNote => 0.0,
                 PresetName::PolePlacement => self.velocity_filter_hz,
             },
+            effectiveness: name == PresetName::PolePlacement && self.effectiveness,
             // The design note's controller is Table 2 as printed: no observer either.
             observer: match name {
                 PresetName::DesignNote => PidObserver::off(),

@@ -17,7 +17,7 @@
 use nalgebra::{Vector3, Vector6};
 
 use super::stack::Stack;
-use crate::actuation::{Actuation, Vector8, ALL_NEUTRAL_US};
+use crate::actuation::{Actuation, Allocation, Vector8, ALL_NEUTRAL_US};
 use crate::control::effectiveness::Effectiveness;
 use crate::control::mpc::{Mpc, MpcCommand};
 use crate::control::pid::{Pid, PidSettings};
@@ -72,7 +72,8 @@ pub struct Controllers {
     horizon: Vec<RefPoint>,
     /// Forces applied over the last period (the MPC's u_prev), in the controllers' units.
     applied_n: Vector8,
-    /// The MPC's thrust-effectiveness estimate (mpc.toml `[effectiveness]`), when on.
+    /// The thrust-effectiveness estimate (mpc.toml `[effectiveness]`), when on: the MPC's forces go
+    /// through it, and the PID's when its settings say so.
     effectiveness: Option<Effectiveness>,
     dt_s: f64,
 }
@@ -264,15 +265,14 @@ impl Controllers {
             }
             None => {
                 let out = self.pid.output(&x, &r0);
-                let cmd = self.actuation.command(&out.tau, voltage_v);
-                self.pid.advance(&cmd.allocation, self.dt_s);
-                self.interrupt_effectiveness();
+                let (allocation, pwm) = self.actuate_pid(&out.tau, &x, est, &r0, voltage_v);
+                self.pid.advance(&allocation, self.dt_s);
                 let used = if self.active == ControllerKind::Mpc {
                     Used::PidFallback
                 } else {
                     Used::Pid
                 };
-                (out.tau, cmd.allocation.forces_n, cmd.pwm_us, used)
+                (out.tau, allocation.forces_n, pwm, used)
             }
         };
         let finite = tau.iter().all(|v| v.is_finite()) && forces_n.iter().all(|v| v.is_finite());
@@ -321,6 +321,41 @@ impl Controllers {
             MpcCommand::Fresh(out) => (Some(out), Used::Mpc, solve_ms),
             MpcCommand::Shifted { output, .. } => (Some(output), Used::MpcShifted, solve_ms),
             MpcCommand::Fallback(_) => (None, Used::PidFallback, solve_ms),
+        }
+    }
+
+    /// The PID's wrench to PWM: allocated in the model's newtons within the tables' limits × κ̂ and
+    /// scaled to the tables by the effectiveness estimate (which learns from this step) when the
+    /// PID's settings say so (control.toml `[pid] effectiveness`); else through the tables as they are.
+    fn actuate_pid(
+        &mut self,
+        tau: &Vector6<f64>,
+        x: &State,
+        est: &Estimate,
+        r0: &RefPoint,
+        voltage_v: f64,
+    ) -> (Allocation, [u16; 8]) {
+        let scaled = self.pid.settings().effectiveness && !self.identification();
+        match self.effectiveness.as_mut().filter(|_| scaled) {
+            Some(e) => {
+                let limits = e.model_limits(&self.actuation.limits(voltage_v));
+                let allocation = self.actuation.allocator.allocate(tau, &limits);
+                let table = e.table_forces(&allocation.forces_n);
+                let observed =
+                    est.valid.horizontal_position() && est.valid.depth() && est.valid.attitude();
+                if observed {
+                    e.update(x, &r0.nu, &table);
+                } else {
+                    e.interrupt();
+                }
+                let pwm = self.actuation.pwm_for_forces(&table, voltage_v);
+                (allocation, pwm)
+            }
+            None => {
+                self.interrupt_effectiveness();
+                let cmd = self.actuation.command(tau, voltage_v);
+                (cmd.allocation, cmd.pwm_us)
+            }
         }
     }
 
@@ -537,6 +572,39 @@ mod tests {
             "{}",
             out.tau
         );
+    }
+
+    /// The PID's forces go through the effectiveness estimate: with the heave factor known to be 2
+    /// (and not learning) the thrusters are asked, through the T200 curves and B, for half the heave
+    /// force the PID wants; with the setting off, or during an identification run, for all of it.
+    #[test]
+    fn the_pids_heave_force_is_scaled_by_the_effectiveness_factor() {
+        let heave_ratio = |scaled: bool, identification: bool| {
+            let cfg = load(None, &Overrides::default()).unwrap();
+            let mut stack = super::super::stack::build(&cfg).unwrap();
+            stack.pid.effectiveness = scaled;
+            stack.mpc_settings.effectiveness.initial = [1.0, 2.0, 1.0];
+            stack.mpc_settings.effectiveness.learn = [false; 3];
+            let mut c = Controllers::new(stack, ControllerKind::Pid, 1.0 / cfg.rate_hz);
+            if identification {
+                c.select_for_identification();
+            }
+            let est = estimate_at([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], ALL);
+            c.engage(&Vector6::new(0.0, 0.0, 1.3, 0.0, 0.0, 0.0), 0.0);
+            let out = c.step(&est, 0.05, 16.0);
+            assert!(out.finite);
+            assert!(out.tau[2] > 5.0, "the PID pushes down: {}", out.tau);
+            heave_force_n(&c, &out.pwm_us, 16.0) / out.tau[2]
+        };
+        let scaled = heave_ratio(true, false);
+        assert!((scaled - 0.5).abs() < 0.03, "{scaled}");
+        for (s, i) in [(false, false), (true, true)] {
+            let tables = heave_ratio(s, i);
+            assert!(
+                (tables - 1.0).abs() < 0.03,
+                "scaled {s}, identification {i}: {tables}"
+            );
+        }
     }
 
     #[test]

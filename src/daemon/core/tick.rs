@@ -389,6 +389,9 @@ impl Core {
                 " | mpc {} cycles: {} fresh, {} shifted, {} fallback ({} late, {} not converged)",
                 m.cycles, m.fresh, m.shifted, m.fallbacks, m.late, m.not_converged
             ));
+        }
+        // The estimate is the MPC's and, when its settings say so, the PID's too.
+        if m.cycles > 0 || self.controllers.pid_settings().effectiveness {
             if let Some([xy, z, yaw]) = self.controllers.effectiveness() {
                 line.push_str(&format!(
                     " | thrust per N: surge/sway ×{xy:.2} heave ×{z:.2} yaw ×{yaw:.2}"
