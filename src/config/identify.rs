@@ -224,7 +224,7 @@ mod tests {
     fn out_of_range_names_field_and_range() {
         let text = BUILTIN[0]
             .1
-            .replace("filter_cutoff_hz = 1.5", "filter_cutoff_hz = 50");
+            .replace("filter_cutoff_hz = 2.0", "filter_cutoff_hz = 50");
         let e = parse(&text).unwrap_err();
         assert_eq!(e.field, "fit.filter_cutoff_hz");
         assert!(e.message.contains("20"), "{e}");
