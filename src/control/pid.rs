@@ -188,6 +188,12 @@ pub struct Pid {
     velocity_filtered: Option<Vector3<f64>>,
 }
 
+/// Pole a = e^{−2π f Δt} of the discrete first-order low-pass y ← a y + (1 − a) x with corner `f_hz`
+/// sampled every `dt_s`.
+fn low_pass_pole(f_hz: f64, dt_s: f64) -> f64 {
+    (-2.0 * std::f64::consts::PI * f_hz * dt_s).exp()
+}
+
 /// Body-frame pose error [R(η)ᵀ(p_ref − p); φ_ref − φ; θ_ref − θ; ψ_ref − ψ], angles on the circle.
 pub fn pose_error_body(eta: &Vector6<f64>, eta_ref: &Vector6<f64>) -> Vector6<f64> {
     let r_nb = model::rotation_zyx(eta[3], eta[4], eta[5]);
@@ -473,7 +479,7 @@ impl Pid {
             return None;
         }
         let raw = eta_ref.fixed_rows::<3>(0) - eta.fixed_rows::<3>(0);
-        let a = (-2.0 * std::f64::consts::PI * f_hz * dt).exp();
+        let a = low_pass_pole(f_hz, dt);
         let mut e = match self.error_ned_filtered {
             Some(prev) => a * prev + (1.0 - a) * raw,
             None => raw,
@@ -493,7 +499,7 @@ impl Pid {
             return *nu;
         };
         let raw = nu.fixed_rows::<3>(0).into_owned();
-        let a = (-2.0 * std::f64::consts::PI * f_hz * dt).exp();
+        let a = low_pass_pole(f_hz, dt);
         let v = match self.velocity_filtered {
             Some(prev) => a * prev + (1.0 - a) * raw,
             None => raw,

@@ -325,8 +325,8 @@ impl Controllers {
     }
 
     /// The PID's wrench to PWM: allocated in the model's newtons within the tables' limits × κ̂ and
-    /// scaled to the tables by the effectiveness estimate (which learns from this step) when the
-    /// PID's settings say so (control.toml `[pid] effectiveness`); else through the tables as they are.
+    /// scaled to the tables by the effectiveness estimate when the PID's settings say so (control.toml
+    /// `[pid] effectiveness`; not during an identification run); else through the tables as they are.
     fn actuate_pid(
         &mut self,
         tau: &Vector6<f64>,
@@ -336,32 +336,19 @@ impl Controllers {
         voltage_v: f64,
     ) -> (Allocation, [u16; 8]) {
         let scaled = self.pid.settings().effectiveness && !self.identification();
-        match self.effectiveness.as_mut().filter(|_| scaled) {
-            Some(e) => {
-                let limits = e.model_limits(&self.actuation.limits(voltage_v));
-                let allocation = self.actuation.allocator.allocate(tau, &limits);
-                let table = e.table_forces(&allocation.forces_n);
-                let observed =
-                    est.valid.horizontal_position() && est.valid.depth() && est.valid.attitude();
-                if observed {
-                    e.update(x, &r0.nu, &table);
-                } else {
-                    e.interrupt();
-                }
-                let pwm = self.actuation.pwm_for_forces(&table, voltage_v);
-                (allocation, pwm)
-            }
-            None => {
-                self.interrupt_effectiveness();
-                let cmd = self.actuation.command(tau, voltage_v);
-                (cmd.allocation, cmd.pwm_us)
-            }
-        }
+        let Some(e) = self.effectiveness.as_ref().filter(|_| scaled) else {
+            self.interrupt_effectiveness();
+            let cmd = self.actuation.command(tau, voltage_v);
+            return (cmd.allocation, cmd.pwm_us);
+        };
+        let limits = e.model_limits(&self.actuation.limits(voltage_v));
+        let allocation = self.actuation.allocator.allocate(tau, &limits);
+        let table = self.table_forces_learning(&allocation.forces_n, x, est, r0);
+        (allocation, self.actuation.pwm_for_forces(&table, voltage_v))
     }
 
-    /// The MPC's forces (already feasible) to PWM through the effectiveness estimate (which learns
-    /// from this step when the estimate has every DOF it regresses), or its wrench through the
-    /// allocator.
+    /// The MPC's forces (already feasible) to PWM through the effectiveness estimate, or its wrench
+    /// through the allocator.
     fn actuate_mpc(
         &mut self,
         out: &ControlOutput,
@@ -375,20 +362,30 @@ impl Controllers {
             let cmd = self.actuation.command(&out.tau, voltage_v);
             return (cmd.allocation.forces_n, cmd.pwm_us);
         };
-        let observed = est.valid.horizontal_position() && est.valid.depth() && est.valid.attitude();
-        let table = match self.effectiveness.as_mut() {
-            Some(e) => {
-                let table = e.table_forces(&f);
-                if observed {
-                    e.update(x, &r0.nu, &table);
-                } else {
-                    e.interrupt();
-                }
-                table
-            }
-            None => f,
-        };
+        let table = self.table_forces_learning(&f, x, est, r0);
         (f, self.actuation.pwm_for_forces(&table, voltage_v))
+    }
+
+    /// Forces in the model's newtons → what to ask the tables for (κ̂⁻¹ of them); the estimate learns
+    /// from this step when the estimate has every DOF it regresses, and forgets the step otherwise.
+    /// Without an estimate the forces are the tables' already.
+    fn table_forces_learning(
+        &mut self,
+        model_n: &Vector8,
+        x: &State,
+        est: &Estimate,
+        r0: &RefPoint,
+    ) -> Vector8 {
+        let Some(e) = self.effectiveness.as_mut() else {
+            return *model_n;
+        };
+        let table = e.table_forces(model_n);
+        if est.valid.horizontal_position() && est.valid.depth() && est.valid.attitude() {
+            e.update(x, &r0.nu, &table);
+        } else {
+            e.interrupt();
+        }
+        table
     }
 }
 
