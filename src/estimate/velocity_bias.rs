@@ -9,16 +9,20 @@
 //! far from where ArduSub says it is.
 //!
 //! The offset is what the velocity says beyond the position's own displacement, over windows of
-//! W = τ/4 (long enough that the position's noise, √2 σ_p / W, averages out: 5 cm of white noise on
-//! each fix, as the built-in plant sends, is 0.9 cm/s over a 7.5 s window):
+//! W = τ/4. Within a window the residual r(t) = (p(t) − p(t₀)) − ∫_{t₀}^t v dt (the integral by the
+//! trapezoid rule) of a source whose velocity reads b too high falls as −b (t − t₀); its slope,
+//! fitted by least squares over every fix of the window, is the window's disagreement g:
 //!
 //! ```text
-//! g = (∫ v dt − (p_end − p_start)) / W        over each window, the integral by the trapezoid rule
+//! g = −slope of r(t) over the window's N fixes
 //! b ← b + (W / τ) (g − b)                     per NED axis, |b| ≤ b_max
 //! ```
 //!
 //! zero for a consistent source at any motion; the fused velocity is v − b. z counts too: its
-//! differences do not depend on the EKF's depth origin.
+//! differences do not depend on the EKF's depth origin. The fit, not the two end fixes, is what
+//! makes white position noise average out: σ_g = σ_p √(12 / N) / W against √2 σ_p / W, i.e. 0.8 cm/s
+//! instead of 1.9 cm/s for the built-in plant's 5 cm fixes at 10 Hz over a 3.75 s window; the end
+//! fixes' false offset, low-passed over τ, made the bench's held positions wander ±4 cm over 20 s.
 
 use nalgebra::Vector3;
 
@@ -40,7 +44,8 @@ pub struct VelocityBias {
     window: Option<Window>,
 }
 
-/// The window in progress: where and when it started, ∫ v dt so far, the last sample.
+/// The window in progress: where and when it started, ∫ v dt so far, the last sample, and the sums
+/// of the least-squares line through its residuals (the start counts as the sample (0, 0)).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Window {
     t0_s: f64,
@@ -48,6 +53,12 @@ struct Window {
     travel_m: Vector3<f64>,
     t_last_s: f64,
     v_last_m_s: Vector3<f64>,
+    /// N, Σ τ, Σ τ², Σ r, Σ τ r with τ = t − t₀ (s) and r the residual (m).
+    n: f64,
+    sum_t: f64,
+    sum_tt: f64,
+    sum_r: Vector3<f64>,
+    sum_tr: Vector3<f64>,
 }
 
 impl VelocityBias {
@@ -85,9 +96,10 @@ impl VelocityBias {
                 w.t_last_s = t_s;
                 w.v_last_m_s = v;
                 let span = t_s - w.t0_s;
+                w.add(span, (p - w.p0_m) - w.travel_m);
                 if span >= WINDOW_FRACTION * tau {
-                    let gap = (w.travel_m - (p - w.p0_m)) / span;
-                    if gap.iter().all(|g| g.abs() <= MAX_GAP_M_S) {
+                    let gap = -w.slope();
+                    if gap.iter().all(|g| g.is_finite() && g.abs() <= MAX_GAP_M_S) {
                         let b = self.bias_m_s + (gap - self.bias_m_s) * (span / tau);
                         self.bias_m_s = b.map(|x| x.clamp(-self.max_m_s, self.max_m_s));
                     }
@@ -111,7 +123,27 @@ impl Window {
             travel_m: Vector3::zeros(),
             t_last_s: t_s,
             v_last_m_s: v,
+            n: 1.0,
+            sum_t: 0.0,
+            sum_tt: 0.0,
+            sum_r: Vector3::zeros(),
+            sum_tr: Vector3::zeros(),
         }
+    }
+
+    /// One residual `r_m` at `tau_s` after the window's start.
+    fn add(&mut self, tau_s: f64, r_m: Vector3<f64>) {
+        self.n += 1.0;
+        self.sum_t += tau_s;
+        self.sum_tt += tau_s * tau_s;
+        self.sum_r += r_m;
+        self.sum_tr += r_m * tau_s;
+    }
+
+    /// The least-squares slope of the residuals (m/s); with the start and one sample, the chord.
+    fn slope(&self) -> Vector3<f64> {
+        let det = self.n * self.sum_tt - self.sum_t * self.sum_t;
+        (self.sum_tr * self.n - self.sum_r * self.sum_t) / det
     }
 }
 
@@ -141,6 +173,45 @@ mod tests {
             let out = b.correct(t, &[t.sin(), 0.0, 0.0], &[t.cos(), 0.0, 0.0]);
             assert!((out[0] - t.cos()).abs() < 1e-3, "t {t}: {out:?}");
         }
+    }
+
+    /// White position noise on a source standing still (σ 5 cm at 10 Hz, as the built-in plant sends,
+    /// consistent velocity 0): the windows' fitted slopes scatter by σ_p / √(Σ (τ − τ̄)²) and the
+    /// low-pass over τ keeps √(α / (2 − α)) of that (α = W / τ, independent windows), 2.7 mm/s for a
+    /// 3.8 s window of 39 fixes at τ = 15 s, where the two end fixes alone give √2 σ_p / W, 7.1 mm/s.
+    #[test]
+    fn white_position_noise_averages_out_over_the_window() {
+        use rand::{rngs::StdRng, SeedableRng};
+        use rand_distr::{Distribution, Normal};
+        let (tau, dt, sigma) = (15.0, 0.1, 0.05);
+        let mut rng = StdRng::seed_from_u64(7);
+        let noise = Normal::new(0.0, sigma).expect("σ");
+        let mut b = VelocityBias::new(tau, 0.1);
+        let mut samples = Vec::new();
+        let mut last = 0.0;
+        for k in 0..40_000 {
+            let p = [noise.sample(&mut rng), 0.0, 0.0];
+            b.correct(k as f64 * dt, &p, &[0.0; 3]);
+            let bx = b.bias_m_s().x;
+            if bx != last && k as f64 * dt > 4.0 * tau {
+                samples.push(bx);
+            }
+            last = bx;
+        }
+        let n = samples.len() as f64;
+        let mean = samples.iter().sum::<f64>() / n;
+        let std = (samples.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let fixes = 39.0_f64;
+        let spread = dt * dt * fixes * (fixes * fixes - 1.0) / 12.0;
+        let alpha = (fixes - 1.0) * dt / tau;
+        let keep = (alpha / (2.0 - alpha)).sqrt();
+        let theory = sigma / spread.sqrt() * keep;
+        let end_fixes = 2f64.sqrt() * sigma / ((fixes - 1.0) * dt) * keep;
+        assert!(
+            (std / theory - 1.0).abs() < 0.2,
+            "std {std:.5} m/s against {theory:.5} (end fixes {end_fixes:.5}), {n} windows"
+        );
+        assert!(std < 0.5 * end_fixes, "{std} against {end_fixes}");
     }
 
     /// Off, the velocity passes as it is; a glitch (a 1 m jump) teaches nothing; the bound holds.
