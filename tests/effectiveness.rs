@@ -48,6 +48,12 @@ fn fly(run: &Run) -> Effectiveness {
 }
 
 fn fly_with(run: &Run, settings: EffectivenessSettings) -> Effectiveness {
+    fly_on(run, settings, &design().0)
+}
+
+/// [`fly_with`] against `plant` instead of the design model (the loop and the estimate keep the
+/// design model).
+fn fly_on(run: &Run, settings: EffectivenessSettings, plant: &Vehicle) -> Effectiveness {
     let (vehicle, allocator) = design();
     let (b, b_pinv) = (allocator.b, pinv(&allocator.b));
     let mut est = Effectiveness::new(settings, &vehicle, &allocator, LAG_S, DT_S);
@@ -79,7 +85,7 @@ fn fly_with(run: &Run, settings: EffectivenessSettings) -> Effectiveness {
             tau_ext: Vector6::zeros(),
         };
         let tau_plant = run.kappa.component_mul(&(b * delivered));
-        x = vehicle.step(&x, &tau_plant, &env, DT_S, Integrator::Rk4);
+        x = plant.step(&x, &tau_plant, &env, DT_S, Integrator::Rk4);
     }
     est
 }
@@ -95,10 +101,38 @@ fn weave(t: f64) -> Vector6<f64> {
     )
 }
 
+/// Rest-to-rest moves as the reference generator plans them: 2 m at 0.3 m/s with 0.15 m/s² in surge
+/// and heave at once, 3 s at rest, then back (period 2 × 16.33 s).
+fn moves(t: f64) -> Vector6<f64> {
+    let (v_max, a_max, rest_s) = (0.3, 0.15, 3.0);
+    let ramp_s = v_max / a_max;
+    let cruise_s = 2.0 / v_max - ramp_s;
+    let leg_s = 2.0 * ramp_s + cruise_s + rest_s;
+    let tl = t % leg_s;
+    let speed = if tl < ramp_s {
+        a_max * tl
+    } else if tl < ramp_s + cruise_s {
+        v_max
+    } else if tl < 2.0 * ramp_s + cruise_s {
+        v_max - a_max * (tl - ramp_s - cruise_s)
+    } else {
+        0.0
+    };
+    let sign = if (t / leg_s) as usize % 2 == 0 {
+        1.0
+    } else {
+        -1.0
+    };
+    Vector6::new(sign * speed, 0.0, sign * speed, 0.0, 0.0, 0.0)
+}
+
 fn still(_t: f64) -> Vector6<f64> {
     Vector6::zeros()
 }
 
+/// Within 20 %: the weave's sinusoids (0.5-0.9 rad/s) sit near the 1 s high-pass's corner, which
+/// passes half their power, so the ridge towards 1 weighs about twice what it did under 2 s (heave's 3
+/// reads 2.51, 2.68 under 2 s); forgetting over 30 s of excited steps, a longer run does not close it.
 #[test]
 fn a_weaving_reference_recovers_each_groups_thrust_per_newton() {
     for truth in [
@@ -114,7 +148,7 @@ fn a_weaving_reference_recovers_each_groups_thrust_per_newton() {
         .kappa();
         for (g, dof) in [(0, 0), (1, 2), (2, 5)] {
             let rel = k[g] / truth[dof] - 1.0;
-            assert!(rel.abs() < 0.15, "group {g}: κ̂ {k:?} against {truth}");
+            assert!(rel.abs() < 0.2, "group {g}: κ̂ {k:?} against {truth}");
         }
     }
 }
@@ -129,6 +163,46 @@ fn the_design_plant_stays_at_one() {
     })
     .kappa();
     assert!(k.iter().all(|k| (k - 1.0).abs() < 0.1), "{k:?}");
+}
+
+/// The design vehicle with a fifth of its drag (the Wu 2018 set against set A has 0.2-0.3 of its
+/// drag at these speeds; ArduSub SITL about a third) and thrusters exactly as the tables say.
+fn low_drag_plant() -> Vehicle {
+    let mut params = design().0.params.clone();
+    params.d_lin *= 0.2;
+    params.d_quad *= 0.2;
+    Vehicle::new(params).expect("vehicle")
+}
+
+/// Drag the model over-rates is no thrust: over rest-to-rest moves it grows with the speed, i.e.
+/// with the integral of the reference's acceleration, so what of it the high-pass lets through
+/// correlates with the instrument. A high-pass shorter than the moves' 2 s ramps (1 s) keeps κ̂
+/// near the true 1 (1.11, 1.12); at 2 s the same plant read as 1.32 / 1.27× the thrust, and the bench's coupled step on
+/// the Wu 2018 plant settled 2 s later (README, robustness grid).
+#[test]
+fn a_plant_that_drags_less_than_the_model_does_not_read_as_stronger_thrust() {
+    let run = Run {
+        kappa: Vector6::repeat(1.0),
+        nu_ref: moves,
+        current_ned: Vector3::zeros(),
+        duration_s: 120.0,
+    };
+    let plant = low_drag_plant();
+    let settings = |highpass_s| EffectivenessSettings {
+        highpass_s,
+        learn: [true, true, false],
+        ..EffectivenessSettings::default()
+    };
+    let short = fly_on(&run, settings(1.0), &plant).kappa();
+    let long = fly_on(&run, settings(2.0), &plant).kappa();
+    assert!(
+        short[..2].iter().all(|k| (k - 1.0).abs() < 0.15),
+        "high-pass 1 s: {short:?}"
+    );
+    assert!(
+        long[..2].iter().all(|k| *k > 1.25),
+        "high-pass 2 s: {long:?}"
+    );
 }
 
 /// The failure that shaped the instrument: regressing on the thrust itself, a current switched on
@@ -176,8 +250,10 @@ fn an_initial_factor_is_kept_holding_still_and_corrected_by_excitation() {
         settings,
     )
     .kappa();
+    // At least 85 % of the way from the prior to the plant's 1 in every group.
+    let prior = settings.initial;
     assert!(
-        learnt.iter().all(|k| (k - 1.0).abs() < 0.15),
+        (0..3).all(|g| (learnt[g] - 1.0).abs() < 0.15 * (prior[g] - 1.0).abs()),
         "a prior of [2, 3, 0.5] on the design plant: {learnt:?}"
     );
 }

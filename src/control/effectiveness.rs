@@ -83,7 +83,7 @@ impl Default for EffectivenessSettings {
         Self {
             enabled: true,
             time_constant_s: 30.0,
-            highpass_s: 2.0,
+            highpass_s: 1.0,
             instrument_lag_steps: 0,
             prior_weight: 0.1,
             min_excitation: 1e-4,
