@@ -146,6 +146,7 @@ impl Default for RawOutput {
 pub struct RawControl {
     pub rate_hz: f64,
     pub controller: ControllerKind,
+    pub effectiveness_memory_h: f64,
 }
 
 impl Default for RawControl {
@@ -153,6 +154,7 @@ impl Default for RawControl {
         Self {
             rate_hz: 20.0,
             controller: ControllerKind::Pid,
+            effectiveness_memory_h: 168.0,
         }
     }
 }
@@ -513,6 +515,9 @@ pub struct DaemonConfig {
     pub output: OutputConfig,
     pub rate_hz: f64,
     pub controller: ControllerKind,
+    /// A thrust-effectiveness estimate saved by an earlier run is used if younger than this (h; 0: not
+    /// kept).
+    pub effectiveness_memory_h: f64,
     pub failsafe: FailsafeLimits,
     pub envelope: Envelope,
     pub streams: StreamRates,
@@ -902,6 +907,14 @@ pub fn resolve(
         output,
         rate_hz: check_range(o, "control.rate_hz", raw.control.rate_hz, 1.0, 100.0, "Hz")?,
         controller: raw.control.controller,
+        effectiveness_memory_h: check_range(
+            o,
+            "control.effectiveness_memory_h",
+            raw.control.effectiveness_memory_h,
+            0.0,
+            8760.0,
+            "h",
+        )?,
         failsafe,
         envelope,
         streams,

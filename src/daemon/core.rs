@@ -25,6 +25,7 @@ use super::control::{ControllerKind, Controllers, StepOutput, Used};
 use super::stats::LoopStats;
 use super::supervisor::{Mode, Observation, OperatorIntent, Supervisor};
 use super::surface::{self, SurfaceRef};
+use super::thrust_memory::Offer;
 use crate::actuation::ALL_NEUTRAL_US;
 use crate::config::daemon::{DaemonConfig, OutputMode};
 use crate::control::reference::ReferenceError;
@@ -252,6 +253,8 @@ pub struct Core {
     surface: SurfaceRef,
     /// A p₀ decided from a fresh source, for the driver to save for the next run.
     surface_to_save: Option<surface::Candidate>,
+    /// The thrust-effectiveness estimate offered for the next run when it has moved.
+    thrust_offer: Option<Offer>,
 }
 
 /// Names of rovctl's parameters (component 191).
@@ -337,9 +340,11 @@ impl Core {
             "battery voltage: T200 curves at {assumed_voltage_v:.1} V until the autopilot reports one"
         );
         let surface = surface_ref(&cfg);
+        let thrust_offer = controllers.effectiveness().map(Offer::new);
         Ok(Self {
             surface,
             surface_to_save: None,
+            thrust_offer,
             us,
             autopilot,
             gcs_sysid,
@@ -395,6 +400,13 @@ impl Core {
     /// A p₀ to save for the next run (taken once).
     pub fn take_surface_to_save(&mut self) -> Option<surface::Candidate> {
         self.surface_to_save.take()
+    }
+
+    /// The thrust-effectiveness estimate κ̂ to save for the next run, when it has moved by more than
+    /// [`super::thrust_memory::SAVE_CHANGE`] since the last one taken (or the run's start).
+    pub fn take_thrust_to_save(&mut self) -> Option<[f64; 3]> {
+        let kappa = self.controllers.effectiveness()?;
+        self.thrust_offer.as_mut()?.take(kappa)
     }
 
     pub fn gcs_sysid(&self) -> u8 {

@@ -9,6 +9,7 @@
 //! | [`core`] | the running daemon as a synchronous state machine: frames and ticks in, PWMs and replies out |
 //! | [`params`] | the autopilot parameters rovctl changes: save, set confirmed, restore |
 //! | [`state_file`] | the saved originals on disk, for restore after a crash |
+//! | [`thrust_memory`] | the thrust-effectiveness estimate kept between runs |
 //! | [`stats`] | loop timing windows (p50 / p99 / max) without allocation |
 //! | [`run`] | the async driver: start-up, the loop, shutdown, `rovctl neutral` |
 
@@ -22,3 +23,4 @@ pub mod state_file;
 pub mod stats;
 pub mod supervisor;
 pub mod surface;
+pub mod thrust_memory;

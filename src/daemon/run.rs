@@ -73,6 +73,8 @@ struct Ctx {
     tlog: Option<Mutex<TlogRecorder>>,
     period: Duration,
     start: Instant,
+    /// The vehicle file's name, which a saved thrust-effectiveness estimate is kept under.
+    vehicle_name: String,
 }
 
 impl Ctx {
@@ -199,7 +201,7 @@ pub async fn connect(cfg: &DaemonConfig, address: &str) -> Result<ArduSubSession
 /// has stopped and (if it could) restored the autopilot.
 pub async fn run(
     cfg: DaemonConfig,
-    stack: Stack,
+    mut stack: Stack,
     mut stop: watch::Receiver<bool>,
 ) -> Result<(), RunError> {
     match cfg.output.mode {
@@ -238,6 +240,8 @@ pub async fn run(
         }
         None => None,
     };
+    recall_thrust(&cfg, &mut stack);
+    let vehicle_name = stack.vehicle.params.name.clone();
     let controllers = Controllers::new(stack, cfg.controller, 1.0 / cfg.rate_hz);
     let mut core = Core::new(
         cfg.clone(),
@@ -316,6 +320,7 @@ pub async fn run(
         start: Instant::now(),
         session: session.clone(),
         cfg: cfg.clone(),
+        vehicle_name,
     });
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
     tracing::info!(
@@ -416,6 +421,69 @@ fn save_surface(ctx: &Ctx, core: &mut Core) {
             ),
         },
     );
+}
+
+/// The thrust-effectiveness estimate an earlier run saved, as this run's starting point (`initial`),
+/// when `control.effectiveness_memory_h` allows and the file may be used; otherwise the log says why.
+fn recall_thrust(cfg: &DaemonConfig, stack: &mut Stack) {
+    use super::thrust_memory;
+    let e = &mut stack.mpc_settings.effectiveness;
+    if !e.enabled || cfg.effectiveness_memory_h <= 0.0 {
+        return;
+    }
+    let path = thrust_memory::saved_path(&cfg.state_file);
+    let now_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
+    match thrust_memory::read_saved(
+        &path,
+        &stack.vehicle.params.name,
+        cfg.effectiveness_memory_h,
+        (e.min, e.max),
+        now_s,
+    ) {
+        Ok(Some(kappa)) => {
+            tracing::info!(
+                "thrust per N from an earlier run ({}): surge/sway ×{:.2} heave ×{:.2} yaw ×{:.2} \
+                 (mpc.toml initial {:?} not used)",
+                path.display(),
+                kappa[0],
+                kappa[1],
+                kappa[2],
+                e.initial
+            );
+            // Groups that do not learn keep the configured factor.
+            for ((initial, learn), k) in e.initial.iter_mut().zip(e.learn).zip(kappa) {
+                if learn {
+                    *initial = k;
+                }
+            }
+        }
+        Ok(None) => {}
+        Err(why) => tracing::warn!(
+            "saved thrust per N {}: {why}; starting from mpc.toml's initial {:?}",
+            path.display(),
+            e.initial
+        ),
+    }
+}
+
+/// Saves the thrust-effectiveness estimate off the loop when it has moved (a small fsync'd file).
+fn save_thrust(ctx: &Ctx, core: &mut Core) {
+    if ctx.cfg.effectiveness_memory_h <= 0.0 {
+        return;
+    }
+    let Some(kappa) = core.take_thrust_to_save() else {
+        return;
+    };
+    let path = super::thrust_memory::saved_path(&ctx.cfg.state_file);
+    let vehicle = ctx.vehicle_name.clone();
+    tokio::task::spawn_blocking(move || {
+        match super::thrust_memory::write_saved(&path, kappa, &vehicle) {
+            Ok(()) => tracing::debug!("thrust per N {kappa:?} saved to {}", path.display()),
+            Err(e) => tracing::warn!("cannot save the thrust per N to {}: {e}", path.display()),
+        }
+    });
 }
 
 fn panic_text(payload: Box<dyn std::any::Any + Send>) -> String {
@@ -554,6 +622,7 @@ async fn run_loop(
         };
         flush(&ctx, &mut core).await;
         save_surface(&ctx, &mut core);
+        save_thrust(&ctx, &mut core);
         for job in core.jobs() {
             job_tasks.retain(|t| !t.is_finished());
             job_tasks.push(tokio::spawn(run_job(ctx.clone(), job, job_tx.clone())));

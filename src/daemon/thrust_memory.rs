@@ -1,0 +1,201 @@
+//! The thrust-effectiveness estimate κ̂ kept between runs (`effectiveness.json` beside the state file).
+//!
+//! κ̂ is learnt from moves only (`control::effectiveness`: holding a setpoint teaches it nothing), so a
+//! daemon that starts afresh flies on the T200 tables until the vehicle has moved: a vehicle whose thrust
+//! per newton is half the tables' then holds station in a current with a slow, lightly damped swing
+//! (the robustness grid's effectiveness-0.5 point: 0.084 m RMS cold, 0.036 m with its factor known), and
+//! a `systemctl restart` under water throws away what the dive taught. The last κ̂ is therefore saved
+//! whenever it moves by more than [`SAVE_CHANGE`] and read at start-up as the estimate's `initial`
+//! (the value it starts from and its ridge pulls towards), if it is younger than
+//! `control.effectiveness_memory_h` and was learnt with the same vehicle file. A payload changed since
+//! is corrected by the next move, as a wrong `initial` is (tests/effectiveness.rs).
+//!
+//! A missing file is no memory; an unreadable, foreign, stale or out-of-range one is not used and says
+//! why in the log (the field and the allowed range). Nothing here runs in the 20 Hz step: the core only
+//! offers the factors ([`Offer`]); the I/O shell writes them off the loop.
+
+use std::path::{Path, PathBuf};
+
+/// Relative change of any factor since the last save that makes a new one.
+pub const SAVE_CHANGE: f64 = 0.01;
+
+/// The saved file.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SavedThrust {
+    pub version: u32,
+    /// κ̂ of surge and sway, heave, yaw.
+    pub kappa: [f64; 3],
+    /// The vehicle file's `name` it was learnt with.
+    pub vehicle: String,
+    pub saved_unix_s: f64,
+}
+
+/// The file that keeps κ̂ for a state file at `state_file`: `effectiveness.json` in the same directory.
+pub fn saved_path(state_file: &Path) -> PathBuf {
+    state_file.with_file_name("effectiveness.json")
+}
+
+fn unix_now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// Why a saved file is not used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NotUsed {
+    #[error("{0}")]
+    Unreadable(String),
+    #[error("learnt with the vehicle \"{saved}\", the vehicle file is now \"{now}\"")]
+    OtherVehicle { saved: String, now: String },
+    #[error("{age_h:.1} h old, older than control.effectiveness_memory_h = {max_h} h")]
+    Stale { age_h: f64, max_h: f64 },
+    #[error("kappa[{index}] = {value} is outside the estimate's range [{min}, {max}] (mpc.toml [effectiveness] range)")]
+    OutOfRange {
+        index: usize,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+}
+
+/// The saved κ̂ if it may be used: learnt with `vehicle`, at most `max_age_h` old, every factor finite
+/// and within `[min, max]`. `Ok(None)`: no file.
+pub fn read_saved(
+    path: &Path,
+    vehicle: &str,
+    max_age_h: f64,
+    (min, max): (f64, f64),
+    now_unix_s: f64,
+) -> Result<Option<[f64; 3]>, NotUsed> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(NotUsed::Unreadable(e.to_string())),
+    };
+    let saved: SavedThrust =
+        serde_json::from_str(&text).map_err(|e| NotUsed::Unreadable(e.to_string()))?;
+    if saved.vehicle != vehicle {
+        return Err(NotUsed::OtherVehicle {
+            saved: saved.vehicle,
+            now: vehicle.to_owned(),
+        });
+    }
+    let age_h = (now_unix_s - saved.saved_unix_s) / 3600.0;
+    if !(0.0..=max_age_h).contains(&age_h) {
+        return Err(NotUsed::Stale {
+            age_h,
+            max_h: max_age_h,
+        });
+    }
+    for (index, &value) in saved.kappa.iter().enumerate() {
+        if !(value.is_finite() && (min..=max).contains(&value)) {
+            return Err(NotUsed::OutOfRange {
+                index,
+                value,
+                min,
+                max,
+            });
+        }
+    }
+    Ok(Some(saved.kappa))
+}
+
+/// Writes κ̂ atomically (a temporary file, fsync'd, renamed over the old one).
+pub fn write_saved(path: &Path, kappa: [f64; 3], vehicle: &str) -> std::io::Result<()> {
+    use std::io::Write;
+    let saved = SavedThrust {
+        version: 1,
+        kappa,
+        vehicle: vehicle.to_owned(),
+        saved_unix_s: unix_now_s(),
+    };
+    let text = serde_json::to_string_pretty(&saved).map_err(std::io::Error::other)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = path.with_extension("tmp");
+    let mut file = std::fs::File::create(&tmp)?;
+    file.write_all(text.as_bytes())?;
+    file.sync_all()?;
+    std::fs::rename(&tmp, path)
+}
+
+/// What the core offers to save: κ̂ when it has moved by more than [`SAVE_CHANGE`] since the last
+/// offer (or the value the run started from).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Offer {
+    last: [f64; 3],
+}
+
+impl Offer {
+    /// Starting from the factors the run started with (saved or configured).
+    pub fn new(initial: [f64; 3]) -> Self {
+        Self { last: initial }
+    }
+
+    /// `kappa` if any factor differs from the last offer by more than [`SAVE_CHANGE`] of it.
+    pub fn take(&mut self, kappa: [f64; 3]) -> Option<[f64; 3]> {
+        let moved = kappa
+            .iter()
+            .zip(&self.last)
+            .any(|(k, l)| k.is_finite() && (k - l).abs() > SAVE_CHANGE * l.abs());
+        moved.then(|| {
+            self.last = kappa;
+            kappa
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RANGE: (f64, f64) = (0.4, 16.0);
+
+    #[test]
+    fn round_trip_and_the_reasons_a_file_is_not_used() {
+        let dir = std::env::temp_dir().join(format!("rovctl-thrust-{}", std::process::id()));
+        let path = saved_path(&dir.join("state.json"));
+        assert_eq!(path.file_name().unwrap(), "effectiveness.json");
+        let now = unix_now_s();
+        assert_eq!(read_saved(&path, "set A", 24.0, RANGE, now), Ok(None));
+        write_saved(&path, [1.2, 2.77, 1.0], "set A").unwrap();
+        assert_eq!(
+            read_saved(&path, "set A", 24.0, RANGE, now + 60.0),
+            Ok(Some([1.2, 2.77, 1.0]))
+        );
+        assert!(matches!(
+            read_saved(&path, "identified", 24.0, RANGE, now),
+            Err(NotUsed::OtherVehicle { .. })
+        ));
+        let stale = read_saved(&path, "set A", 24.0, RANGE, now + 25.0 * 3600.0);
+        assert!(matches!(stale, Err(NotUsed::Stale { .. })), "{stale:?}");
+        // A factor outside the estimate's range names its index and the range.
+        write_saved(&path, [1.0, 20.0, 1.0], "set A").unwrap();
+        let err = read_saved(&path, "set A", 24.0, RANGE, unix_now_s()).unwrap_err();
+        assert!(err.to_string().contains("kappa[1] = 20"), "{err}");
+        assert!(err.to_string().contains("[0.4, 16]"), "{err}");
+        std::fs::write(&path, "{ not json").unwrap();
+        assert!(matches!(
+            read_saved(&path, "set A", 24.0, RANGE, unix_now_s()),
+            Err(NotUsed::Unreadable(_))
+        ));
+        // A file from the future (a clock set back) is not trusted either.
+        write_saved(&path, [1.0, 2.0, 1.0], "set A").unwrap();
+        assert!(matches!(
+            read_saved(&path, "set A", 24.0, RANGE, unix_now_s() - 3600.0),
+            Err(NotUsed::Stale { .. })
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn offers_only_a_change_beyond_one_percent() {
+        let mut offer = Offer::new([1.0, 1.0, 1.0]);
+        assert_eq!(offer.take([1.005, 1.0, 1.0]), None);
+        assert_eq!(offer.take([1.0, 1.02, 1.0]), Some([1.0, 1.02, 1.0]));
+        assert_eq!(offer.take([1.0, 1.025, 1.0]), None);
+        assert_eq!(offer.take([f64::NAN, 1.02, 1.0]), None);
+    }
+}
