@@ -359,7 +359,34 @@ fn the_written_files_round_trip_through_the_loaders() {
         assert_eq!(a.channel, b.channel);
     }
     act.build().unwrap();
+    // The MPC file: the shipped settings but the damping flown as measured, every comment kept.
+    let shipped_mpc = Document::load(None, "mpc.toml").unwrap();
+    let mpc_text = report::mpc_toml(&shipped_mpc).unwrap();
     let dir = common::test_dir("identify", "report");
+    let mpc_path = dir.join("identified-mpc.toml");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(&mpc_path, &mpc_text).unwrap();
+    let mpc = config::mpc::load(Some(&mpc_path)).unwrap();
+    let shipped = config::mpc::load(None).unwrap();
+    assert_eq!(mpc.damping_scale, nalgebra::Vector6::repeat(1.0));
+    assert!(shipped.damping_scale[0] < 1.0, "{}", shipped.damping_scale);
+    assert_eq!(
+        mpc_text
+            .lines()
+            .filter(|l| l.trim_start().starts_with('#'))
+            .count(),
+        shipped_mpc
+            .text
+            .lines()
+            .filter(|l| l.trim_start().starts_with('#'))
+            .count()
+            + 2
+    );
+    let same_otherwise = rovctl::control::mpc::MpcSettings {
+        damping_scale: shipped.damping_scale,
+        ..mpc
+    };
+    assert_eq!(same_otherwise, shipped);
     let files = report::write_report(&dir, &id).unwrap();
     assert!(files.iter().any(|f| f.ends_with("report.md")));
 }

@@ -58,6 +58,13 @@ pub struct Args {
     /// Thruster file with the identified effectiveness (default: beside --out, `<stem>-thrusters.toml`).
     #[arg(long, value_name = "FILE")]
     out_thrusters: Option<PathBuf>,
+    /// mpc.toml the identified MPC file is made from (default: the embedded one).
+    #[arg(long, value_name = "FILE")]
+    mpc: Option<PathBuf>,
+    /// MPC file for the identified vehicle: --mpc with the damping flown as measured (default: beside
+    /// --out, `<stem>-mpc.toml`).
+    #[arg(long, value_name = "FILE")]
+    out_mpc: Option<PathBuf>,
     /// Directory for report.md and the hold-out plots.
     #[arg(long, value_name = "DIR")]
     report: Option<PathBuf>,
@@ -193,7 +200,13 @@ fn fit(a: &Args) -> Result<(), Failure> {
     let out_thrusters = a
         .out_thrusters
         .clone()
-        .unwrap_or_else(|| thrusters_path(&a.out));
+        .unwrap_or_else(|| sibling_path(&a.out, "thrusters"));
+    let out_mpc = a
+        .out_mpc
+        .clone()
+        .unwrap_or_else(|| sibling_path(&a.out, "mpc"));
+    let mpc_doc = config::Document::load(a.mpc.as_deref(), "mpc.toml")?;
+    let mpc_text = report::mpc_toml(&mpc_doc).map_err(bad)?;
     let write = |path: &Path, text: String| {
         std::fs::write(path, text)
             .map_err(|e| Failure::Runtime(anyhow::anyhow!("{}: {e}", path.display())))
@@ -203,11 +216,15 @@ fn fit(a: &Args) -> Result<(), Failure> {
         &out_thrusters,
         report::thrusters_toml(&thrusters_doc, &id.geometry).map_err(bad)?,
     )?;
+    write(&out_mpc, mpc_text)?;
+    // What was written must load as the daemon will load it.
+    config::mpc::load(Some(&out_mpc))?;
     print!("{}", report::markdown(&id));
     println!(
-        "\nwrote {} and {}",
+        "\nwrote {}, {} and {} (fly them with rovctl.toml [vehicle] params, thrusters, mpc)",
         a.out.display(),
-        out_thrusters.display()
+        out_thrusters.display(),
+        out_mpc.display()
     );
     pid_check(&id.vehicle);
     if let Some(dir) = &a.report {
@@ -240,13 +257,13 @@ fn pid_check(vehicle: &VehicleParams) {
     }
 }
 
-/// `identified.toml` → `identified-thrusters.toml` beside it.
-fn thrusters_path(out: &Path) -> PathBuf {
+/// `identified.toml` → `identified-{what}.toml` beside it.
+fn sibling_path(out: &Path, what: &str) -> PathBuf {
     let stem = out
         .file_stem()
         .and_then(|s| s.to_str())
         .unwrap_or("identified");
-    out.with_file_name(format!("{stem}-thrusters.toml"))
+    out.with_file_name(format!("{stem}-{what}.toml"))
 }
 
 fn excite(a: &Args) -> Result<(), Failure> {

@@ -264,6 +264,44 @@ pub fn thrusters_toml(
     ))
 }
 
+/// The MPC file `source` with `[model] damping_scale` at 1 in every DOF, comments kept. The shipped 0.5
+/// in translation derates the published sets' damping, which over-rates the water's braking 2-3× (the
+/// Wu 2018 set, ArduSub SITL); an identified file's damping is measured and is flown as it is (on
+/// ArduSub SITL, the MPC's depth step on the identified file: 6.8 s / 7.1 % at 0.5, 5.6-5.9 s / 2.7-3.8 %
+/// at 1, set A 6.0-6.1 s / 4.7-5.2 %; README, identification on ArduSub SITL).
+pub fn mpc_toml(source: &Document) -> Result<String, IdentifyError> {
+    let bad = |message: String| IdentifyError::Read {
+        source_name: source.origin.to_string(),
+        message,
+    };
+    let mut in_model = false;
+    let mut replaced = false;
+    let mut out = format!(
+        "# Written by `rovctl identify` from {}: the MPC settings with the identified vehicle's damping\n\
+         # flown as measured ([model] damping_scale 1 in every DOF).\n\n",
+        source.origin
+    );
+    for line in source.text.lines() {
+        let trimmed = line.trim_start();
+        if trimmed.starts_with('[') {
+            in_model = trimmed.starts_with("[model]");
+        }
+        if in_model && !replaced && trimmed.starts_with("damping_scale") {
+            out.push_str(
+                "damping_scale = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]   # rovctl identify: measured damping, as it is\n",
+            );
+            replaced = true;
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    if !replaced {
+        return Err(bad("no `damping_scale` in its [model] table".to_owned()));
+    }
+    Ok(out)
+}
+
 fn status_text(s: &Status) -> String {
     match s {
         Status::Identified => "identified".to_owned(),
