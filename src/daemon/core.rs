@@ -403,10 +403,11 @@ impl Core {
     }
 
     /// The thrust-effectiveness estimate κ̂ to save for the next run, when it has moved by more than
-    /// [`super::thrust_memory::SAVE_CHANGE`] since the last one taken (or the run's start).
-    pub fn take_thrust_to_save(&mut self) -> Option<[f64; 3]> {
+    /// [`super::thrust_memory::SAVE_CHANGE`] since the last one taken (or the run's start), at most every
+    /// [`super::thrust_memory::SAVE_INTERVAL_S`] (`now_s` on the core's clock).
+    pub fn take_thrust_to_save(&mut self, now_s: f64) -> Option<[f64; 3]> {
         let kappa = self.controllers.effectiveness()?;
-        self.thrust_offer.as_mut()?.take(kappa)
+        self.thrust_offer.as_mut()?.take(kappa, now_s)
     }
 
     pub fn gcs_sysid(&self) -> u8 {

@@ -473,7 +473,7 @@ fn save_thrust(ctx: &Ctx, core: &mut Core) {
     if ctx.cfg.effectiveness_memory_h <= 0.0 {
         return;
     }
-    let Some(kappa) = core.take_thrust_to_save() else {
+    let Some(kappa) = core.take_thrust_to_save(ctx.now_s()) else {
         return;
     };
     let path = super::thrust_memory::saved_path(&ctx.cfg.state_file);

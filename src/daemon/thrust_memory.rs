@@ -5,7 +5,8 @@
 //! per newton is half the tables' then holds station in a current with a slow, lightly damped swing
 //! (the robustness grid's effectiveness-0.5 point: 0.084 m RMS cold, 0.036 m with its factor known), and
 //! a `systemctl restart` under water throws away what the dive taught. The last κ̂ is therefore saved
-//! whenever it moves by more than [`SAVE_CHANGE`] and read at start-up as the estimate's `initial`
+//! whenever it moves by more than [`SAVE_CHANGE`] (at most every [`SAVE_INTERVAL_S`]) and read at
+//! start-up as the estimate's `initial`
 //! (the value it starts from and its ridge pulls towards), if it is younger than
 //! `control.effectiveness_memory_h` and was learnt with the same vehicle file. A payload changed since
 //! is corrected by the next move, as a wrong `initial` is (tests/effectiveness.rs).
@@ -18,6 +19,9 @@ use std::path::{Path, PathBuf};
 
 /// Relative change of any factor since the last save that makes a new one.
 pub const SAVE_CHANGE: f64 = 0.01;
+/// Least time between two saves (s): while a move teaches it, κ̂ changes every cycle, and an SD card
+/// need not take an fsync'd file 20 times a second (nor two writers race for the temporary file).
+pub const SAVE_INTERVAL_S: f64 = 10.0;
 
 /// The saved file.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -122,26 +126,35 @@ pub fn write_saved(path: &Path, kappa: [f64; 3], vehicle: &str) -> std::io::Resu
 }
 
 /// What the core offers to save: κ̂ when it has moved by more than [`SAVE_CHANGE`] since the last
-/// offer (or the value the run started from).
+/// offer (or the value the run started from), at most every [`SAVE_INTERVAL_S`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Offer {
     last: [f64; 3],
+    last_at_s: Option<f64>,
 }
 
 impl Offer {
     /// Starting from the factors the run started with (saved or configured).
     pub fn new(initial: [f64; 3]) -> Self {
-        Self { last: initial }
+        Self {
+            last: initial,
+            last_at_s: None,
+        }
     }
 
-    /// `kappa` if any factor differs from the last offer by more than [`SAVE_CHANGE`] of it.
-    pub fn take(&mut self, kappa: [f64; 3]) -> Option<[f64; 3]> {
+    /// `kappa` if any factor differs from the last offer by more than [`SAVE_CHANGE`] of it and the
+    /// last offer is at least [`SAVE_INTERVAL_S`] before `now_s`.
+    pub fn take(&mut self, kappa: [f64; 3], now_s: f64) -> Option<[f64; 3]> {
+        if self.last_at_s.is_some_and(|t| now_s - t < SAVE_INTERVAL_S) {
+            return None;
+        }
         let moved = kappa
             .iter()
             .zip(&self.last)
             .any(|(k, l)| k.is_finite() && (k - l).abs() > SAVE_CHANGE * l.abs());
         moved.then(|| {
             self.last = kappa;
+            self.last_at_s = Some(now_s);
             kappa
         })
     }
@@ -191,11 +204,14 @@ mod tests {
     }
 
     #[test]
-    fn offers_only_a_change_beyond_one_percent() {
+    fn offers_a_change_beyond_one_percent_at_most_every_ten_seconds() {
         let mut offer = Offer::new([1.0, 1.0, 1.0]);
-        assert_eq!(offer.take([1.005, 1.0, 1.0]), None);
-        assert_eq!(offer.take([1.0, 1.02, 1.0]), Some([1.0, 1.02, 1.0]));
-        assert_eq!(offer.take([1.0, 1.025, 1.0]), None);
-        assert_eq!(offer.take([f64::NAN, 1.02, 1.0]), None);
+        assert_eq!(offer.take([1.005, 1.0, 1.0], 0.0), None);
+        assert_eq!(offer.take([1.0, 1.02, 1.0], 0.0), Some([1.0, 1.02, 1.0]));
+        // A further change within the interval waits, and is offered once the interval has passed.
+        assert_eq!(offer.take([1.0, 1.5, 1.0], 9.9), None);
+        assert_eq!(offer.take([1.0, 1.5, 1.0], 10.0), Some([1.0, 1.5, 1.0]));
+        assert_eq!(offer.take([1.0, 1.51, 1.0], 30.0), None);
+        assert_eq!(offer.take([f64::NAN, 1.5, 1.0], 40.0), None);
     }
 }
