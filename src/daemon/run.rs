@@ -432,9 +432,7 @@ fn recall_thrust(cfg: &DaemonConfig, stack: &mut Stack) {
         return;
     }
     let path = thrust_memory::saved_path(&cfg.state_file);
-    let now_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64());
+    let now_s = super::state_file::unix_now_s();
     match thrust_memory::read_saved(
         &path,
         &stack.vehicle.params.name,

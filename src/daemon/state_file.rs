@@ -58,14 +58,28 @@ pub fn write(path: &Path, state: &SavedState) -> Result<(), StateFileError> {
         path: path.display().to_string(),
         message: e.to_string(),
     })?;
+    write_atomic(path, &text).map_err(io_err(path))
+}
+
+/// Writes `text` to `path` atomically: a temporary file beside it (`path` with the extension `tmp`),
+/// fsync'd, renamed over `path`; the directory is made if missing. The daemon's other small files (the
+/// surface pressure, the thrust factor) are written the same way.
+pub fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io_err(path))?;
+        std::fs::create_dir_all(dir)?;
     }
     let tmp = path.with_extension("tmp");
-    let mut file = std::fs::File::create(&tmp).map_err(io_err(path))?;
-    file.write_all(text.as_bytes()).map_err(io_err(path))?;
-    file.sync_all().map_err(io_err(path))?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    let mut file = std::fs::File::create(&tmp)?;
+    file.write_all(text.as_bytes())?;
+    file.sync_all()?;
+    std::fs::rename(&tmp, path)
+}
+
+/// Seconds since the Unix epoch by the system clock (0 if it reads before the epoch).
+pub fn unix_now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// Reads the state file; `Ok(None)` when there is none (nothing to restore).

@@ -19,6 +19,8 @@
 //! its depth is 2.5 % deeper than ours. A refusal is re-decided on every window of samples, so it
 //! clears once the sources agree; a known p₀ is kept for the rest of the run.
 
+use super::state_file::{unix_now_s, write_atomic};
+
 /// Where p₀ came from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Source {
@@ -313,12 +315,6 @@ pub fn saved_path(state_file: &std::path::Path) -> std::path::PathBuf {
     state_file.with_file_name("surface.json")
 }
 
-fn unix_now_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
-}
-
 /// Reads the saved p₀ as a candidate if it is younger than `max_age_s`; a missing, unreadable or
 /// stale file is no candidate (logged).
 pub fn read_saved(path: &std::path::Path, max_age_s: f64, depth_sensor: &str) -> Option<Candidate> {
@@ -366,7 +362,6 @@ pub fn write_saved(
     c: &Candidate,
     depth_sensor: &str,
 ) -> std::io::Result<()> {
-    use std::io::Write;
     let saved = SavedSurface {
         version: 2,
         surface_pressure_pa: c.p0_pa,
@@ -375,14 +370,7 @@ pub fn write_saved(
         depth_sensor: Some(depth_sensor.to_owned()),
     };
     let text = serde_json::to_string_pretty(&saved).map_err(std::io::Error::other)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    let tmp = path.with_extension("tmp");
-    let mut file = std::fs::File::create(&tmp)?;
-    file.write_all(text.as_bytes())?;
-    file.sync_all()?;
-    std::fs::rename(&tmp, path)
+    write_atomic(path, &text)
 }
 
 #[cfg(test)]

@@ -17,6 +17,8 @@
 
 use std::path::{Path, PathBuf};
 
+use super::state_file::{unix_now_s, write_atomic};
+
 /// Relative change of any factor since the last save that makes a new one.
 pub const SAVE_CHANGE: f64 = 0.01;
 /// Least time between two saves (s): while a move teaches it, κ̂ changes every cycle, and an SD card
@@ -37,12 +39,6 @@ pub struct SavedThrust {
 /// The file that keeps κ̂ for a state file at `state_file`: `effectiveness.json` in the same directory.
 pub fn saved_path(state_file: &Path) -> PathBuf {
     state_file.with_file_name("effectiveness.json")
-}
-
-fn unix_now_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// Why a saved file is not used.
@@ -107,7 +103,6 @@ pub fn read_saved(
 
 /// Writes κ̂ atomically (a temporary file, fsync'd, renamed over the old one).
 pub fn write_saved(path: &Path, kappa: [f64; 3], vehicle: &str) -> std::io::Result<()> {
-    use std::io::Write;
     let saved = SavedThrust {
         version: 1,
         kappa,
@@ -115,14 +110,7 @@ pub fn write_saved(path: &Path, kappa: [f64; 3], vehicle: &str) -> std::io::Resu
         saved_unix_s: unix_now_s(),
     };
     let text = serde_json::to_string_pretty(&saved).map_err(std::io::Error::other)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    let tmp = path.with_extension("tmp");
-    let mut file = std::fs::File::create(&tmp)?;
-    file.write_all(text.as_bytes())?;
-    file.sync_all()?;
-    std::fs::rename(&tmp, path)
+    write_atomic(path, &text)
 }
 
 /// What the core offers to save: κ̂ when it has moved by more than [`SAVE_CHANGE`] since the last
