@@ -24,6 +24,16 @@ fn saved(vehicle: &str, kappa: [f64; 3]) -> String {
     .to_string()
 }
 
+/// The plant and a PID daemon whose state directory holds `effectiveness_json` before it starts.
+fn start_beside(name: &str, effectiveness_json: &str) -> Scenario {
+    Scenario::start_full(
+        name,
+        &merge_config(BASE_CONFIG, "[control]\ncontroller = \"pid\"\n"),
+        &[],
+        |files| std::fs::write(files.dir.join("effectiveness.json"), effectiveness_json).unwrap(),
+    )
+}
+
 fn saved_heave(files: &DaemonFiles) -> Option<f64> {
     let text = std::fs::read_to_string(files.dir.join("effectiveness.json")).ok()?;
     let v: serde_json::Value = serde_json::from_str(&text).ok()?;
@@ -32,19 +42,7 @@ fn saved_heave(files: &DaemonFiles) -> Option<f64> {
 
 #[test]
 fn a_saved_factor_starts_the_next_run_and_the_first_move_corrects_it() {
-    let name = set_a_name();
-    let s = Scenario::start_full(
-        "thrust-memory",
-        &merge_config(BASE_CONFIG, "[control]\ncontroller = \"pid\"\n"),
-        &[],
-        |files| {
-            std::fs::write(
-                files.dir.join("effectiveness.json"),
-                saved(&name, [1.0, 2.0, 1.0]),
-            )
-            .unwrap();
-        },
-    );
+    let s = start_beside("thrust-memory", &saved(&set_a_name(), [1.0, 2.0, 1.0]));
     let (_, line) = s
         .daemon()
         .log_line("thrust per N from an earlier run")
@@ -64,17 +62,9 @@ fn a_saved_factor_starts_the_next_run_and_the_first_move_corrects_it() {
 
 #[test]
 fn a_factor_learnt_with_another_vehicle_file_is_not_used() {
-    let s = Scenario::start_full(
+    let s = start_beside(
         "thrust-memory-foreign",
-        &merge_config(BASE_CONFIG, "[control]\ncontroller = \"pid\"\n"),
-        &[],
-        |files| {
-            std::fs::write(
-                files.dir.join("effectiveness.json"),
-                saved("another vehicle", [1.0, 2.0, 1.0]),
-            )
-            .unwrap();
-        },
+        &saved("another vehicle", [1.0, 2.0, 1.0]),
     );
     assert!(
         s.daemon()

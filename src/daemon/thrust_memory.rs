@@ -50,6 +50,10 @@ pub enum NotUsed {
     OtherVehicle { saved: String, now: String },
     #[error("{age_h:.1} h old, older than control.effectiveness_memory_h = {max_h} h")]
     Stale { age_h: f64, max_h: f64 },
+    #[error(
+        "saved {ahead_h:.1} h after the system clock's now (a clock set back: its age is unknown)"
+    )]
+    FromTheFuture { ahead_h: f64 },
     #[error("kappa[{index}] = {value} is outside the estimate's range [{min}, {max}] (mpc.toml [effectiveness] range)")]
     OutOfRange {
         index: usize,
@@ -82,7 +86,10 @@ pub fn read_saved(
         });
     }
     let age_h = (now_unix_s - saved.saved_unix_s) / 3600.0;
-    if !(0.0..=max_age_h).contains(&age_h) {
+    if age_h < 0.0 {
+        return Err(NotUsed::FromTheFuture { ahead_h: -age_h });
+    }
+    if age_h.is_nan() || age_h > max_age_h {
         return Err(NotUsed::Stale {
             age_h,
             max_h: max_age_h,
@@ -186,7 +193,7 @@ mod tests {
         write_saved(&path, [1.0, 2.0, 1.0], "set A").unwrap();
         assert!(matches!(
             read_saved(&path, "set A", 24.0, RANGE, unix_now_s() - 3600.0),
-            Err(NotUsed::Stale { .. })
+            Err(NotUsed::FromTheFuture { .. })
         ));
         let _ = std::fs::remove_dir_all(&dir);
     }
