@@ -36,6 +36,24 @@ fn inputs() -> BenchInputs {
     }
 }
 
+/// The PID's surge and sway loops as they were before 2026-12-24's last change, the configuration the
+/// earlier comparisons below were made against: 1 rad/s with an integral pole at 0.2 ω_n, the observer
+/// at 3 rad/s, the position error and velocity low-passed at 2 Hz (shipped: 1.4 rad/s without an
+/// integrator, the observer at 3.5 rad/s, both filters at 0.9 Hz).
+fn translation_loops_before_the_observer_took_the_integral(inp: &mut BenchInputs) {
+    let pid = &mut inp.control.pid;
+    if let Tuning::PolePlacement(spec) = &mut pid.pole_placement.tuning {
+        for i in 0..2 {
+            spec.natural_frequency_rad_s[i] = 1.0;
+            spec.integral_pole_fraction[i] = 0.2;
+        }
+    }
+    pid.observer.bandwidth_rad_s[0] = 3.0;
+    pid.observer.bandwidth_rad_s[1] = 3.0;
+    pid.position_error_filter_hz = 2.0;
+    pid.velocity_filter_hz = 2.0;
+}
+
 /// The coupled step at the configured duration, seed 1, with `controller` on `jobs` threads.
 fn coupled_step_options(controller: ControllerName, jobs: usize) -> BenchOptions {
     scenario_options(ScenarioName::CoupledStep, controller, jobs)
@@ -449,6 +467,8 @@ fn the_pid_observer_holds_the_strong_plants_step_within_the_overshoot_target() {
         let mut inp = inputs();
         inp.control.pid.effectiveness = false;
         if !observer {
+            // without it surge and sway need their integrator back
+            translation_loops_before_the_observer_took_the_integral(&mut inp);
             inp.control.pid.observer = PidObserver::off();
         }
         let points = ["sitl-like", "effectiveness-3", "wu2018"].map(str::to_owned);
@@ -482,6 +502,7 @@ fn the_pid_placed_at_rest_steps_on_the_weak_plants_without_a_limit_cycle() {
         let mut inp = inputs();
         inp.control.pid.effectiveness = false;
         if earlier {
+            translation_loops_before_the_observer_took_the_integral(&mut inp);
             inp.control.pid.velocity_filter_hz = 0.0;
             if let Tuning::PolePlacement(spec) = &mut inp.control.pid.pole_placement.tuning {
                 spec.linearisation_speed = Vector6::new(0.05, 0.05, 0.05, 0.0, 0.0, 0.1);
@@ -625,4 +646,106 @@ fn the_acceleration_weight_gives_the_mpc_gain_and_delay_margin() {
     // both hold half the thrust
     assert!(held(&unweighted, margins::Axis::GainDown));
     assert!(held(&shipped, margins::Axis::GainDown));
+}
+
+/// Issue 10's targets, worst case over the grid, for the PID (the daemon's default): every point but
+/// worst-corner (thrust ×3 on half the mass without added mass, ×14 of the heave acceleration per
+/// newton the model expects, which no fixed gain set spans), station keeping, coupled step and
+/// survey, seed 1. The figures sit 10-15 % inside the targets (README, robustness grid); a change that
+/// costs a point its margin shows here with the point and the metric named.
+#[test]
+fn the_pid_meets_every_issue_10_target_over_the_grid() {
+    let inp = inputs();
+    let names: Vec<String> = grid::cases(&inp, &[])
+        .unwrap()
+        .iter()
+        .filter_map(|c| c.name.clone())
+        .filter(|n| n != "worst-corner")
+        .collect();
+    assert!(names.len() >= 15, "{names:?}");
+    let cases = grid::cases(&inp, &names).unwrap();
+    let opts = BenchOptions {
+        scenarios: vec![
+            ScenarioName::StationKeeping,
+            ScenarioName::CoupledStep,
+            ScenarioName::Survey,
+        ],
+        ..scenario_options(ScenarioName::StationKeeping, ControllerName::Pid, 2)
+    };
+    let runs = bench::run_cases(&inp, &cases, &opts).unwrap();
+    assert_eq!(runs.len(), 3 * names.len());
+    let worst = grid::worst_cases(&runs, &inp.bench.targets);
+    let judged: Vec<&grid::Worst> = worst
+        .iter()
+        .filter(|w| w.controller == "pid" && w.target.is_some())
+        .collect();
+    // station keeping: PWM, reversals, position, yaw, limit cycle; step: PWM, settling, overshoot,
+    // limit cycle; no divergence
+    assert!(judged.len() >= 10, "{judged:?}");
+    for w in judged {
+        assert_eq!(
+            w.pass,
+            Some(true),
+            "{} {}: {} at {} against {:?}",
+            w.scenario,
+            w.metric,
+            w.value,
+            w.grid_point,
+            w.target
+        );
+    }
+}
+
+/// The disturbance observer is integral action of its own: an integrator beside it in surge and sway
+/// learns the first excursion of a current switched on while the observer takes the force, then pushes
+/// the vehicle back past the setpoint for the integral pole's time. Station keeping in the bench's
+/// 0.3 m/s current, along the current: with the 0.2 ω_n integral pole back in surge and sway the
+/// vehicle swings back 0.14 m past the setpoint at half thrust (0.055 m nominally); the shipped loops,
+/// without it, less than half of that.
+#[test]
+fn without_an_integrator_beside_the_observer_a_current_switched_on_does_not_swing_back() {
+    let run = |integrator: bool| {
+        let mut inp = inputs();
+        if integrator {
+            if let Tuning::PolePlacement(spec) = &mut inp.control.pid.pole_placement.tuning {
+                assert_eq!(spec.integral_pole_fraction[0], 0.0, "shipped without");
+                spec.integral_pole_fraction[0] = 0.2;
+                spec.integral_pole_fraction[1] = 0.2;
+            }
+        }
+        let toward = inp.bench.station_keeping.current.toward_rad;
+        let points = ["effectiveness-0.5", "nominal"].map(str::to_owned);
+        let cases = grid::cases(&inp, &points).unwrap();
+        let opts = scenario_options(ScenarioName::StationKeeping, ControllerName::Pid, 2);
+        let runs = bench::run_cases(&inp, &cases, &opts).unwrap();
+        runs.iter()
+            .map(|r| {
+                let t = &r.trace;
+                let along: Vec<f64> = (0..t.t_s.len())
+                    .take_while(|&i| t.t_s[i] <= 60.0)
+                    .map(|i| {
+                        let e = t.eta[i] - t.eta_ref[i];
+                        e[0] * toward.cos() + e[1] * toward.sin()
+                    })
+                    .collect();
+                let peak = (0..along.len())
+                    .max_by(|&a, &b| along[a].total_cmp(&along[b]))
+                    .unwrap();
+                let back = -along[peak..].iter().copied().fold(f64::INFINITY, f64::min);
+                (along[peak], back, r.metrics.rms_pos_m)
+            })
+            .collect::<Vec<_>>()
+    };
+    let (with, shipped) = (run(true), run(false));
+    for (i, point) in ["effectiveness-0.5", "nominal"].iter().enumerate() {
+        let (w, s) = (with[i], shipped[i]);
+        assert!(
+            w.0 > 0.05 && s.0 > 0.05,
+            "{point}: the current pushes first"
+        );
+        assert!(w.1 > 0.04, "{point} with the integrator: back-swing {w:?}");
+        assert!(s.1 < 0.5 * w.1, "{point}: back-swing {s:?} against {w:?}");
+    }
+    let target = inputs().bench.targets.station_rms_pos_m;
+    assert!(shipped[0].2 <= target, "half thrust: {:?}", shipped[0]);
 }

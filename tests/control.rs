@@ -179,6 +179,10 @@ fn pole_placement_on_the_full_model_jacobian() {
             spec.damping_ratio[i],
             spec.integral_pole_fraction[i],
         ));
+        if spec.integral_pole_fraction[i] == 0.0 {
+            // no integral action (shipped surge and sway): the state ξ_i feeds nothing, a pole at 0
+            want.push(Complex::new(0.0, 0.0));
+        }
     }
     assert_eq!(want.len(), 18);
     // Distinct requested poles with their multiplicity (the translational DOFs share ω_n and ζ).

@@ -497,10 +497,10 @@ mod tests {
 
     #[test]
     fn observer_bandwidth_out_of_range_names_the_field_and_an_absent_section_is_off() {
-        let text = builtin_text().replace(
-            "bandwidth_rad_s = [3.0, 3.0, 3.0, 0.0, 0.0, 0.0]",
-            "bandwidth_rad_s = [3.0, 3.0, 30.0, 0.0, 0.0, 0.0]",
-        );
+        let shipped = "bandwidth_rad_s = [3.5, 3.5, 3.0, 0.0, 0.0, 0.0]";
+        assert!(builtin_text().contains(shipped));
+        let text =
+            builtin_text().replace(shipped, "bandwidth_rad_s = [3.5, 3.5, 30.0, 0.0, 0.0, 0.0]");
         let doc = builtin_doc(text);
         let raw: RawControl = doc.parse().unwrap();
         let err = resolve(&doc.origin, &raw).unwrap_err();

@@ -18,6 +18,9 @@
 //!   saturation, or the per-DOF output limit active) stops integrating in the direction that would deepen
 //!   the deficit; it keeps integrating the other way, so it unwinds as soon as the error changes sign.
 //!   A per-DOF clamp on the integral term is a second, independent bound.
+//! - Where the observer runs (surge, sway, heave as shipped) it is itself integral action; the shipped
+//!   surge and sway have no integrator (`integral_pole_fraction` 0): beside the observer it learnt the
+//!   first excursion of a current switched on and then pushed the vehicle back past the setpoint.
 //! - The integrators learn what the model does not know at rest (buoyancy, a current, a tether), not the
 //!   tracking lag of a move: while a DOF's reference moves they integrate only `integral_while_moving`
 //!   of their error (0 by default). On a plant that answers harder than the model the lag of a 0.3 m/s
@@ -32,8 +35,8 @@
 //!   a thrust per newton or damping unlike the vehicle file's). An identification run suspends it
 //!   ([`Pid::suspend_observer`]): a fit of thrust against motion on a loop that hides the plant is biased.
 //! - The north and east parts of the position error pass a first-order low-pass
-//!   (`position_error_filter_hz`, a decade above the translational loops) before K_p and the integrator
-//!   see them: a position fix's white noise otherwise reaches the thrusters at every sample.
+//!   (`position_error_filter_hz`, about four times the translational loops' frequency) before K_p and
+//!   the integrator see them: a position fix's white noise otherwise reaches the thrusters at every sample.
 //!
 //! Use per cycle: [`Pid::output`] (τ_des from the estimate and the reference), allocate it, then
 //! [`Pid::advance`] with the allocation (integrator update). No allocation on the heap in either.
@@ -491,8 +494,9 @@ impl Pid {
 
     /// The measured velocity with surge, sway and heave low-passed (`velocity_filter_hz`), for the
     /// derivative term: K_d multiplies the velocity's noise at every sample, and a damped loop at rest
-    /// needs a K_d the quadratic drag does not share. The filter sits a decade and more above the
-    /// translational loops (2 Hz is 12.6 rad/s against their 1 rad/s: 4.5° of phase there).
+    /// needs a K_d the quadratic drag does not share. The filter sits above the translational loops
+    /// (the shipped 0.9 Hz is 5.7 rad/s against their 1-1.4 rad/s: 10-14° of phase there) and below the
+    /// sample rate's noise.
     fn filtered_velocity(&mut self, nu: &Vector6<f64>) -> Vector6<f64> {
         let f_hz = self.settings.velocity_filter_hz;
         let Some(dt) = self.period_s.filter(|_| f_hz > 0.0) else {
