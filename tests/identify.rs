@@ -641,3 +641,62 @@ fn an_unresolved_term_is_fixed_within_the_data_not_at_a_prior_it_rules_out() {
         dl.value()
     );
 }
+
+/// `rovctl identify` checks every file it will write (vehicle, thrusters, MPC) the way the daemon loads
+/// it before it writes any: an MPC file it cannot make flyable (here an --mpc whose horizon is out of
+/// range) is refused naming the field, and the three files of an earlier fit stay as they were.
+#[test]
+fn identify_writes_nothing_unless_every_file_it_writes_loads() {
+    let dir = common::test_dir("identify", "atomic");
+    let csv = dir.join("yaw.csv");
+    std::fs::write(&csv, recording::to_csv(yaw_only())).unwrap();
+    let out = dir.join("identified.toml");
+    let siblings = [
+        out.clone(),
+        dir.join("identified-thrusters.toml"),
+        dir.join("identified-mpc.toml"),
+    ];
+    let identify = |mpc: Option<&std::path::Path>| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_rovctl"));
+        cmd.arg("identify")
+            .arg("--from")
+            .arg(&csv)
+            .args(["--dof", "yaw", "--out"])
+            .arg(&out);
+        if let Some(m) = mpc {
+            cmd.arg("--mpc").arg(m);
+        }
+        cmd.output().unwrap()
+    };
+    let first = identify(None);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let before: Vec<String> = siblings
+        .iter()
+        .map(|p| std::fs::read_to_string(p).unwrap())
+        .collect();
+
+    let shipped = Document::load(None, "mpc.toml").unwrap().text;
+    let bad_mpc = dir.join("bad-mpc.toml");
+    let line = shipped
+        .lines()
+        .find(|l| l.starts_with("horizon = "))
+        .unwrap();
+    std::fs::write(&bad_mpc, shipped.replacen(line, "horizon = 0", 1)).unwrap();
+    config::mpc::load(Some(&bad_mpc)).unwrap_err();
+    let second = identify(Some(&bad_mpc));
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(!second.status.success(), "{stderr}");
+    assert!(stderr.contains("horizon"), "{stderr}");
+    for (p, text) in siblings.iter().zip(&before) {
+        assert_eq!(
+            &std::fs::read_to_string(p).unwrap(),
+            text,
+            "{}",
+            p.display()
+        );
+    }
+}

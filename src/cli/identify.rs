@@ -206,19 +206,27 @@ fn fit(a: &Args) -> Result<(), Failure> {
         .clone()
         .unwrap_or_else(|| sibling_path(&a.out, "mpc"));
     let mpc_doc = config::Document::load(a.mpc.as_deref(), "mpc.toml")?;
-    let mpc_text = report::mpc_toml(&mpc_doc).map_err(bad)?;
-    let write = |path: &Path, text: String| {
-        std::fs::write(path, text)
-            .map_err(|e| Failure::Runtime(anyhow::anyhow!("{}: {e}", path.display())))
+    let files = [
+        (a.out.clone(), report::vehicle_toml(&id.vehicle)),
+        (
+            out_thrusters.clone(),
+            report::thrusters_toml(&thrusters_doc, &id.geometry).map_err(bad)?,
+        ),
+        (out_mpc.clone(), report::mpc_toml(&mpc_doc).map_err(bad)?),
+    ];
+    // Each text must load as the daemon will load it from its path, before any file is written: a
+    // fit that cannot be flown leaves the files already there as they were.
+    let doc = |i: usize| config::Document {
+        origin: config::Origin::File(files[i].0.clone()),
+        text: files[i].1.clone(),
     };
-    write(&a.out, report::vehicle_toml(&id.vehicle))?;
-    write(
-        &out_thrusters,
-        report::thrusters_toml(&thrusters_doc, &id.geometry).map_err(bad)?,
-    )?;
-    write(&out_mpc, mpc_text)?;
-    // What was written must load as the daemon will load it.
-    config::mpc::load(Some(&out_mpc))?;
+    config::vehicle::from_document(&doc(0))?;
+    config::actuation::resolve(&doc(1))?.build()?;
+    config::mpc::from_document(&doc(2))?;
+    for (path, text) in &files {
+        std::fs::write(path, text)
+            .map_err(|e| Failure::Runtime(anyhow::anyhow!("{}: {e}", path.display())))?;
+    }
     print!("{}", report::markdown(&id));
     println!(
         "\nwrote {}, {} and {} (fly them with rovctl.toml [vehicle] params, thrusters, mpc)",

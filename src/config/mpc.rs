@@ -137,7 +137,11 @@ struct RawSolver {
 
 /// Loads `path`, or the embedded `mpc.toml` when `None`.
 pub fn load(path: Option<&Path>) -> Result<MpcSettings, ConfigError> {
-    let doc = Document::load(path, "mpc.toml")?;
+    from_document(&Document::load(path, "mpc.toml")?)
+}
+
+/// Parses and resolves one MPC document (e.g. a file's text before it is written).
+pub fn from_document(doc: &Document) -> Result<MpcSettings, ConfigError> {
     let raw: RawMpc = doc.parse()?;
     resolve(raw, &doc.origin)
 }
