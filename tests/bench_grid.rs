@@ -582,6 +582,8 @@ fn the_shipped_mpc_holds_station_on_the_sitl_like_plant_with_its_command_delay()
         let mut inp = inputs();
         // Wall-clock deadline off: a loaded test machine would otherwise fall back to the PID.
         inp.mpc.time_budget_s = 1.0;
+        // the weights alone: the oscillation guard would back the earlier ones' cycle off
+        inp.mpc.effectiveness.chatter.enabled = false;
         if earlier_weights {
             inp.mpc.r_thrust_rate = 0.2;
             inp.mpc.observer.gain[5] = 0.1;
@@ -617,6 +619,8 @@ fn the_acceleration_weight_gives_the_mpc_gain_and_delay_margin() {
     let run = |weighted: bool| {
         let mut inp = inputs();
         inp.mpc.time_budget_s = 1.0;
+        // the weights' own margins: the oscillation guard would back a cycle off
+        inp.mpc.effectiveness.chatter.enabled = false;
         if !weighted {
             inp.mpc.r_acceleration = Vector6::zeros();
         }
@@ -648,11 +652,13 @@ fn the_acceleration_weight_gives_the_mpc_gain_and_delay_margin() {
     assert!(held(&shipped, margins::Axis::GainDown));
 }
 
-/// Issue 10's targets, worst case over the grid, for the PID (the daemon's default): every point but
-/// worst-corner (thrust ×3 on half the mass without added mass, ×14 of the heave acceleration per
-/// newton the model expects, which no fixed gain set spans), station keeping, coupled step and
-/// survey, seed 1. The figures sit 10-15 % inside the targets (README, robustness grid); a change that
-/// costs a point its margin shows here with the point and the metric named.
+/// Issue 10's targets, worst case over the grid, for the PID (the daemon's default): every point,
+/// station keeping, coupled step and survey, seed 1. worst-corner (thrust ×3 on half the mass without
+/// added mass, ×6-14 of the acceleration per newton the model expects, which no fixed gain set spans)
+/// is held by the oscillation guard (next tests). The figures sit 10 % inside the targets or less
+/// (README, robustness grid: at seed 4 worst-corner's station keeping varies by 53 µs/s and one step
+/// settles at 12.0 s); a change that costs a point its margin shows here with the point and the metric
+/// named.
 #[test]
 fn the_pid_meets_every_issue_10_target_over_the_grid() {
     let inp = inputs();
@@ -660,9 +666,8 @@ fn the_pid_meets_every_issue_10_target_over_the_grid() {
         .unwrap()
         .iter()
         .filter_map(|c| c.name.clone())
-        .filter(|n| n != "worst-corner")
         .collect();
-    assert!(names.len() >= 15, "{names:?}");
+    assert!(names.len() >= 16, "{names:?}");
     let cases = grid::cases(&inp, &names).unwrap();
     let opts = BenchOptions {
         scenarios: vec![
@@ -748,4 +753,58 @@ fn without_an_integrator_beside_the_observer_a_current_switched_on_does_not_swin
     }
     let target = inputs().bench.targets.station_rms_pos_m;
     assert!(shipped[0].2 <= target, "half thrust: {:?}", shipped[0]);
+}
+
+/// The oscillation guard (mpc.toml `[chatter]`, `src/control/chatter.rs`) on the grid's worst corner
+/// (thrust ×3 on half the mass without added mass, ×6-14 of the acceleration per newton the model
+/// expects): without it both controllers chatter in station keeping (the PID's roll at ~3 Hz and yaw
+/// at ~2 Hz, above 300 µs/s of PWM variation, a limit cycle); with it each backs its chattering DOFs
+/// off within seconds and holds the point without a limit cycle, the PID within issue 10's 50 µs/s.
+/// On the nominal plant the PID's run is the same with the guard on or off (it never trips there).
+#[test]
+fn the_oscillation_guard_holds_the_worst_corner_without_chatter() {
+    let run = |guard: bool, point: &str, controller: ControllerName| {
+        let mut inp = inputs();
+        assert!(inp.mpc.effectiveness.chatter.enabled, "shipped on");
+        inp.mpc.effectiveness.chatter.enabled = guard;
+        let cases = grid::cases(&inp, &[point.to_owned()]).unwrap();
+        let opts = scenario_options(ScenarioName::StationKeeping, controller, 1);
+        if controller == ControllerName::Mpc {
+            // the wall-clock deadline would measure the machine's load
+            inp.mpc.time_budget_s = 1.0;
+        }
+        bench::run_cases(&inp, &cases, &opts)
+            .unwrap()
+            .remove(0)
+            .metrics
+    };
+    let target = inputs().bench.targets.station_pwm_variation_us_s;
+    for controller in [ControllerName::Pid, ControllerName::Mpc] {
+        let (off, on) = (
+            run(false, "worst-corner", controller),
+            run(true, "worst-corner", controller),
+        );
+        assert!(
+            off.pwm_variation_us_s > 300.0,
+            "{controller:?} off: {off:?}"
+        );
+        assert!(off.limit_cycle, "{controller:?} off: {off:?}");
+        assert!(!on.limit_cycle, "{controller:?} on: {on:?}");
+        let bound = if controller == ControllerName::Pid {
+            target
+        } else {
+            2.0 * target
+        };
+        assert!(on.pwm_variation_us_s <= bound, "{controller:?} on: {on:?}");
+        assert!(
+            on.rms_pos_m <= off.rms_pos_m + 0.01,
+            "{controller:?}: {on:?}"
+        );
+    }
+    let (off, on) = (
+        run(false, "nominal", ControllerName::Pid),
+        run(true, "nominal", ControllerName::Pid),
+    );
+    assert_eq!(off.pwm_variation_us_s, on.pwm_variation_us_s);
+    assert_eq!(off.rms_pos_m, on.rms_pos_m);
 }

@@ -10,6 +10,7 @@ use nalgebra::Vector6;
 use serde::Deserialize;
 
 use super::{ConfigError, Document, Origin};
+use crate::control::chatter::ChatterSettings;
 use crate::control::effectiveness::EffectivenessSettings;
 use crate::control::mpc::{Backend, MpcSettings, ObserverSettings, SolverSettings, Variant};
 use crate::model::Integrator;
@@ -33,6 +34,8 @@ struct RawMpc {
     terminal: RawTerminal,
     observer: RawObserver,
     effectiveness: RawEffectiveness,
+    /// Absent in older files: the guard's defaults.
+    chatter: Option<RawChatter>,
     deadline: RawDeadline,
     solver: RawSolver,
 }
@@ -111,6 +114,36 @@ struct RawEffectiveness {
     range: [f64; 2],
     initial: [f64; 3],
     learn: [bool; 3],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawChatter {
+    enabled: bool,
+    band: [f64; 6],
+    half_period_max_s: f64,
+    highpass_s: f64,
+    decay_s: f64,
+    trip_count: f64,
+    backoff: f64,
+    max_factor: f64,
+    recovery_s: f64,
+}
+
+impl RawChatter {
+    fn settings(&self) -> ChatterSettings {
+        ChatterSettings {
+            enabled: self.enabled,
+            band: Vector6::from(self.band),
+            half_period_max_s: self.half_period_max_s,
+            highpass_s: self.highpass_s,
+            decay_s: self.decay_s,
+            trip_count: self.trip_count,
+            backoff: self.backoff,
+            max_factor: self.max_factor,
+            recovery_s: self.recovery_s,
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -200,6 +233,10 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
             max: raw.effectiveness.range[1],
             initial: raw.effectiveness.initial,
             learn: raw.effectiveness.learn,
+            chatter: raw
+                .chatter
+                .as_ref()
+                .map_or_else(ChatterSettings::default, RawChatter::settings),
         },
         time_budget_s: raw.deadline.time_budget_s,
         solver: SolverSettings {
@@ -254,6 +291,23 @@ mod tests {
             .expect_err("negative dt");
         assert_eq!(err.field, "dt_s");
         assert!(err.message.contains("[0.005, 1]"), "{}", err.message);
+    }
+
+    #[test]
+    fn the_oscillation_guard_is_checked_and_an_absent_section_takes_its_defaults() {
+        let err = load_edited("chatter", |t| t.replace("backoff = 1.6", "backoff = 0.5"))
+            .expect_err("a backoff below 1");
+        assert_eq!(err.field, "chatter.backoff");
+        assert!(err.message.contains("[1.05, 10]"), "{}", err.message);
+        let without = load_edited("no-chatter", |t| {
+            let start = t.find("[chatter]").expect("shipped section");
+            let end = t.find("[deadline]").expect("next section");
+            let mut t = t.to_owned();
+            t.replace_range(start..end, "");
+            t
+        })
+        .expect("loads without the section");
+        assert_eq!(without.effectiveness.chatter, ChatterSettings::default());
     }
 
     #[test]

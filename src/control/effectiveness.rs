@@ -40,6 +40,7 @@
 
 use nalgebra::Vector6;
 
+use super::chatter::{Chatter, ChatterSettings, Trip};
 use crate::actuation::{Allocator, Matrix6x8, Matrix8x6, ThrustLimits, Vector8};
 use crate::model::{self, Environment, Integrator, State, Vehicle};
 
@@ -76,6 +77,9 @@ pub struct EffectivenessSettings {
     pub initial: [f64; GROUPS],
     /// Which groups learn (surge and sway, heave, yaw); one that does not keeps `initial`.
     pub learn: [bool; GROUPS],
+    /// The oscillation guard on the table wrench (mpc.toml `[chatter]`): its per-DOF factor
+    /// multiplies κ̂ in [`Effectiveness::per_dof`].
+    pub chatter: ChatterSettings,
 }
 
 impl Default for EffectivenessSettings {
@@ -91,6 +95,7 @@ impl Default for EffectivenessSettings {
             max: 16.0,
             initial: [1.0; GROUPS],
             learn: [true; GROUPS],
+            chatter: ChatterSettings::default(),
         }
     }
 }
@@ -133,6 +138,7 @@ pub struct Effectiveness {
     s_az: [f64; GROUPS],
     s_phiz: [f64; GROUPS],
     kappa: [f64; GROUPS],
+    chatter: Chatter,
 }
 
 impl Effectiveness {
@@ -170,6 +176,7 @@ impl Effectiveness {
             kappa: settings
                 .initial
                 .map(|k| k.clamp(settings.min, settings.max)),
+            chatter: Chatter::new(settings.chatter),
         }
     }
 
@@ -178,9 +185,21 @@ impl Effectiveness {
         self.kappa
     }
 
-    /// κ̂ of each wrench DOF (roll and pitch 1).
+    /// The effectiveness the chain divides each wrench DOF by: κ̂ of its group (roll and pitch 1)
+    /// times the oscillation guard's factor ([`crate::control::chatter`]).
     pub fn per_dof(&self) -> Vector6<f64> {
         Vector6::from_fn(|i, _| WRENCH_GROUP[i].map_or(1.0, |g| self.kappa[g]))
+            .component_mul(self.chatter.factor())
+    }
+
+    /// The oscillation guard's factor per DOF (1: no chatter seen).
+    pub fn chatter_factor(&self) -> &Vector6<f64> {
+        self.chatter.factor()
+    }
+
+    /// The guard's last trip, once (for the log).
+    pub fn take_chatter_trip(&mut self) -> Option<Trip> {
+        self.chatter.take_trip()
     }
 
     /// The limits in the controllers' force units: the tables' × the smallest κ̂ (conservative for
@@ -220,6 +239,7 @@ impl Effectiveness {
             self.interrupt();
             return;
         }
+        self.chatter.observe(&tau_cmd, self.dt_s);
         if let (Some((x_last, w_bar)), Some(nu_ref_last)) = (self.last, self.last_nu_ref) {
             let a_ref = (nu_ref - nu_ref_last) / self.dt_s;
             self.regress(&x_last, &w_bar, x_hat, &a_ref);

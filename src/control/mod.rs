@@ -9,7 +9,9 @@
 //! - [`disturbance`]: the disturbance observer both controllers use (offset-free action).
 //! - [`mpc`]: the real-time-iteration MPC on clarabel.
 //! - [`effectiveness`]: the online estimate of thrust per newton the MPC's forces are scaled by.
+//! - [`chatter`]: the oscillation guard: a DOF whose commanded wrench chatters is taken as stronger.
 
+pub mod chatter;
 pub mod disturbance;
 pub mod effectiveness;
 pub mod gains;

@@ -18,6 +18,7 @@ use nalgebra::{Vector3, Vector6};
 
 use super::stack::Stack;
 use crate::actuation::{Actuation, Allocation, Vector8, ALL_NEUTRAL_US};
+use crate::control::chatter::DOF_NAMES;
 use crate::control::effectiveness::Effectiveness;
 use crate::control::mpc::{Mpc, MpcCommand};
 use crate::control::pid::{Pid, PidSettings};
@@ -384,6 +385,15 @@ impl Controllers {
             e.update(x, &r0.nu, &table);
         } else {
             e.interrupt();
+        }
+        if let Some(trip) = e.take_chatter_trip() {
+            // rare (a few times a dive at most): the one formatted line is not a per-cycle cost
+            tracing::warn!(
+                "{} loop chattered at {:.1} Hz: its thrust is now divided by {:.2} (oscillation guard, mpc.toml [chatter])",
+                DOF_NAMES[trip.dof],
+                trip.frequency_hz,
+                trip.factor
+            );
         }
         table
     }

@@ -346,6 +346,21 @@ impl MpcSettings {
                 "(within effectiveness.range)",
             )?;
         }
+        let c = &e.chatter;
+        check6("chatter.band", &c.band, 1e-3, 1e3, "N or N m")?;
+        check(
+            "chatter.half_period_max_s",
+            c.half_period_max_s,
+            0.05,
+            10.0,
+            "s",
+        )?;
+        check("chatter.highpass_s", c.highpass_s, 0.05, 60.0, "s")?;
+        check("chatter.decay_s", c.decay_s, 0.1, 600.0, "s")?;
+        check("chatter.trip_count", c.trip_count, 2.0, 1000.0, "")?;
+        check("chatter.backoff", c.backoff, 1.05, 10.0, "")?;
+        check("chatter.max_factor", c.max_factor, 1.0, 100.0, "")?;
+        check("chatter.recovery_s", c.recovery_s, 1.0, 1e6, "s")?;
         check6("model.damping_scale", &self.damping_scale, 0.05, 2.0, "")?;
         check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
         check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;
