@@ -54,6 +54,11 @@ fn fly_with(run: &Run, settings: EffectivenessSettings) -> Effectiveness {
 /// [`fly_with`] against `plant` instead of the design model (the loop and the estimate keep the
 /// design model).
 fn fly_on(run: &Run, settings: EffectivenessSettings, plant: &Vehicle) -> Effectiveness {
+    // The estimate alone: this loop feeds the noise unfiltered through a gain of 20 in every DOF, so
+    // its rotation wrench flips sign each sample beyond the oscillation guard's bands, which would
+    // then divide by its own factor (src/control/chatter.rs; the loops the daemon flies filter it).
+    let mut settings = settings;
+    settings.chatter.enabled = false;
     let (vehicle, allocator) = design();
     let (b, b_pinv) = (allocator.b, pinv(&allocator.b));
     let mut est = Effectiveness::new(settings, &vehicle, &allocator, LAG_S, DT_S);
