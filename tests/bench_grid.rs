@@ -174,6 +174,31 @@ fn known_step_response_gives_its_overshoot_and_2pct_settling() {
     assert!((m.overshoot_max_pct.unwrap() - 15.0).abs() < 1e-9);
 }
 
+/// A DOF last outside its band at sample 239 of a 20 Hz run settles at sample 240, t = 12.0 s: exactly
+/// the 12 s target, which it meets. (t_239 + Δt = 239 × 0.05 + 0.05 is 12.000000000000002 in floating
+/// point, which the bench used to report and the grid failed.)
+#[test]
+fn a_step_settling_at_a_sample_reads_that_sample_s_time() {
+    let n = 400;
+    let t = trace(n, DT_S, |k| {
+        let x = if k < 240 { 1.9 } else { 2.0 };
+        (
+            Vector6::new(x, 0.0, 0.0, 0.0, 0.0, 0.0),
+            Vector8::zeros(),
+            1500,
+        )
+    });
+    let m = metrics(
+        &t,
+        &metric_inputs(sp(0.0, 0.0, 0.0, 0.0), sp(2.0, 0.0, 0.0, 0.0), true, DT_S),
+    );
+    assert_eq!(m.settle_2pct_s, Some(12.0), "{:?}", m.step_dofs);
+    assert!(
+        239.0 * DT_S + DT_S > 12.0,
+        "the sum the bench used to report"
+    );
+}
+
 #[test]
 fn a_step_that_never_settles_has_no_settling_time() {
     let dt = 0.5;

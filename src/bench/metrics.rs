@@ -263,11 +263,14 @@ fn step_dofs(trace: &Trace, m: &MetricInputs) -> Vec<DofStep> {
         let over = (0..n).map(past).fold(0.0_f64, f64::max) / step.abs() * 100.0;
         let band = 0.02 * step.abs();
         let inside = |k: usize| past(k).abs() <= band;
+        // The time of the first sample of the last run inside the band (k + 1 exists: the last sample
+        // is inside). Read off the trace's own clock, k Δt, not t_k + Δt: that sum carries the
+        // float error of two roundings (240 × 0.05 is 12.0, 239 × 0.05 + 0.05 is 12.000000000000002).
         let settle = (n > 0 && inside(n - 1)).then(|| {
             (0..n)
                 .rev()
                 .find(|&k| !inside(k))
-                .map_or(0.0, |k| trace.t_s[k] + m.dt_s)
+                .map_or(0.0, |k| trace.t_s[k + 1])
         });
         out.push(DofStep {
             dof: name,
