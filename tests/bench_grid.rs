@@ -193,10 +193,7 @@ fn a_step_settling_at_a_sample_reads_that_sample_s_time() {
         &metric_inputs(sp(0.0, 0.0, 0.0, 0.0), sp(2.0, 0.0, 0.0, 0.0), true, DT_S),
     );
     assert_eq!(m.settle_2pct_s, Some(12.0), "{:?}", m.step_dofs);
-    assert!(
-        239.0 * DT_S + DT_S > 12.0,
-        "the sum the bench used to report"
-    );
+    assert!(t.t_s[239] + DT_S > 12.0, "the sum the bench used to report");
 }
 
 #[test]
