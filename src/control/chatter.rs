@@ -25,15 +25,13 @@
 //! (feedback, observer and feed-forward alike) in that DOF. Between trips ln c relaxes towards 0 with
 //! time constant `recovery_s`, so a transient trip (a knock, a snag) does not soften the loop for good;
 //! a plant that is really that strong trips again, briefly, as c comes back down. The band sits above
-//! what sensor noise makes the commanded wrench do on every plant of the grid (the bench's white noise,
-//! ArduSub's telemetry): it counts only oscillations a thruster would feel.
+//! what sensor noise makes the PID's commanded wrench do on every plant of the grid (the bench's white
+//! noise, ArduSub's telemetry); the MPC's heave wrench jitters beyond it on the noise while moving, and
+//! trips (mpc.toml `[chatter]`).
 //!
 //! Nothing here allocates; a few operations per DOF per step.
 
 use nalgebra::Vector6;
-
-/// DOF names, for the log.
-pub const DOF_NAMES: [&str; 6] = ["surge", "sway", "heave", "roll", "pitch", "yaw"];
 
 /// Settings of the guard (mpc.toml `[chatter]`).
 #[derive(Debug, Clone, Copy, PartialEq)]

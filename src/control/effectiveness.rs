@@ -192,11 +192,6 @@ impl Effectiveness {
             .component_mul(self.chatter.factor())
     }
 
-    /// The oscillation guard's factor per DOF (1: no chatter seen).
-    pub fn chatter_factor(&self) -> &Vector6<f64> {
-        self.chatter.factor()
-    }
-
     /// The guard's last trip, once (for the log).
     pub fn take_chatter_trip(&mut self) -> Option<Trip> {
         self.chatter.take_trip()

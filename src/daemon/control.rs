@@ -18,8 +18,8 @@ use nalgebra::{Vector3, Vector6};
 
 use super::stack::Stack;
 use crate::actuation::{Actuation, Allocation, Vector8, ALL_NEUTRAL_US};
-use crate::control::chatter::DOF_NAMES;
 use crate::control::effectiveness::Effectiveness;
+use crate::control::gains::DOF_NAMES;
 use crate::control::mpc::{Mpc, MpcCommand};
 use crate::control::pid::{Pid, PidSettings};
 use crate::control::reference::{ReferenceError, ReferenceGenerator};
