@@ -15,6 +15,7 @@ use rovctl::bench::scenario::ScenarioName;
 use rovctl::bench::smoothness::smoothness;
 use rovctl::bench::{self, grid, margins, BenchInputs, BenchOptions, ControllerName, PlantCase};
 use rovctl::config;
+use rovctl::control::mpc::MpcSettings;
 use rovctl::control::pid::{PidObserver, Tuning};
 use rovctl::control::Setpoint;
 use rovctl::model::{self, Environment, Integrator, Vehicle};
@@ -32,7 +33,11 @@ fn inputs() -> BenchInputs {
         actuation,
         control: config::control::load(None).unwrap(),
         bench: config::bench::load(None).unwrap(),
-        mpc: config::mpc::load(None).unwrap(),
+        mpc: MpcSettings {
+            // not timed: a loaded machine must not turn late solves into PID fallbacks here
+            time_budget_s: 1.0,
+            ..config::mpc::load(None).unwrap()
+        },
     }
 }
 
@@ -449,10 +454,10 @@ fn a_short_grid_reports_each_point_and_the_worst_cases() {
     assert!(json["worst"].as_array().unwrap().len() >= 5);
 }
 
-/// The MPC's thrust-effectiveness estimate on a plant with half the thrust per newton: the coupled
-/// step (2 m in x, y, z and 90° at once) overshoots 13 % with the design model's gain and stays
-/// within issue 10's 10 % once the estimate scales the forces (it learns from the step's own
-/// reference, nothing else).
+/// The MPC's thrust-effectiveness estimate on a plant with half the thrust per newton: with the design
+/// model's gain the coupled step (2 m in x, y, z and 90° at once) overshoots 8.5 % at an IAE of 1.9 m s
+/// (13 % before the MPC's plan fed the reference forward); once the estimate scales the forces (it
+/// learns from the step's own reference, nothing else) 2.4 % at 0.8 m s.
 #[test]
 fn the_effectiveness_estimate_holds_the_half_thrust_step_within_the_overshoot_target() {
     let run = |enabled: bool| {
@@ -467,15 +472,15 @@ fn the_effectiveness_estimate_holds_the_half_thrust_step_within_the_overshoot_ta
     };
     let (fixed, adapted) = (run(false), run(true));
     let target = inputs().bench.targets.step_overshoot_pct;
-    assert!(
-        fixed.overshoot_max_pct.is_some_and(|o| o > target),
-        "{fixed:?}"
+    let (o_fixed, o_adapted) = (
+        fixed.overshoot_max_pct.unwrap_or(f64::INFINITY),
+        adapted.overshoot_max_pct.unwrap_or(f64::INFINITY),
     );
     assert!(
-        adapted.overshoot_max_pct.is_some_and(|o| o <= target),
-        "{adapted:?}"
+        o_adapted <= target && o_adapted < 0.5 * o_fixed,
+        "{adapted:?} vs {fixed:?}"
     );
-    assert!(adapted.iae < fixed.iae, "{adapted:?} vs {fixed:?}");
+    assert!(adapted.iae < 0.6 * fixed.iae, "{adapted:?} vs {fixed:?}");
 }
 
 /// The PID's disturbance observer on the plants that answer harder than the model (SITL's physics, the

@@ -11,7 +11,8 @@ use rovctl::config;
 use rovctl::control::mpc::{
     FailReason, Mpc, MpcCommand, MpcOutcome, MpcSettings, QpStatus, Variant,
 };
-use rovctl::control::{ControlOutput, RefPoint};
+use rovctl::control::reference::ReferenceGenerator;
+use rovctl::control::{ControlOutput, RefPoint, Setpoint};
 use rovctl::model::{self, Environment, Integrator, State, Vehicle};
 
 struct Rig {
@@ -1018,5 +1019,79 @@ fn lag_truncated_prediction_matches_the_lagging_plant_over_the_lag_stages() {
     assert!(
         truncated.1 <= 1.5 * full.1 + 1e-3,
         "{truncated:?} vs {full:?}"
+    );
+}
+
+/// Flies the reference generator's move from the origin at 2 m depth to `goal` on the design model
+/// itself (no noise, the modelled thruster lag): the largest and the RMS position error (m) over the
+/// move and 2 s after it.
+fn track_a_move(settings: MpcSettings, goal: &Setpoint) -> (f64, f64) {
+    let rig = rig();
+    let dt = settings.dt_s;
+    let n = settings.horizon;
+    let mut mpc = Mpc::new(&rig.vehicle, &rig.b, settings).expect("mpc");
+    let limits = rig.curves.limits(16.0);
+    let cfg = config::control::load(None).expect("shipped control.toml");
+    let start = Vector6::new(0.0, 0.0, 2.0, 0.0, 0.0, 0.0);
+    let mut reference = ReferenceGenerator::new(cfg.reference, &start, 0.0);
+    reference
+        .goto(goal, 0.0)
+        .expect("goal within the generator's limits");
+    let x0 = model::state(&Vector6::zeros(), &start);
+    let mut plant = Plant::new(&rig.vehicle, rig.b, mpc.settings().thruster_lag_s, x0);
+    let mut horizon = vec![RefPoint::default(); n + 1];
+    let mut u = mpc.step(
+        &plant.x,
+        &hold(n, 0.0, 0.0, 2.0, 0.0),
+        &limits,
+        &Vector8::zeros(),
+    );
+    let mut forces = u.output().and_then(|o| o.forces_n).expect("fresh");
+    let cycles = ((reference.end_time_s() + 2.0) / dt) as usize;
+    let (mut max_m, mut sum2) = (0.0_f64, 0.0);
+    for k in 0..cycles {
+        let t = k as f64 * dt;
+        reference.sample_horizon(t, dt, &mut horizon);
+        let e = pos_err(&plant.x, &horizon[0]);
+        max_m = max_m.max(e);
+        sum2 += e * e;
+        u = mpc.step(&plant.x, &horizon, &limits, &forces);
+        forces = u.output().and_then(|o| o.forces_n).expect("fresh");
+        plant.step(&forces, &Environment::default(), dt);
+    }
+    (max_m, (sum2 / cycles as f64).sqrt())
+}
+
+/// A reference the generator made feasible is a trajectory of the model, so on that model the MPC
+/// should fly it with next to no error: its plan's feed-forward (the holding inputs) must be the
+/// thrust the move takes. Three parts of it are checked by comparison: the drag of the vehicle
+/// file's water along the reference although the prediction's damping is halved (`[model]
+/// reference_damping_scale`), the thrust-rate cost on the change beyond the reference's own, and a
+/// command that leads the modelled thruster lag. Before them the MPC trailed this 2 m move by up to
+/// 0.17 m (0.094 m RMS; measured on the code of 2026-12-24 evening), a plan trading position error
+/// against the thrust changes and the drag the reference needs, and the disturbance estimate
+/// catching the drag up afterwards; with the halved drag alone 0.14 m (0.076 m RMS).
+#[test]
+fn follows_a_feasible_moving_reference_on_its_own_model() {
+    let goal = Setpoint {
+        x_m: 2.0,
+        y_m: 0.0,
+        z_m: 2.0,
+        yaw_rad: 0.0,
+    };
+    let (max_m, rms_m) = track_a_move(settings(), &goal);
+    // The largest error is at the start, where the reference's acceleration steps up against the
+    // 0.15 s thruster lag (1.2-1.5 cm at 0.5-1 s); in the cruise and the stop it is within 5 mm.
+    assert!(
+        max_m < 0.02 && rms_m < 0.008,
+        "max {max_m} m, rms {rms_m} m"
+    );
+    // The same plan expecting only the prediction's halved drag along the reference.
+    let mut halved = settings();
+    halved.reference_damping_scale = halved.damping_scale;
+    let (max_halved_m, rms_halved_m) = track_a_move(halved, &goal);
+    assert!(
+        rms_halved_m > 4.0 * rms_m && max_halved_m > 4.0 * max_m,
+        "halved drag: max {max_halved_m} m, rms {rms_halved_m} m (shipped {max_m}, {rms_m})"
     );
 }

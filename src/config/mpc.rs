@@ -63,6 +63,13 @@ struct RawActuator {
 #[serde(deny_unknown_fields)]
 struct RawModel {
     damping_scale: [f64; 6],
+    /// Absent (files written before 2026-12-24): the vehicle file's damping, as the code's default.
+    #[serde(default = "full_damping")]
+    reference_damping_scale: [f64; 6],
+}
+
+fn full_damping() -> [f64; 6] {
+    [1.0; 6]
 }
 
 #[derive(Debug, Deserialize)]
@@ -200,6 +207,7 @@ fn resolve(raw: RawMpc, origin: &Origin) -> Result<MpcSettings, ConfigError> {
         thruster_lag_s: raw.actuator.thruster_lag_s,
         thruster_lag_stages: raw.actuator.lag_stages,
         damping_scale: Vector6::from(raw.model.damping_scale),
+        reference_damping_scale: Vector6::from(raw.model.reference_damping_scale),
         q_pose: Vector6::from(raw.weights.pose),
         q_velocity: Vector6::from(raw.weights.velocity),
         r_thrust: raw.weights.thrust,

@@ -33,8 +33,10 @@
 //!    clarabel on a problem whose sparsity was fixed at start-up. Yaw references are unwrapped
 //!    onto the nominal yaw (within π of it), so the cost never asks for the long way round.
 //!    R weighs each input's distance from the holding input ū^s_k, the minimum-norm forces that
-//!    hold the reference against g(η), drag, d̂ and the reference's acceleration; this keeps the
-//!    reference itself an optimum (R ≈ extra power, no trade-off against a steady-state offset).
+//!    hold the reference against g(η), drag, d̂ and the reference's acceleration (on the lag stages
+//!    led by the modelled lag, so the delivered thrust follows it), and R_Δ each input's change
+//!    beyond ū^s's own; this keeps the reference itself an optimum (R ≈ extra power, no trade-off
+//!    against a steady-state offset or against the reference's own thrust profile).
 //! 4. **Deadline and fallback.** A solve that is not `Solved` (or `AlmostSolved`, if accepted), is
 //!    late (stopped at the time budget by a monotonic clock, `qp::LtvQp`) or non-finite is
 //!    discarded; the previous solution shifted by its age is used while it lasts (age ≤ N − 1),
@@ -44,6 +46,9 @@
 //! Design model: the vehicle file with its translational damping halved (`[model] damping_scale` in
 //! mpc.toml). A model that overestimates the water's braking limit-cycles on a lightly damped plant;
 //! one that underestimates it brakes a little harder and the disturbance observer takes the rest.
+//! The reference's own motion is still expected to meet the file's drag (`reference_damping_scale`):
+//! the difference, at each stage's reference velocity, is a known wrench in the prediction and in the
+//! observer's, independent of the state, so it changes the plan's feed-forward and not its feedback.
 //!
 //! Terminal weight: P from the DARE of the hover linearisation (module `riccati`), rotated each cycle to
 //! the terminal reference yaw (the hover model is yaw-invariant in heading-frame coordinates).
@@ -227,6 +232,34 @@ pub struct Mpc {
     w_hat: Option<Vector6<f64>>,
     last_x_hat: Option<State>,
     stats: MpcStats,
+    /// The drag along the reference that the prediction's damping leaves out.
+    reference_drag: ReferenceDrag,
+    /// −(that drag) at each stage's reference velocity, a known external wrench per stage (N, N m);
+    /// until the next cycle's references are sampled, stage 0's is the one the last period flew with.
+    tau_reference_drag: Vec<Vector6<f64>>,
+}
+
+/// The damping coefficients the reference's motion is expected to meet beyond the prediction's:
+/// (reference_damping_scale − damping_scale) ∘ the vehicle file's linear and quadratic damping.
+#[derive(Debug, Clone, Copy)]
+struct ReferenceDrag {
+    d_lin: Vector6<f64>,
+    d_quad: Vector6<f64>,
+}
+
+impl ReferenceDrag {
+    fn new(file: &Vehicle, settings: &MpcSettings) -> Self {
+        let extra = settings.reference_damping_scale - settings.damping_scale;
+        Self {
+            d_lin: file.params.d_lin.component_mul(&extra),
+            d_quad: file.params.d_quad.component_mul(&extra),
+        }
+    }
+
+    /// The wrench the water adds beyond the prediction's when moving at `nu_ref`: −D_extra(ν) ν.
+    fn wrench(&self, nu_ref: &Vector6<f64>) -> Vector6<f64> {
+        -model::damping_wrench(&self.d_lin, &self.d_quad, nu_ref)
+    }
 }
 
 impl Mpc {
@@ -238,6 +271,7 @@ impl Mpc {
         settings: MpcSettings,
     ) -> Result<Self, MpcError> {
         settings.validate()?;
+        let reference_drag = ReferenceDrag::new(vehicle, &settings);
         // The prediction model: the vehicle with the damping the MPC is designed to assume.
         let design = vehicle
             .with_damping_scaled(&settings.damping_scale)
@@ -455,6 +489,8 @@ impl Mpc {
             w_hat: None,
             last_x_hat: None,
             stats: MpcStats::default(),
+            reference_drag,
+            tau_reference_drag: vec![Vector6::zeros(); n + 1],
             settings,
         })
     }
@@ -486,6 +522,7 @@ impl Mpc {
         self.update_observer(x_hat, u_prev);
         self.update_delivered_wrench(u_prev);
         self.last_x_hat = Some(*x_hat);
+        self.sample_reference_drag(reference);
         self.set_limits(limits, u_prev);
         self.nominal_inputs(x_hat);
         if !self.linearise(x_hat) {
@@ -551,6 +588,7 @@ impl Mpc {
         self.last_x_hat = None;
         self.observer.reset();
         self.w_hat = None;
+        self.tau_reference_drag.fill(Vector6::zeros());
     }
 
     pub fn stats(&self) -> &MpcStats {
@@ -756,16 +794,25 @@ impl Mpc {
             return;
         };
         let applied = self.b_thr * u_prev;
+        // The model the plan flew with: the thrust plus the drag expected along last cycle's
+        // reference, so that d̂ learns only what neither explains.
         let tau = match self.w_hat {
             Some(w) => self.stage.acting_wrench(&w, &applied),
             None => applied,
-        };
+        } + self.tau_reference_drag[0];
         let (dt, integrator) = (self.settings.dt_s, self.settings.integrator);
         if self
             .observer
             .update(&self.vehicle, &prev, x_hat, &tau, dt, integrator)
         {
             self.stats.observer_saturated += 1;
+        }
+    }
+
+    /// The drag beyond the prediction's at each stage's reference velocity.
+    fn sample_reference_drag(&mut self, reference: &[RefPoint]) {
+        for (tau, r) in self.tau_reference_drag.iter_mut().zip(reference) {
+            *tau = self.reference_drag.wrench(&r.nu);
         }
     }
 
@@ -872,7 +919,11 @@ impl Mpc {
             let x = self.x_bar[k];
             let method = self.settings.integrator_at(k);
             // one pass: x̄⁺ and its Jacobians share the integrator's stage evaluations
-            let (next, a, b_tau) = self.vehicle.step_with_jacobians(&x, &tau, &env, dt, method);
+            // the reference drag is a known wrench: in x̄⁺ and so in c, not in the Jacobians
+            let tau_all = tau + self.tau_reference_drag[k];
+            let (next, a, b_tau) = self
+                .vehicle
+                .step_with_jacobians(&x, &tau_all, &env, dt, method);
             self.stage.compose(
                 kind,
                 &a,
@@ -932,7 +983,7 @@ impl Mpc {
             } else {
                 (r.nu - reference[k - 1].nu) / dt
             };
-            self.tau_ref[k] = self.holding_wrench(&x_r, &nu_dot);
+            self.tau_ref[k] = self.holding_wrench(&x_r, &nu_dot) - self.tau_reference_drag[k];
             let row = &mut self.x_ref[k * nx..(k + 1) * nx];
             row[..NX_BODY].copy_from_slice(x_r.as_slice());
             if nx > NX_BODY {
@@ -940,8 +991,19 @@ impl Mpc {
             }
         }
         for k in 0..n {
-            let tau = self.tau_ref[k];
+            let tau = self.reference_command(k);
             self.write_input_of_wrench(Buf::Reference, k, &tau);
+        }
+    }
+
+    /// The command whose lagged thrust follows the holding wrenches: on a stage that carries the lag
+    /// (w⁺ = a w + (1 − a) u), u_k = τ^s_k + (τ^s_{k+1} − τ^s_k) / (1 − a), the lead that makes w_{k+1}
+    /// = τ^s_{k+1}; beyond, thrust is instantaneous and u_k = τ^s_k.
+    fn reference_command(&self, k: usize) -> Vector6<f64> {
+        let tau = self.tau_ref[k];
+        match (&self.stage.lag, self.stage.kind(k)) {
+            (Some(lag), StageKind::Lag) => tau + (self.tau_ref[k + 1] - tau) / (1.0 - lag.a),
+            _ => tau,
         }
     }
 

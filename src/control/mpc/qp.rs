@@ -466,7 +466,10 @@ impl QpData {
 
     /// The linear cost: state references r_k (`x_ref`, (N + 1) rows of stride nx_max, stage k
     /// using its first nx_k entries, r₀ unused), input references ū^s_k (`u_ref`, N×nu) and u_prev
-    /// for the first Δu term.
+    /// for the first Δu term. The Δu terms are on the change beyond the reference's own,
+    /// Σ (Δu_k − δ_k)ᵀ R_Δ (Δu_k − δ_k) with δ_k = ū^s_k − ū^s_{k−1} (δ₀ = ū^s_1 − ū^s_0: last cycle's
+    /// reference would carry the change of d̂, noise, into the cost), so a plan that follows the
+    /// reference's thrust profile pays nothing for it and only its corrections are smoothed.
     pub fn set_tracking(&mut self, x_ref: &[f64], u_ref: &[f64], u_prev: &[f64]) {
         let n = self.shape.horizon;
         let stride = self.shape.nx_max();
@@ -498,6 +501,34 @@ impl QpData {
                         g += self.p_terminal_now[(j, jp)] * rv;
                     }
                     self.q[xi + j] = -2.0 * g;
+                }
+            }
+        }
+        self.add_reference_increments(u_ref);
+    }
+
+    /// The linear part of the Δu terms' −2 δ_kᵀ R_Δ (u_k − u_{k−1}) (see `set_tracking`).
+    fn add_reference_increments(&mut self, u_ref: &[f64]) {
+        let n = self.shape.horizon;
+        let nu = self.shape.nu;
+        let stages = self.shape.delta_stages.min(n);
+        for k in 0..stages {
+            // δ_k from stages (to, from)
+            let (to, from) = if k == 0 {
+                (1.min(n - 1), 0)
+            } else {
+                (k, k - 1)
+            };
+            let (uk, uk_prev) = (self.u_index(k), (k > 0).then(|| self.u_index(k - 1)));
+            for i in 0..nu {
+                let mut g = 0.0;
+                for ip in 0..nu {
+                    let delta = u_ref[to * nu + ip] - u_ref[from * nu + ip];
+                    g += 2.0 * self.cost.r_delta[(i, ip)] * delta;
+                }
+                self.q[uk + i] -= g;
+                if let Some(uj) = uk_prev {
+                    self.q[uj + i] += g;
                 }
             }
         }

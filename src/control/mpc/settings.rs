@@ -105,13 +105,21 @@ pub struct MpcSettings {
     /// file promises: a plant with more damping than predicted is merely slower, one with less is
     /// what limit-cycles (see mpc.toml).
     pub damping_scale: Vector6<f64>,
+    /// Factor per DOF (each 0.05..=2) on the vehicle file's damping for the drag the reference's own
+    /// motion is expected to meet: the feed-forward along the plan. Where it exceeds `damping_scale`,
+    /// the difference, evaluated at the reference's velocity, enters the prediction as a known
+    /// external wrench per stage: it does not depend on the state, so the loop's feedback (the
+    /// Jacobians, the margins) stays that of `damping_scale`, while the thrust the plan expects to need
+    /// along the reference is that of the file's water (see mpc.toml).
+    pub reference_damping_scale: Vector6<f64>,
     /// Q on the pose error [x y z φ θ ψ] (1/m², 1/rad²).
     pub q_pose: Vector6<f64>,
     /// Q on the velocity error [u v w p q r] (s²/m², s²/rad²).
     pub q_velocity: Vector6<f64>,
     /// R on each thruster force above the holding force (1/N²) (a proxy for electrical power).
     pub r_thrust: f64,
-    /// R_Δ on each thruster's change per step (1/N²).
+    /// R_Δ on each thruster's change per step beyond the reference's own (1/N²): the cost is on
+    /// Δu_k − Δū^s_k, so following the reference's thrust profile is free and only corrections pay.
     pub r_thrust_rate: f64,
     /// R on the acceleration the thrusters above the holding force give the model, per DOF
     /// [u̇ v̇ ẇ ṗ q̇ ṙ] (s⁴/m², s⁴/rad²): the cost (M⁻¹B Δf)ᵀ diag(·) (M⁻¹B Δf) added to the thrusters'
@@ -206,6 +214,7 @@ impl Default for MpcSettings {
             thruster_lag_s: 0.15,
             thruster_lag_stages: 8,
             damping_scale: Vector6::new(0.5, 0.5, 0.5, 1.0, 1.0, 1.0),
+            reference_damping_scale: Vector6::repeat(1.0),
             q_pose: Vector6::new(100.0, 100.0, 100.0, 300.0, 300.0, 300.0),
             q_velocity: Vector6::new(5.0, 5.0, 5.0, 10.0, 10.0, 10.0),
             r_thrust: 1e-2,
@@ -362,6 +371,13 @@ impl MpcSettings {
         check("chatter.max_factor", c.max_factor, 1.0, 100.0, "")?;
         check("chatter.recovery_s", c.recovery_s, 1.0, 1e6, "s")?;
         check6("model.damping_scale", &self.damping_scale, 0.05, 2.0, "")?;
+        check6(
+            "model.reference_damping_scale",
+            &self.reference_damping_scale,
+            0.05,
+            2.0,
+            "",
+        )?;
         check6("weights.pose", &self.q_pose, 0.0, 1e8, "")?;
         check6("weights.velocity", &self.q_velocity, 0.0, 1e8, "")?;
         // Positions and yaw are pure integrators: without weight on them the DARE has no
