@@ -8,6 +8,8 @@
 
 mod daemon_support;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use daemon_support::*;
@@ -478,41 +480,34 @@ servo_mismatch_limit = 3
     s.arm_and_go(2.0);
     std::thread::sleep(secs(2.0));
 
-    // --- another sender drives channel 1
+    // --- another sender drives channel 1, from its own socket and thread every 0.5 ms: it is the last
+    // writer before nearly every SERVO_OUTPUT_RAW whatever the phase of rovctl's 20 Hz against the
+    // stream's (the old loop, a 5 ms sleep between STATUSTEXT scans, once showed in only 17 isolated
+    // reports of 200: the fault never came), and the count is over the last 40 reports, so even a
+    // fraction of them (3 of 40 here) is caught.
     let mark_op = s.operator.peer.mark();
-    let intruder = MavMessage::RC_CHANNELS_OVERRIDE(RC_CHANNELS_OVERRIDE_DATA {
-        chan1_raw: 1800,
-        chan2_raw: u16::MAX,
-        chan3_raw: u16::MAX,
-        chan4_raw: u16::MAX,
-        chan5_raw: u16::MAX,
-        chan6_raw: u16::MAX,
-        chan7_raw: u16::MAX,
-        chan8_raw: u16::MAX,
-        target_system: 1,
-        target_component: 1,
-        ..RC_CHANNELS_OVERRIDE_DATA::DEFAULT
-    });
+    let mut intruder = Intruder::start(s.plant.port, |_| true);
     // 10 s: the detection takes ~servo_mismatch_limit SERVO_OUTPUT_RAW samples, but on a loaded CI
     // machine (six daemon scenarios on two cores) 4 s once saw no answer at all.
-    let until = Instant::now() + secs(10.0);
-    let mut faulted = false;
-    while Instant::now() < until && !faulted {
-        s.plant.peer.send(&intruder);
-        std::thread::sleep(secs(0.005));
-        faulted = !s
-            .operator
-            .peer
-            .texts(mark_op, ROVCTL)
-            .iter()
-            .all(|t| !t.contains("SERVO_OUTPUT_RAW disagrees"));
-    }
-    assert!(faulted, "{:?}", s.operator.peer.texts(mark_op, ROVCTL));
+    let fault = wait_mismatch_fault(&s, mark_op, secs(10.0));
+    let (text, at) = fault.unwrap_or_else(|| {
+        panic!(
+            "no OutputMismatch fault: {:?}",
+            s.operator.peer.texts(mark_op, ROVCTL)
+        )
+    });
+    assert!(text.contains("of the last 40 reports"), "{text}");
+    eprintln!(
+        "fault {:.2} s after the intruder started",
+        at.duration_since(intruder.started).as_secs_f64()
+    );
+    assert_neutral_after_fault(&s, &mut intruder);
 
-    // --- engage again, then SIGKILL: the outputs keep their last PWM
-    std::thread::sleep(secs(1.0));
-    let verdict = s.operator.goto(&setpoint(0.0, 0.0, 3.0, 0.0));
+    // --- engage again once SERVO_OUTPUT_RAW agrees with rovctl again (the window of 40 reports no
+    // longer holds 3 of the intruder's; until then the goto is refused, naming SERVO_OUTPUT_RAW)
+    let verdict = goto_once_agreed(&s, &setpoint(0.0, 0.0, 3.0, 0.0));
     assert!(verdict.contains("accepted"), "{verdict}");
+    // --- then SIGKILL: the outputs keep their last PWM
     std::thread::sleep(secs(2.0));
     let last = s.plant.last_servo().unwrap();
     assert!(!all_neutral(&last), "thrusters should be working: {last:?}");
@@ -534,6 +529,136 @@ servo_mismatch_limit = 3
     );
     assert_eq!(s.plant.servo_functions(), MOTORS);
     assert!(!s.files.state.exists());
+}
+
+/// Waits for rovctl's OutputMismatch fault STATUSTEXT since `mark`: its text and when it was seen.
+fn wait_mismatch_fault(s: &Scenario, mark: usize, timeout: Duration) -> Option<(String, Instant)> {
+    let mut found = None;
+    wait_until(timeout, || {
+        found = s
+            .operator
+            .peer
+            .texts(mark, ROVCTL)
+            .into_iter()
+            .find(|t| t.contains("SERVO_OUTPUT_RAW disagrees"))
+            .map(|t| (t, Instant::now()));
+        found.is_some()
+    });
+    found
+}
+
+/// After the fault rovctl sends neutral: outputs 2..8 read 1500 µs within 1 s while the intruder
+/// still holds channel 1, and all eight within 1 s of the intruder stopping.
+fn assert_neutral_after_fault(s: &Scenario, intruder: &mut Intruder) {
+    let faulted = Instant::now();
+    let mark = s.plant.peer.mark();
+    let rest = s.plant.peer.wait_for(mark, secs(1.0), |r| match &r.msg {
+        MavMessage::SERVO_OUTPUT_RAW(d) if r.at > faulted && all_neutral_but_1(&servo8(d)) => {
+            Some(())
+        }
+        _ => None,
+    });
+    assert!(
+        rest.is_some(),
+        "outputs 2..8 not at 1500 within 1 s of the fault: {:?}",
+        s.plant.last_servo()
+    );
+    intruder.stop();
+    let stopped = Instant::now();
+    let mark = s.plant.peer.mark();
+    let all = s.plant.peer.wait_for(mark, secs(1.0), |r| match &r.msg {
+        MavMessage::SERVO_OUTPUT_RAW(d) if r.at > stopped && all_neutral(&servo8(d)) => Some(()),
+        _ => None,
+    });
+    assert!(
+        all.is_some(),
+        "not all eight at 1500 within 1 s of the intruder stopping: {:?}",
+        s.plant.last_servo()
+    );
+}
+
+fn all_neutral_but_1(pwm: &[u16; 8]) -> bool {
+    pwm[1..].iter().all(|&p| p == 1500)
+}
+
+/// Sends `msg` until rovctl accepts it (at most 10 s: 40 reports at 10 Hz are 4 s); every refusal
+/// before must name SERVO_OUTPUT_RAW. Returns the last verdict.
+fn goto_once_agreed(s: &Scenario, msg: &MavMessage) -> String {
+    let until = Instant::now() + secs(10.0);
+    loop {
+        let verdict = s.operator.goto(msg);
+        if verdict.contains("accepted") || Instant::now() >= until {
+            return verdict;
+        }
+        assert!(verdict.contains("SERVO_OUTPUT_RAW"), "{verdict}");
+        std::thread::sleep(secs(0.5));
+    }
+}
+
+/// Another sender on the plant's link, as a second ground-station client would be, from its own
+/// socket and thread: RC_CHANNELS_OVERRIDE with channel 1 at 1800 µs (the others left alone) every
+/// 0.5 ms while `on(time since start)`, until stopped or dropped. A SERVO_OUTPUT_RAW shows it unless
+/// rovctl's override came after its last write, i.e. within 0.5 ms (more on a loaded machine) before
+/// the report.
+struct Intruder {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    started: Instant,
+}
+
+impl Intruder {
+    fn start(plant_port: u16, on: impl Fn(Duration) -> bool + Send + 'static) -> Self {
+        let peer = Peer::new(
+            GCS,
+            Some(std::net::SocketAddr::from(([127, 0, 0, 1], plant_port))),
+            0,
+        );
+        peer.heartbeat.store(false, Ordering::Relaxed);
+        let msg = MavMessage::RC_CHANNELS_OVERRIDE(RC_CHANNELS_OVERRIDE_DATA {
+            chan1_raw: 1800,
+            chan2_raw: u16::MAX,
+            chan3_raw: u16::MAX,
+            chan4_raw: u16::MAX,
+            chan5_raw: u16::MAX,
+            chan6_raw: u16::MAX,
+            chan7_raw: u16::MAX,
+            chan8_raw: u16::MAX,
+            target_system: 1,
+            target_component: 1,
+            ..RC_CHANNELS_OVERRIDE_DATA::DEFAULT
+        });
+        let stop = Arc::new(AtomicBool::new(false));
+        let started = Instant::now();
+        let thread = std::thread::spawn({
+            let stop = stop.clone();
+            move || {
+                while !stop.load(Ordering::Relaxed) {
+                    if on(started.elapsed()) {
+                        peer.send(&msg);
+                    }
+                    std::thread::sleep(Duration::from_micros(500));
+                }
+            }
+        });
+        Intruder {
+            stop,
+            thread: Some(thread),
+            started,
+        }
+    }
+
+    fn stop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Intruder {
+    fn drop(&mut self) {
+        self.stop();
+    }
 }
 
 /// With a signing key: unsigned, badly signed and replayed setpoints are refused (the active setpoint

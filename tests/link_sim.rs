@@ -133,7 +133,7 @@ async fn start_up_overrides_deadman_and_restore_against_the_plant() {
     // Drive the outputs for a while (20 Hz) and watch SERVO_OUTPUT_RAW follow.
     let cmd: [u16; 8] = [1600, 1400, 1550, 1450, 1500, 1520, 1480, 1510];
     let map = ChannelMap::identity();
-    let mut monitor = OutputMonitor::new(10);
+    let mut monitor = OutputMonitor::new(10, 40);
     let mut sub = s.link().subscribe();
     let limits = Plausibility::default();
     let (mut matched, mut attitude_ok, mut pressure_ok) = (false, false, false);

@@ -13,6 +13,7 @@ use serde::Deserialize;
 use super::{check_int, check_range, ConfigError, Document, Origin};
 use crate::daemon::supervisor::{FailsafeLimits, OperatorLostAction};
 use crate::estimate::EstimatorSettings;
+use crate::link::MISMATCH_WINDOW_MAX;
 
 /// Shipped `config/` documents of this area, embedded in the binary.
 pub const BUILTIN: &[(&str, &str)] = &[("rovctl.toml", include_str!("../../config/rovctl.toml"))];
@@ -123,6 +124,7 @@ pub struct RawOutput {
     pub mode: OutputMode,
     pub neutral_hold_s: f64,
     pub servo_mismatch_limit: i64,
+    pub servo_mismatch_window: i64,
     pub servo_tolerance_us: i64,
     pub deadman_check_s: f64,
     pub nominal_battery_v: Option<f64>,
@@ -134,6 +136,7 @@ impl Default for RawOutput {
             mode: OutputMode::Deadman,
             neutral_hold_s: 0.5,
             servo_mismatch_limit: 10,
+            servo_mismatch_window: 40,
             servo_tolerance_us: 10,
             deadman_check_s: 3.0,
             nominal_battery_v: None,
@@ -443,7 +446,11 @@ pub struct LinkConfig {
 pub struct OutputConfig {
     pub mode: OutputMode,
     pub neutral_hold_s: f64,
+    /// SERVO_OUTPUT_RAW reports matching none of our recent overrides, among the last
+    /// `servo_mismatch_window`, that make a fault.
     pub servo_mismatch_limit: u32,
+    /// Reports the mismatch count is taken over (`servo_mismatch_limit`..=64).
+    pub servo_mismatch_window: u32,
     pub servo_tolerance_us: u16,
     /// How long start-up waits for the deadman script to show life before saying it is missing (s).
     pub deadman_check_s: f64,
@@ -584,6 +591,24 @@ pub fn load(path: Option<&Path>, overrides: &Overrides) -> Result<DaemonConfig, 
     resolve(raw, &doc.origin, &base, overrides)
 }
 
+/// `output.servo_mismatch_window`: at least the limit (a window shorter than the limit could never
+/// hold enough mismatches to fault), at most the monitor's bit history.
+fn check_servo_window(o: &Origin, window: i64, limit: u32) -> Result<u32, ConfigError> {
+    let (lo, hi) = (i64::from(limit), i64::from(MISMATCH_WINDOW_MAX));
+    if (lo..=hi).contains(&window) {
+        Ok(window as u32)
+    } else {
+        Err(ConfigError::new(
+            o,
+            "output.servo_mismatch_window",
+            format!(
+                "{window} is outside the allowed range [{lo}, {hi}] (at least \
+                 output.servo_mismatch_limit = {limit}, at most the {hi} reports the detector keeps)"
+            ),
+        ))
+    }
+}
+
 fn non_empty(s: &str) -> Option<String> {
     let t = s.trim();
     (!t.is_empty()).then(|| t.to_owned())
@@ -659,6 +684,13 @@ pub fn resolve(
         signing_key_file,
     };
     let out = &raw.output;
+    let servo_mismatch_limit = check_int(
+        o,
+        "output.servo_mismatch_limit",
+        out.servo_mismatch_limit,
+        1,
+        i64::from(MISMATCH_WINDOW_MAX),
+    )? as u32;
     let output = OutputConfig {
         mode: out.mode,
         neutral_hold_s: check_range(
@@ -669,13 +701,12 @@ pub fn resolve(
             10.0,
             "s",
         )?,
-        servo_mismatch_limit: check_int(
+        servo_mismatch_limit,
+        servo_mismatch_window: check_servo_window(
             o,
-            "output.servo_mismatch_limit",
-            out.servo_mismatch_limit,
-            1,
-            1000,
-        )? as u32,
+            out.servo_mismatch_window,
+            servo_mismatch_limit,
+        )?,
         servo_tolerance_us: check_int(
             o,
             "output.servo_tolerance_us",
@@ -732,6 +763,7 @@ pub fn resolve(
             "s",
         )?,
         servo_mismatch_limit: output.servo_mismatch_limit,
+        servo_mismatch_window: output.servo_mismatch_window,
         max_tilt_rad: check_range(o, "failsafe.max_tilt_deg", f.max_tilt_deg, 5.0, 90.0, "deg")?
             .to_radians(),
         max_tilt_s: check_range(o, "failsafe.max_tilt_s", f.max_tilt_s, 0.0, 10.0, "s")?,
@@ -1017,6 +1049,65 @@ mod tests {
         let err = parse("[failsafe]\ntelemetry_max_age_s = 9.0\n").unwrap_err();
         assert_eq!(err.field, "failsafe.telemetry_max_age_s");
         assert!(err.message.contains("[0.05, 5]"), "{err}");
+    }
+
+    #[test]
+    fn servo_mismatch_limit_and_window_are_checked() {
+        let c = parse("").unwrap();
+        assert_eq!(
+            (
+                c.output.servo_mismatch_limit,
+                c.output.servo_mismatch_window
+            ),
+            (10, 40)
+        );
+        assert_eq!(c.failsafe.servo_mismatch_window, 40);
+        let c = parse("[output]\nservo_mismatch_limit = 64\nservo_mismatch_window = 64\n").unwrap();
+        assert_eq!(
+            (
+                c.failsafe.servo_mismatch_limit,
+                c.failsafe.servo_mismatch_window
+            ),
+            (64, 64)
+        );
+        let c = parse("[output]\nservo_mismatch_limit = 1\nservo_mismatch_window = 1\n").unwrap();
+        assert_eq!(c.output.servo_mismatch_window, 1);
+        for (text, field, range) in [
+            (
+                "servo_mismatch_limit = 0",
+                "output.servo_mismatch_limit",
+                "[1, 64]",
+            ),
+            (
+                "servo_mismatch_limit = 65",
+                "output.servo_mismatch_limit",
+                "[1, 64]",
+            ),
+            (
+                "servo_mismatch_window = 65",
+                "output.servo_mismatch_window",
+                "[10, 64]",
+            ),
+            (
+                "servo_mismatch_window = 9",
+                "output.servo_mismatch_window",
+                "[10, 64]",
+            ),
+            (
+                "servo_mismatch_window = -1",
+                "output.servo_mismatch_window",
+                "[10, 64]",
+            ),
+            (
+                "servo_mismatch_limit = 20\nservo_mismatch_window = 19",
+                "output.servo_mismatch_window",
+                "[20, 64]",
+            ),
+        ] {
+            let err = parse(&format!("[output]\n{text}\n")).unwrap_err();
+            assert_eq!(err.field, field, "{text}: {err}");
+            assert!(err.message.contains(range), "{text}: {err}");
+        }
     }
 
     #[test]

@@ -217,6 +217,8 @@ pub struct Core {
     restart_due: bool,
     restart_retry_at_s: Option<f64>,
     monitor: OutputMonitor,
+    /// The mismatch count's reaching its limit was logged; cleared once the window is clean.
+    servo_limit_logged: bool,
     gate: OperatorGate,
     operator_last_s: Option<f64>,
     pilot_seen: bool,
@@ -355,7 +357,11 @@ impl Core {
             outputs: Outputs::Ours,
             restart_due: false,
             restart_retry_at_s: None,
-            monitor: OutputMonitor::new(cfg.output.servo_tolerance_us),
+            monitor: OutputMonitor::new(
+                cfg.output.servo_tolerance_us,
+                cfg.output.servo_mismatch_window,
+            ),
+            servo_limit_logged: false,
             gate: OperatorGate::new(cfg.link.signing_key_file.is_some()),
             operator_last_s: None,
             pilot_seen: false,

@@ -41,8 +41,11 @@ pub struct FailsafeLimits {
     pub operator_lost_hold_s: f64,
     /// Autopilot heartbeat older than this is a link loss (s).
     pub autopilot_timeout_s: f64,
-    /// Consecutive SERVO_OUTPUT_RAW reports that disagree with what we sent before it is a fault.
+    /// SERVO_OUTPUT_RAW reports that disagree with what we sent, among the last
+    /// `servo_mismatch_window`, that make a fault.
     pub servo_mismatch_limit: u32,
+    /// Reports the count is taken over (for the fault's text; the daemon's output monitor counts).
+    pub servo_mismatch_window: u32,
     /// |roll| or |pitch| beyond this while driving the thrusters is a control divergence (rad)...
     pub max_tilt_rad: f64,
     /// ...once it has lasted this long (s): a wave or a bump passes, a runaway does not.
@@ -68,7 +71,8 @@ pub struct Observation {
     pub pilot_active: bool,
     /// The controller produced a finite command this tick (MPC or its PID fallback).
     pub control_finite: bool,
-    /// Consecutive SERVO_OUTPUT_RAW mismatches so far.
+    /// SERVO_OUTPUT_RAW reports among the last `servo_mismatch_window` that matched none of our recent
+    /// overrides.
     pub servo_mismatches: u32,
     /// Estimated roll φ and pitch θ (rad).
     pub roll_rad: f64,
@@ -103,8 +107,10 @@ pub enum Fault {
     OperatorLost {
         age_s: f64,
     },
+    /// `reports` of the last `window` SERVO_OUTPUT_RAW reports matched none of our recent overrides.
     OutputMismatch {
         reports: u32,
+        window: u32,
     },
     /// Roll or pitch beyond `max_tilt_rad` for `for_s` while driving: the control diverged.
     Tilt {
@@ -123,8 +129,8 @@ impl fmt::Display for Fault {
             Fault::EstimateNotFinite => write!(f, "state estimate not finite"),
             Fault::ControlNotFinite => write!(f, "controller output not finite"),
             Fault::OperatorLost { age_s } => write!(f, "operator lost ({age_s:.1} s)"),
-            Fault::OutputMismatch { reports } => {
-                write!(f, "SERVO_OUTPUT_RAW disagrees with our overrides ({reports} reports): someone else drives the outputs")
+            Fault::OutputMismatch { reports, window } => {
+                write!(f, "SERVO_OUTPUT_RAW disagrees with our overrides ({reports} of the last {window} reports): someone else drives the outputs")
             }
             Fault::Tilt {
                 roll_rad,
@@ -284,6 +290,7 @@ impl Supervisor {
         if obs.servo_mismatches >= l.servo_mismatch_limit {
             return Some(Fault::OutputMismatch {
                 reports: obs.servo_mismatches,
+                window: l.servo_mismatch_window,
             });
         }
         None
@@ -333,6 +340,7 @@ mod tests {
             operator_lost_hold_s: 30.0,
             autopilot_timeout_s: 3.0,
             servo_mismatch_limit: 20,
+            servo_mismatch_window: 40,
             max_tilt_rad: 45f64.to_radians(),
             max_tilt_s: 1.0,
         }
@@ -492,6 +500,34 @@ mod tests {
             s.mode(),
             Mode::Faulted(Fault::OperatorLost { .. })
         ));
+    }
+
+    #[test]
+    fn output_mismatch_faults_at_the_limit_and_names_the_window() {
+        let mut s = engaged();
+        s.tick(&Observation {
+            servo_mismatches: 19,
+            ..healthy(1.0)
+        });
+        assert_eq!(s.mode(), Mode::Engaged);
+        s.tick(&Observation {
+            servo_mismatches: 20,
+            ..healthy(1.1)
+        });
+        let Mode::Faulted(fault) = s.mode() else {
+            panic!("{:?}", s.mode())
+        };
+        assert_eq!(
+            fault,
+            Fault::OutputMismatch {
+                reports: 20,
+                window: 40
+            }
+        );
+        assert!(
+            fault.to_string().contains("20 of the last 40 reports"),
+            "{fault}"
+        );
     }
 
     #[test]

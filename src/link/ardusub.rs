@@ -234,24 +234,39 @@ pub fn compare_outputs(sent_us: &[u16; 8], seen_us: &[u16; 8], tolerance_us: u16
 /// few control cycles).
 const OUTPUT_HISTORY: usize = 8;
 
-/// Checks SERVO_OUTPUT_RAW against the last few commands and counts consecutive mismatches;
-/// the daemon turns a persistent mismatch into a fault. Allocation-free.
+/// Most reports the mismatch count can be taken over: the monitor keeps one bit per report in a `u64`.
+pub const MISMATCH_WINDOW_MAX: u32 = u64::BITS;
+
+/// Checks SERVO_OUTPUT_RAW against the last few commands and counts the reports that matched none of
+/// them among the last `window` reports (k of the last M), so an intruder that shows in only some of
+/// the reports (it writes more often than rovctl, or in bursts) is counted as well as one that shows in
+/// all of them; the daemon turns a count at its limit into a fault. A run of n mismatches in a row is n
+/// in the window, so a persistent intruder trips as fast as a count of consecutive mismatches would.
+/// Allocation-free: the window is a bit history, newest report in bit 0.
 #[derive(Clone, Debug)]
 pub struct OutputMonitor {
     recent: [[u16; 8]; OUTPUT_HISTORY],
     count: usize,
     next: usize,
     tolerance_us: u16,
+    /// Reports the count is taken over, 1..=[`MISMATCH_WINDOW_MAX`].
+    window: u32,
+    /// One bit per report of the window, newest in bit 0: 1 = it matched no recent command.
+    bad_bits: u64,
     consecutive_bad: u32,
 }
 
 impl OutputMonitor {
-    pub fn new(tolerance_us: u16) -> Self {
+    /// A monitor comparing within `tolerance_us` and counting over the last `window` reports
+    /// (clamped to 1..=[`MISMATCH_WINDOW_MAX`]; the daemon's configuration refuses anything outside).
+    pub fn new(tolerance_us: u16, window: u32) -> Self {
         Self {
             recent: [[0; 8]; OUTPUT_HISTORY],
             count: 0,
             next: 0,
             tolerance_us,
+            window: window.clamp(1, MISMATCH_WINDOW_MAX),
+            bad_bits: 0,
             consecutive_bad: 0,
         }
     }
@@ -263,26 +278,39 @@ impl OutputMonitor {
         self.count = (self.count + 1).min(OUTPUT_HISTORY);
     }
 
-    /// Compare an observation; updates the consecutive-mismatch count.
+    /// Compare an observation; updates the window and the consecutive-mismatch count. A report before
+    /// anything was sent ([`OutputCheck::NothingSent`]) is not counted either way.
     pub fn check(&mut self, seen_us: &[u16; 8]) -> OutputCheck {
         if self.count == 0 {
             return OutputCheck::NothingSent;
         }
         let latest = self.recent[(self.next + OUTPUT_HISTORY - 1) % OUTPUT_HISTORY];
-        let any_match = (0..self.count).any(|i| {
-            compare_outputs(&self.recent[i], seen_us, self.tolerance_us) == OutputCheck::Match
-        });
+        let any_match = self.recent[..self.count]
+            .iter()
+            .any(|sent| compare_outputs(sent, seen_us, self.tolerance_us) == OutputCheck::Match);
         let verdict = if any_match {
             OutputCheck::Match
         } else {
             compare_outputs(&latest, seen_us, self.tolerance_us)
         };
-        if verdict == OutputCheck::Match {
-            self.consecutive_bad = 0;
+        let bad = verdict != OutputCheck::Match;
+        self.bad_bits = ((self.bad_bits << 1) | u64::from(bad)) & self.window_mask();
+        self.consecutive_bad = if bad {
+            self.consecutive_bad.saturating_add(1)
         } else {
-            self.consecutive_bad += 1;
-        }
+            0
+        };
         verdict
+    }
+
+    /// Reports among the last [`Self::window`] that matched no recent command.
+    pub fn mismatches_in_window(&self) -> u32 {
+        self.bad_bits.count_ones()
+    }
+
+    /// Reports the mismatch count is taken over.
+    pub fn window(&self) -> u32 {
+        self.window
     }
 
     /// Observations in a row that matched no recent command.
@@ -290,9 +318,13 @@ impl OutputMonitor {
         self.consecutive_bad
     }
 
-    /// Forget the history (e.g. after a mode change).
+    /// Forget the commands and the window (e.g. after a mode change).
     pub fn reset(&mut self) {
-        *self = Self::new(self.tolerance_us);
+        *self = Self::new(self.tolerance_us, self.window);
+    }
+
+    fn window_mask(&self) -> u64 {
+        u64::MAX >> (MISMATCH_WINDOW_MAX - self.window)
     }
 }
 
@@ -826,7 +858,7 @@ mod tests {
 
     #[test]
     fn output_monitor_tolerates_lag_and_flags_others() {
-        let mut m = OutputMonitor::new(2);
+        let mut m = OutputMonitor::new(2, 40);
         assert_eq!(m.check(&[1500; 8]), OutputCheck::NothingSent);
         m.record_sent(&[1500; 8]);
         m.record_sent(&[1600; 8]);
@@ -847,6 +879,105 @@ mod tests {
         assert_eq!(m.consecutive_mismatches(), 2);
         assert_eq!(m.check(&[1600; 8]), OutputCheck::Match);
         assert_eq!(m.consecutive_mismatches(), 0);
+        // A match ends the run but not the window's memory of the two.
+        assert_eq!(m.mismatches_in_window(), 2);
+    }
+
+    /// A daemon-like loop: two commands per report (rovctl at 20 Hz, SERVO_OUTPUT_RAW at 10 Hz), the
+    /// commands changing every time; `intruded(i)` says whether report i (1-based) shows channel 1 at
+    /// 1800 µs instead of rovctl's latest command. Returns the window's count after each report.
+    fn counts(m: &mut OutputMonitor, reports: usize, intruded: impl Fn(usize) -> bool) -> Vec<u32> {
+        let mut out = Vec::with_capacity(reports);
+        for i in 1..=reports {
+            let mut cmd = [1500; 8];
+            for half in 0..2u16 {
+                cmd = [1500 + ((i as u16 * 2 + half) % 7) * 20; 8];
+                m.record_sent(&cmd);
+            }
+            let mut seen = cmd;
+            if intruded(i) {
+                seen[0] = 1800;
+            }
+            m.check(&seen);
+            out.push(m.mismatches_in_window());
+        }
+        out
+    }
+
+    /// Index (1-based) of the first report at which the count reached `limit`.
+    fn tripped_at(counts: &[u32], limit: u32) -> Option<usize> {
+        counts.iter().position(|&n| n >= limit).map(|i| i + 1)
+    }
+
+    #[test]
+    fn an_intruder_seen_in_one_report_of_three_trips_within_the_window() {
+        let mut m = OutputMonitor::new(10, 40);
+        let n = counts(&mut m, 200, |i| i % 3 == 0);
+        // Reports 3, 6, ..., 30 are its tenth: inside the first window of 40, never two in a row.
+        assert_eq!(tripped_at(&n, 10), Some(30));
+        assert!(m.consecutive_mismatches() <= 1);
+        // Once the window is full it holds 13 or 14 of its reports (40 / 3), above the limit for good.
+        assert!(n[40..].iter().all(|&k| (13..=14).contains(&k)), "{n:?}");
+    }
+
+    #[test]
+    fn ten_in_a_row_still_trip_at_the_tenth() {
+        let mut m = OutputMonitor::new(10, 40);
+        // 50 clean reports, then the intruder in every report from the 51st on.
+        let n = counts(&mut m, 70, |i| i > 50);
+        assert_eq!(tripped_at(&n, 10), Some(60));
+        assert_eq!(m.consecutive_mismatches(), 20);
+        // Nine in a row and a clean one: nine, one short.
+        let mut m = OutputMonitor::new(10, 40);
+        let n = counts(&mut m, 60, |i| (41..=49).contains(&i));
+        assert_eq!(n.iter().max(), Some(&9));
+        assert_eq!(m.consecutive_mismatches(), 0);
+    }
+
+    #[test]
+    fn isolated_glitches_never_trip() {
+        // One report in 20 off (a legitimate glitch rate): a window of 40 never holds more than two.
+        let mut m = OutputMonitor::new(10, 40);
+        let n = counts(&mut m, 2000, |i| i % 20 == 7);
+        assert_eq!(n.iter().max(), Some(&2));
+        assert_eq!(tripped_at(&n, 10), None);
+        // At the widest window, 64: four at most.
+        let mut m = OutputMonitor::new(10, 64);
+        let n = counts(&mut m, 2000, |i| i % 20 == 7);
+        assert_eq!(n.iter().max(), Some(&4));
+    }
+
+    #[test]
+    fn mismatches_leave_the_window() {
+        let mut m = OutputMonitor::new(10, 40);
+        let n = counts(&mut m, 80, |i| i <= 40);
+        assert_eq!(n[39], 40);
+        // Report 41 pushes the first one out; after 40 clean ones none is left.
+        assert_eq!(n[40], 39);
+        assert_eq!(n[79], 0);
+        // The widest window counts all 64; a window of one at most one; beyond 64 is clamped.
+        for (window, full) in [(64, 64), (1, 1), (1000, 64), (0, 1)] {
+            let mut m = OutputMonitor::new(10, window);
+            let n = counts(&mut m, 100, |_| true);
+            assert_eq!(n[99], full, "window {window}");
+            assert_eq!(m.window(), full);
+        }
+    }
+
+    #[test]
+    fn reset_clears_the_window() {
+        let mut m = OutputMonitor::new(10, 40);
+        let n = counts(&mut m, 30, |i| i % 3 == 0);
+        assert_eq!(n[29], 10);
+        m.reset();
+        assert_eq!(m.mismatches_in_window(), 0);
+        assert_eq!(m.consecutive_mismatches(), 0);
+        assert_eq!(m.window(), 40);
+        // The commands are forgotten too: nothing to compare with until the next one is sent.
+        assert_eq!(m.check(&[1800; 8]), OutputCheck::NothingSent);
+        assert_eq!(m.mismatches_in_window(), 0);
+        let n = counts(&mut m, 3, |i| i == 3);
+        assert_eq!(n, [0u32, 0, 1]);
     }
 
     #[test]

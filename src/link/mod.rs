@@ -30,7 +30,9 @@ pub mod status;
 pub mod telemetry;
 
 pub use address::LinkAddress;
-pub use ardusub::{ArduSubSession, ChannelMap, OutputCheck, OutputMonitor, SessionSettings};
+pub use ardusub::{
+    ArduSubSession, ChannelMap, OutputCheck, OutputMonitor, SessionSettings, MISMATCH_WINDOW_MAX,
+};
 pub use connection::{Auth, ConnectOptions, Connection, Frame, Link, LinkStats, Subscription};
 pub use operator::{Envelope, OperatorRequest, Refusal};
 pub use signing::{SigningKey, SigningSetup};

@@ -265,12 +265,27 @@ impl Core {
         if self.outputs != Outputs::Ours {
             return;
         }
-        match self.monitor.check(pwm_us) {
+        let verdict = self.monitor.check(pwm_us);
+        let n = self.monitor.mismatches_in_window();
+        if n == 0 {
+            self.servo_limit_logged = false;
+        }
+        match verdict {
             OutputCheck::Match | OutputCheck::NothingSent => {}
             other => {
-                let n = self.monitor.consecutive_mismatches();
-                if n == 1 || n == self.cfg.output.servo_mismatch_limit {
-                    tracing::warn!("SERVO_OUTPUT_RAW: {other:?} ({n} in a row)");
+                // The first of an episode, and the one that reaches the limit (once until the window
+                // is clean again: an intermittent intruder moves the count up and down around it).
+                let limit = self.cfg.output.servo_mismatch_limit;
+                let at_limit = n >= limit && !self.servo_limit_logged;
+                if n == 1 || at_limit {
+                    tracing::warn!(
+                        "SERVO_OUTPUT_RAW: {other:?} ({n} in the last {} reports, {} in a row)",
+                        self.monitor.window(),
+                        self.monitor.consecutive_mismatches()
+                    );
+                }
+                if at_limit {
+                    self.servo_limit_logged = true;
                 }
             }
         }

@@ -121,6 +121,18 @@ impl Core {
                 )
             }
         }
+        let mismatches = self.monitor.mismatches_in_window();
+        if self.outputs == Outputs::Ours && mismatches >= self.cfg.output.servo_mismatch_limit {
+            // Engaging now would fault again at the next tick: say why instead.
+            return Some(
+                format!(
+                    "SERVO_OUTPUT_RAW disagreed with our overrides in {mismatches} of the last {} \
+                     reports (someone else drives the outputs): wait until it agrees again",
+                    self.monitor.window()
+                )
+                .into(),
+            );
+        }
         if !self.ap.armed {
             return Some("autopilot disarmed: arm it first".into());
         }

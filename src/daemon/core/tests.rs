@@ -525,6 +525,78 @@ fn sustained_roll_goes_neutral_with_a_statustext() {
     assert!(t.contains("tilt") && t.contains("roll 60"), "{t}");
 }
 
+/// Engaged, then output 1 reads 1800 µs in one SERVO_OUTPUT_RAW of three (an intruder that writes
+/// more often than rovctl and wins a third of the time), never two in a row: with the shipped 10 of
+/// 40 the tenth such report (the 30th) faults, the PWMs go neutral, and engaging is refused while the
+/// window still holds 10; once 40 clean reports have passed it engages again.
+#[test]
+fn intermittent_intruder_faults_and_engaging_waits_for_agreement() {
+    let mut c = core("");
+    fly(&mut c, 0.0, 1.0, true, 0.5, 1500);
+    c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), 1.0);
+    let mut last = fly(&mut c, 1.0, 2.0, true, 0.5, 1500);
+    assert_eq!(c.mode(), Mode::Engaged);
+    let _ = texts(&mut c);
+    let mut t: f64 = 2.0;
+    let mut faulted_at = None;
+    for report in 1..=60 {
+        let ms = (t * 1e3) as u32;
+        if report % 20 == 0 {
+            c.on_frame(LinkId::Autopilot, &frame(AP, heartbeat(true)), t);
+            c.on_frame(LinkId::Operator, &frame(GCS, gcs_heartbeat()), t);
+        }
+        let mut seen = last.unwrap_or(ALL_NEUTRAL_US);
+        if report % 3 == 0 {
+            seen[0] = 1800;
+        }
+        c.on_frame(LinkId::Autopilot, &frame(AP, attitude(ms)), t);
+        c.on_frame(LinkId::Autopilot, &frame(AP, pressure(ms, 0.5)), t);
+        c.on_frame(LinkId::Autopilot, &frame(AP, servo(seen)), t);
+        c.on_frame(LinkId::Autopilot, &frame(AP, local_position(ms, 0.5)), t);
+        last = c.tick(t);
+        if faulted_at.is_none() && matches!(c.mode(), Mode::Faulted(_)) {
+            faulted_at = Some(report);
+            assert_eq!(
+                last,
+                Some(ALL_NEUTRAL_US),
+                "neutral in the tick that faults"
+            );
+        }
+        t += 0.05;
+    }
+    assert_eq!(faulted_at, Some(30));
+    assert_eq!(
+        c.mode(),
+        Mode::Faulted(super::super::supervisor::Fault::OutputMismatch {
+            reports: 10,
+            window: 40
+        })
+    );
+    assert_eq!(last, Some(ALL_NEUTRAL_US));
+    let texts_now = texts(&mut c).join("|");
+    assert!(
+        texts_now.contains("SERVO_OUTPUT_RAW disagrees") && texts_now.contains("of the last 40"),
+        "{texts_now}"
+    );
+    // Reports 21..60 hold 14 of the intruder's: engaging now would fault at once, so it is refused.
+    c.on_frame(LinkId::Operator, &frame(GCS, setpoint(0.0, 0.0, 2.0)), t);
+    let refusal = texts(&mut c).join("|");
+    assert!(
+        refusal.contains("refused") && refusal.contains("SERVO_OUTPUT_RAW"),
+        "{refusal}"
+    );
+    fly(&mut c, t, t + 2.0, true, 0.5, 1500);
+    assert!(matches!(c.mode(), Mode::Faulted(_)), "{:?}", c.mode());
+    c.on_frame(
+        LinkId::Operator,
+        &frame(GCS, setpoint(0.0, 0.0, 2.0)),
+        t + 2.0,
+    );
+    let pwm = fly(&mut c, t + 2.0, t + 3.0, true, 0.5, 1500).unwrap();
+    assert_eq!(c.mode(), Mode::Engaged);
+    assert!(pwm.iter().any(|&p| p != 1500), "{pwm:?}");
+}
+
 /// The voltage for the T200 curves: implausible reports are unknown, and unknown takes the safe
 /// side. Judged on Blue Robotics' data: the PWM chosen for a force, applied to a full 4S battery
 /// (16.8 V), must deliver no more than the force asked, and be no farther from 1500 µs than that

@@ -136,7 +136,7 @@ impl Core {
             pilot_active,
             control_finite: step.as_ref().map_or(true, |s| s.finite),
             servo_mismatches: if self.outputs == Outputs::Ours {
-                self.monitor.consecutive_mismatches()
+                self.monitor.mismatches_in_window()
             } else {
                 0
             },
