@@ -531,6 +531,66 @@ servo_mismatch_limit = 3
     assert!(!s.files.state.exists());
 }
 
+/// Passthrough mode, the shipped output check (10 mismatches in the last 40 SERVO_OUTPUT_RAW, at the
+/// 10 Hz rovctl asks for): an intruder that drives channel 1 in bursts (0.13 s of every 0.37 s, a
+/// period that drifts against the reports' 0.1 s) shows in about 40 % of the reports and never in
+/// more than three in a row, which the old count of consecutive mismatches (10 in a row) never
+/// caught. The fault and neutral thrust follow within bounded time.
+#[test]
+fn passthrough_intermittent_intruder_faults_and_neutral() {
+    let config = r#"
+[control]
+controller = "pid"
+[output]
+mode = "passthrough"
+"#;
+    let s = Scenario::start("intermittent", config, &[]);
+    s.arm_and_go(2.0);
+    std::thread::sleep(secs(2.0));
+    let mark_op = s.operator.peer.mark();
+    let mark_plant = s.plant.peer.mark();
+    let mut intruder = Intruder::start(s.plant.port, |t| t.as_millis() % 370 < 130);
+    let started = intruder.started;
+    // Expected by the 25th report or so (2.5 s); 15 s for a loaded machine.
+    let fault = wait_mismatch_fault(&s, mark_op, secs(15.0));
+    let reports: Vec<[u16; 8]> = s
+        .plant
+        .servos(mark_plant)
+        .into_iter()
+        .filter(|(at, _)| *at > started)
+        .map(|(_, pwm)| pwm)
+        .collect();
+    let intruded: Vec<bool> = reports.iter().map(|p| p[0] == 1800).collect();
+    let longest = intruded
+        .split(|&b| !b)
+        .map(<[bool]>::len)
+        .max()
+        .unwrap_or(0);
+    let seen = intruded.iter().filter(|&&b| b).count();
+    eprintln!(
+        "intruder seen in {seen} of {} SERVO_OUTPUT_RAW, longest run {longest}",
+        reports.len()
+    );
+    let (text, at) = fault.unwrap_or_else(|| {
+        panic!(
+            "no OutputMismatch fault: intruder seen in {seen} of {} reports (longest run \
+             {longest})\n{}",
+            reports.len(),
+            s.dump()
+        )
+    });
+    assert!(text.contains("of the last 40 reports"), "{text}");
+    assert!(
+        longest < 10,
+        "the intruder must be intermittent for this test: {longest} reports in a row"
+    );
+    let dt = at.duration_since(started).as_secs_f64();
+    eprintln!("fault {dt:.2} s after the intruder started");
+    assert!(dt <= 15.0, "fault {dt:.1} s after the intruder started");
+    assert!(s.daemon().log_contains("in the last 40 reports"));
+    assert_neutral_after_fault(&s, &mut intruder);
+}
+
 /// Waits for rovctl's OutputMismatch fault STATUSTEXT since `mark`: its text and when it was seen.
 fn wait_mismatch_fault(s: &Scenario, mark: usize, timeout: Duration) -> Option<(String, Instant)> {
     let mut found = None;
