@@ -261,3 +261,31 @@ fn the_mpc_that_assumes_less_damping_flies_a_lightly_damped_plant_without_a_limi
         "{shipped:?}"
     );
 }
+
+/// The MPC's plan expects the vehicle file's drag along the reference (mpc.toml `[model]
+/// reference_damping_scale`), but never more of it than the thrust box has room for. In the saturation
+/// scenario the reference runs four times faster than the thrusters can follow, against a 0.3 m/s
+/// current, and its drag (quadratic in the speed) asks for far more than the box: taken whole, it
+/// pulled every input to its limit and the vehicle turned off its heading, 25° RMS of yaw error.
+/// Bounded, the plan falls back to the prediction's own drag: the heading holds as with the halved
+/// drag alone (0.7° RMS), the vehicle still pushes at its limits.
+#[test]
+fn a_runaway_reference_s_drag_does_not_turn_the_mpc_off_its_heading() {
+    let run = |reference_damping_scale: Option<Vector6<f64>>| {
+        let mut inputs = inputs(None);
+        inputs.mpc.time_budget_s = 1.0;
+        if let Some(scale) = reference_damping_scale {
+            inputs.mpc.reference_damping_scale = scale;
+        }
+        let opts = options(&[ScenarioName::Saturation], &[ControllerName::Mpc], None);
+        bench::run(&inputs, &opts).unwrap().remove(0).metrics
+    };
+    let shipped = run(None);
+    let halved = run(Some(config::mpc::load(None).unwrap().damping_scale));
+    assert!(shipped.rms_yaw_deg < 2.0, "{shipped:?}");
+    assert!(
+        shipped.rms_yaw_deg < 1.5 * halved.rms_yaw_deg + 0.2,
+        "{shipped:?} vs {halved:?}"
+    );
+    assert!(shipped.saturated_s > 10.0, "{shipped:?}");
+}

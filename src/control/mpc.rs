@@ -522,8 +522,8 @@ impl Mpc {
         self.update_observer(x_hat, u_prev);
         self.update_delivered_wrench(u_prev);
         self.last_x_hat = Some(*x_hat);
-        self.sample_reference_drag(reference);
         self.set_limits(limits, u_prev);
+        self.sample_reference_drag(reference);
         self.nominal_inputs(x_hat);
         if !self.linearise(x_hat) {
             self.stats.non_finite += 1;
@@ -809,10 +809,53 @@ impl Mpc {
         }
     }
 
-    /// The drag beyond the prediction's at each stage's reference velocity.
+    /// The drag beyond the prediction's at each stage's reference velocity, as much of it as the
+    /// thrust box leaves room for: where the holding input with all of it would lie outside the box
+    /// (a reference faster than the thrusters can follow, whose drag grows with its speed squared),
+    /// the term is scaled down until it does not, and the plan falls back to the prediction's own
+    /// drag. Without that bound a runaway reference's drag pulled every input to the box and turned
+    /// the vehicle (the bench's saturation scenario: yaw 0.7 -> 25 deg RMS).
     fn sample_reference_drag(&mut self, reference: &[RefPoint]) {
-        for (tau, r) in self.tau_reference_drag.iter_mut().zip(reference) {
-            *tau = self.reference_drag.wrench(&r.nu);
+        let n = self.settings.horizon;
+        let dt = self.settings.dt_s;
+        for k in 0..=n.min(reference.len() - 1) {
+            let r = &reference[k];
+            let extra = self.reference_drag.wrench(&r.nu);
+            let nu_dot = if k < n {
+                (reference[k + 1].nu - r.nu) / dt
+            } else {
+                (r.nu - reference[k - 1].nu) / dt
+            };
+            // the holding wrench without and with the extra drag (which the thrusters must add)
+            let base = self.holding_wrench(&model::state(&r.nu, &r.eta), &nu_dot);
+            let scale = self.room_in_box(&base, &(-extra));
+            self.tau_reference_drag[k] = extra * scale;
+        }
+    }
+
+    /// The largest s in [0, 1] for which the input of `base + s·add` stays within the thrust box
+    /// (or moves no farther beyond a bound than the input of `base` already is).
+    fn room_in_box(&self, base: &Vector6<f64>, add: &Vector6<f64>) -> f64 {
+        let mut s = 1.0_f64;
+        for i in 0..self.nu {
+            let (a, b) = match self.settings.variant {
+                settings::Variant::Thrusters => (
+                    (self.b_pinv.row(i) * base)[0],
+                    (self.b_pinv.row(i) * add)[0],
+                ),
+                settings::Variant::Wrench => (base[i], add[i]),
+            };
+            let (lo, hi) = (self.lo[i].min(a), self.hi[i].max(a));
+            if b > 0.0 {
+                s = s.min((hi - a) / b);
+            } else if b < 0.0 {
+                s = s.min((lo - a) / b);
+            }
+        }
+        if s.is_finite() {
+            s.clamp(0.0, 1.0)
+        } else {
+            0.0
         }
     }
 
