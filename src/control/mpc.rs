@@ -818,7 +818,8 @@ impl Mpc {
     fn sample_reference_drag(&mut self, reference: &[RefPoint]) {
         let n = self.settings.horizon;
         let dt = self.settings.dt_s;
-        for k in 0..=n.min(reference.len() - 1) {
+        // `inputs_ok` has checked that the reference holds N + 1 samples
+        for k in 0..=n {
             let r = &reference[k];
             let extra = self.reference_drag.wrench(&r.nu);
             let nu_dot = if k < n {
