@@ -179,6 +179,22 @@ impl Chatter {
     }
 }
 
+/// Factors below this count as no back-off in [`backoff_summary`] (ln c relaxes towards 0 and never
+/// quite reaches it).
+const SHOWN_ABOVE: f64 = 1.005;
+
+/// The DOFs the guard has backed off, for the daemon's status line: " roll ÷1.60 yaw ÷1.23" (each
+/// DOF's thrust is divided by its factor), or `None` while every factor is 1.
+pub fn backoff_summary(factor: &Vector6<f64>) -> Option<String> {
+    let mut out = String::new();
+    for (name, c) in crate::control::gains::DOF_NAMES.iter().zip(factor.iter()) {
+        if *c > SHOWN_ABOVE {
+            out.push_str(&format!(" {name} ÷{c:.2}"));
+        }
+    }
+    (!out.is_empty()).then_some(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -190,6 +206,33 @@ mod tests {
         for k in 0..n {
             chatter.observe(&w(k as f64 * DT), DT);
         }
+    }
+
+    /// The status line names the DOFs a 3 Hz roll chatter backed off, with the factor their thrust is
+    /// divided by (the guard's own backoff, 1.6 per trip), and nothing before any trip.
+    #[test]
+    fn the_status_summary_names_what_a_trip_backed_off() {
+        let mut c = Chatter::new(ChatterSettings::default());
+        assert_eq!(backoff_summary(c.factor()), None);
+        let roll = |t: f64| {
+            let mut w = Vector6::zeros();
+            w[3] = (2.0 * std::f64::consts::PI * 3.0 * t).sin();
+            w
+        };
+        run(&mut c, 1.5, roll);
+        let f = c.factor()[3];
+        // one trip, relaxing since by ln c e^(-t / 600 s)
+        assert!((f - ChatterSettings::default().backoff).abs() < 0.01, "{f}");
+        let shown = backoff_summary(c.factor()).expect("roll backed off");
+        assert_eq!(shown, format!(" roll ÷{f:.2}"));
+        // A factor that has relaxed to within 0.5 % of 1 is no longer shown.
+        let relaxed = Vector6::new(1.0, 1.0, 1.004, 1.0, 1.0, 1.0);
+        assert_eq!(backoff_summary(&relaxed), None);
+        let two = Vector6::new(1.0, 1.0, 1.6, 1.0, 1.0, 2.56);
+        assert_eq!(
+            backoff_summary(&two).as_deref(),
+            Some(" heave ÷1.60 yaw ÷2.56")
+        );
     }
 
     /// A 3 Hz roll moment of ±1 N m (the worst-corner's roll cycle) trips roll within a second and a

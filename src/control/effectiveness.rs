@@ -192,6 +192,11 @@ impl Effectiveness {
             .component_mul(self.chatter.factor())
     }
 
+    /// The oscillation guard's factor per wrench DOF (1: no back-off).
+    pub fn chatter_factor(&self) -> Vector6<f64> {
+        *self.chatter.factor()
+    }
+
     /// The guard's last trip, once (for the log).
     pub fn take_chatter_trip(&mut self) -> Option<Trip> {
         self.chatter.take_trip()

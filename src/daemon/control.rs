@@ -112,6 +112,13 @@ impl Controllers {
         self.effectiveness.as_ref().map(Effectiveness::kappa)
     }
 
+    /// The oscillation guard's factor per wrench DOF (it lives with the effectiveness estimate).
+    pub fn chatter_factor(&self) -> Option<Vector6<f64>> {
+        self.effectiveness
+            .as_ref()
+            .map(Effectiveness::chatter_factor)
+    }
+
     /// Forgets the effectiveness estimate's last step (a cycle it must not learn across).
     fn interrupt_effectiveness(&mut self) {
         if let Some(e) = self.effectiveness.as_mut() {

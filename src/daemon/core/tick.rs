@@ -398,6 +398,14 @@ impl Core {
                 ));
             }
         }
+        // A DOF the oscillation guard has backed off flies with its thrust divided: the pilot must see it.
+        if let Some(backed_off) = self
+            .controllers
+            .chatter_factor()
+            .and_then(|c| crate::control::chatter::backoff_summary(&c))
+        {
+            line.push_str(&format!(" | oscillation guard:{backed_off}"));
+        }
         if self.gate.signing_required() {
             let c = self.gate.counters();
             line.push_str(&format!(
