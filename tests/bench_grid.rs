@@ -555,8 +555,9 @@ fn the_pid_placed_at_rest_steps_on_the_weak_plants_without_a_limit_cycle() {
 /// The PID's forces through the thrust-effectiveness estimate (control.toml `[pid] effectiveness`):
 /// a plant answering half or three times the thrust the tables promise, or SITL's physics, flies the
 /// coupled step like the model once the move has taught the factor. With the tables as they are the
-/// half-thrust plant's step overshoots beyond issue 10's 10 % and takes over 15 s to settle; through the
-/// estimate it settles within the 12 s target with a few per cent, and every point tracks better.
+/// half-thrust plant's step takes over 15 s to settle (19 s, overshooting 9 %; beyond 10 % before the
+/// Coriolis feed-forward); through the estimate it settles within the 12 s target with a few per cent,
+/// and every point tracks better.
 #[test]
 fn the_pid_through_the_effectiveness_estimate_steps_on_mismatched_thrust_like_the_model() {
     let run = |scaled: bool| {
@@ -583,9 +584,10 @@ fn the_pid_through_the_effectiveness_estimate_steps_on_mismatched_thrust_like_th
     }
     let half = (&tables[0].metrics, &scaled[0].metrics);
     assert!(
-        half.0.overshoot_max_pct.is_some_and(|o| o > target),
-        "{:?}",
-        half.0
+        half.0.overshoot_max_pct > half.1.overshoot_max_pct,
+        "{:?} vs {:?}",
+        half.0,
+        half.1
     );
     assert!(
         half.0.settle_2pct_s.is_some_and(|t| t > 15.0),
@@ -834,4 +836,27 @@ fn the_oscillation_guard_holds_the_worst_corner_without_chatter() {
     );
     assert_eq!(off.pwm_variation_us_s, on.pwm_variation_us_s);
     assert_eq!(off.rms_pos_m, on.rms_pos_m);
+}
+
+/// The Munk moment pitches a Heavy that moves forward and down at once: (Z_ẇ − X_u̇) u w in the
+/// rotational part of C(ν)ν, against a righting moment of only W·BG ≈ 1.3 N m/rad. With the PID's
+/// Coriolis feed-forward (control.toml `coriolis_feedforward`, the rotational part of C(ν)ν at the
+/// measured velocity) the coupled step on the design plant keeps pitch within 4°; without it the PID's
+/// pitch loop let the vehicle tilt 12.9°.
+#[test]
+fn the_pid_holds_the_vehicle_level_against_the_munk_moment_of_a_diving_move() {
+    let max_pitch_deg = |coriolis: bool| {
+        let mut inp = inputs();
+        inp.control.pid.pole_placement.coriolis_feedforward = coriolis;
+        let opts = coupled_step_options(ControllerName::Pid, 1);
+        let run = bench::run(&inp, &opts).unwrap().remove(0);
+        run.trace
+            .eta
+            .iter()
+            .map(|eta| eta[4].abs().to_degrees())
+            .fold(0.0, f64::max)
+    };
+    let (with, without) = (max_pitch_deg(true), max_pitch_deg(false));
+    assert!(with < 4.0, "with the feed-forward: {with:.1} deg");
+    assert!(without > 8.0, "without: {without:.1} deg");
 }
