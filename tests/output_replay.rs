@@ -9,7 +9,9 @@
 use std::path::Path;
 
 use rovctl::config::daemon::{self as daemon_config, Overrides};
+use rovctl::link::telemetry::servo_outputs;
 use rovctl::link::{Ident, MavMessage, OutputCheck, OutputMonitor};
+use rovctl::sim::rc::override_fields;
 use rovctl::telemetry::tlog::Reader;
 
 const TLOG: &str = concat!(
@@ -35,28 +37,13 @@ fn events() -> Vec<Event> {
         let from = Ident::new(r.header.system_id as u8, r.header.component_id);
         match &r.msg {
             MavMessage::RC_CHANNELS_OVERRIDE(d) if from == OVERRIDE_SOURCE => {
-                out.push(Event::Sent([
-                    d.chan1_raw,
-                    d.chan2_raw,
-                    d.chan3_raw,
-                    d.chan4_raw,
-                    d.chan5_raw,
-                    d.chan6_raw,
-                    d.chan7_raw,
-                    d.chan8_raw,
-                ]))
+                let channels = override_fields(d);
+                let mut first8 = [0; 8];
+                first8.copy_from_slice(&channels[..8]);
+                out.push(Event::Sent(first8))
             }
             MavMessage::SERVO_OUTPUT_RAW(d) if from == AUTOPILOT && d.port == 0 => {
-                out.push(Event::Seen([
-                    d.servo1_raw,
-                    d.servo2_raw,
-                    d.servo3_raw,
-                    d.servo4_raw,
-                    d.servo5_raw,
-                    d.servo6_raw,
-                    d.servo7_raw,
-                    d.servo8_raw,
-                ]))
+                out.push(Event::Seen(servo_outputs(d).pwm_us))
             }
             _ => {}
         }

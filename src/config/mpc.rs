@@ -332,6 +332,26 @@ mod tests {
     }
 
     #[test]
+    fn a_reference_damping_scale_out_of_range_names_its_field_and_an_absent_one_is_the_file_s() {
+        let err = load_edited("refdamp", |t| {
+            t.replace(
+                "reference_damping_scale = [1.0, 1.0, 1.0,",
+                "reference_damping_scale = [1.0, 2.5, 1.0,",
+            )
+        })
+        .expect_err("more than twice the file's drag in sway");
+        assert_eq!(err.field, "model.reference_damping_scale");
+        assert!(err.message.contains("[0.05, 2]"), "{}", err.message);
+        let absent = load_edited("refdamp-absent", |t| {
+            let start = t.find("reference_damping_scale = [").unwrap();
+            let end = start + t[start..].find('\n').unwrap();
+            format!("{}{}", &t[..start], &t[end..])
+        })
+        .expect("an earlier file without the field loads");
+        assert_eq!(absent.reference_damping_scale, Vector6::repeat(1.0));
+    }
+
+    #[test]
     fn a_negative_acceleration_weight_names_its_field_and_range() {
         let err = load_edited("accel", |t| {
             t.replace(

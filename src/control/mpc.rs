@@ -523,7 +523,7 @@ impl Mpc {
         self.update_delivered_wrench(u_prev);
         self.last_x_hat = Some(*x_hat);
         self.set_limits(limits, u_prev);
-        self.sample_reference_drag(reference);
+        self.reference_wrenches(reference);
         self.nominal_inputs(x_hat);
         if !self.linearise(x_hat) {
             self.stats.non_finite += 1;
@@ -809,28 +809,32 @@ impl Mpc {
         }
     }
 
-    /// The drag beyond the prediction's at each stage's reference velocity, as much of it as the
-    /// thrust box leaves room for: where the holding input with all of it would lie outside the box
-    /// (a reference faster than the thrusters can follow, whose drag grows with its speed squared),
-    /// the term is scaled down until it does not, and the plan falls back to the prediction's own
-    /// drag. Without that bound a runaway reference's drag pulled every input to the box and turned
-    /// the vehicle (the bench's saturation scenario: yaw 0.7 -> 25 deg RMS).
-    fn sample_reference_drag(&mut self, reference: &[RefPoint]) {
+    /// Each stage's holding wrench τ^s_k and the drag beyond the prediction's at its reference
+    /// velocity, as much of that as the thrust box leaves room for: where the holding input with all
+    /// of it would lie outside the box (a reference faster than the thrusters can follow, whose drag
+    /// grows with its speed squared), the term is scaled down until it does not, and the plan falls
+    /// back to the prediction's own drag. Without that bound a runaway reference's drag pulled every
+    /// input to the box and turned the vehicle (the bench's saturation scenario: yaw 0.7 -> 25 deg
+    /// RMS). The holding wrench depends on the reference's velocity, acceleration, roll and pitch
+    /// only, so the leash and the yaw unwrapping of `references` leave it as it is.
+    fn reference_wrenches(&mut self, reference: &[RefPoint]) {
         let n = self.settings.horizon;
         let dt = self.settings.dt_s;
         // `inputs_ok` has checked that the reference holds N + 1 samples
         for k in 0..=n {
             let r = &reference[k];
-            let extra = self.reference_drag.wrench(&r.nu);
+            // ν̇_ref by a forward difference (the last sample repeats the one before)
             let nu_dot = if k < n {
                 (reference[k + 1].nu - r.nu) / dt
             } else {
                 (r.nu - reference[k - 1].nu) / dt
             };
-            // the holding wrench without and with the extra drag (which the thrusters must add)
+            let extra = self.reference_drag.wrench(&r.nu);
+            // the holding wrench without the extra drag, which the thrusters must add to it
             let base = self.holding_wrench(&model::state(&r.nu, &r.eta), &nu_dot);
             let scale = self.room_in_box(&base, &(-extra));
             self.tau_reference_drag[k] = extra * scale;
+            self.tau_ref[k] = base - self.tau_reference_drag[k];
         }
     }
 
@@ -990,12 +994,11 @@ impl Mpc {
         finite
     }
 
-    /// State references (angles unwrapped onto the nominal trajectory), holding wrenches (the lag
-    /// state's reference) and holding inputs.
+    /// State references (angles unwrapped onto the nominal trajectory, positions leashed), the lag
+    /// state's reference (the holding wrenches of `reference_wrenches`) and the holding inputs.
     fn references(&mut self, reference: &[RefPoint]) {
         let n = self.settings.horizon;
         let nx = self.nx;
-        let dt = self.settings.dt_s;
         let leash_m = self.settings.reference_leash_m;
         let leash_yaw_rad = self.settings.reference_leash_yaw_rad;
         for (k, r) in reference.iter().take(n + 1).enumerate() {
@@ -1021,13 +1024,6 @@ impl Mpc {
                 eta[5] = psi_nom + (eta[5] - psi_nom).clamp(-leash_yaw_rad, leash_yaw_rad);
             }
             let x_r = model::state(&r.nu, &eta);
-            // ν̇_ref by a forward difference (the last sample repeats the one before)
-            let nu_dot = if k < n {
-                (reference[k + 1].nu - r.nu) / dt
-            } else {
-                (r.nu - reference[k - 1].nu) / dt
-            };
-            self.tau_ref[k] = self.holding_wrench(&x_r, &nu_dot) - self.tau_reference_drag[k];
             let row = &mut self.x_ref[k * nx..(k + 1) * nx];
             row[..NX_BODY].copy_from_slice(x_r.as_slice());
             if nx > NX_BODY {
